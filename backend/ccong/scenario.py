@@ -1,0 +1,301 @@
+"""The scenario schema: one corridor, its METANET parameters and one analysis period.
+
+Units are metric throughout (km, h, veh/h, veh/km/lane, km/h, s); conversion to US units happens
+only at the edges (figures, tables, the dashboard).
+"""
+
+from __future__ import annotations
+
+import warnings
+from functools import cached_property
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from ccong.model.metanet import Params, params_from_arrays
+from ccong.model.simulate import Exogenous
+
+#: speed limits at or above this value are "no limit" (above every free-flow speed)
+SPEED_LIMIT_MAX_KMH = 150.0
+#: above this the explicit METANET update was seen to oscillate (see Scenario.stability_warnings)
+ANTICIPATION_NUMBER_LIMIT = 0.35
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be simulated, with a message naming the field and the fix."""
+
+
+class SegmentParams(BaseModel):
+    """METANET parameters of one segment (paper, Table 1)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    v_free_kmh: float = Field(gt=0, le=200, description="free-flow speed, km/h")
+    rho_cr_veh_km_lane: float = Field(gt=0, le=150, description="critical density, veh/km/lane")
+    alpha: float = Field(gt=0, le=10, description="exponent of the fundamental diagram (dimensionless)")
+    tau_s: float = Field(gt=0, le=600, description="relaxation time, s")
+    nu_km2_h: float = Field(ge=0, le=500, description="anticipation constant, km^2/h")
+    kappa_veh_km_lane: float = Field(gt=0, le=500, description="anticipation offset, veh/km/lane")
+
+
+class Segment(SegmentParams):
+    length_km: float = Field(gt=0, le=10, description="segment length, km")
+    lanes: float = Field(ge=1, le=12, description="lanes; fractional where the count changes inside the segment")
+
+
+class OnRamp(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    segment: int = Field(ge=0, description="index of the segment the ramp joins (0 = most upstream)")
+    inflow_veh_h: list[float] = Field(description="inflow per step, veh/h (length T)")
+
+
+class OffRamp(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    segment: int = Field(ge=0, description="index of the segment the ramp leaves")
+    split_ratio: list[float] = Field(description="share of the segment's outflow that exits, per step (length T), in [0, 1)")
+
+
+class ControlZone(BaseModel):
+    """Contiguous range of segments with speed limits, both ends included."""
+
+    model_config = ConfigDict(extra="forbid")
+    first_segment: int = Field(ge=0)
+    last_segment: int = Field(ge=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ControlZone:
+        if self.last_segment < self.first_segment:
+            raise ValueError("control_zone.last_segment must be >= control_zone.first_segment")
+        return self
+
+
+class InitialState(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    density_veh_km_lane: list[float] = Field(description="per segment, veh/km/lane")
+    speed_kmh: list[float] = Field(description="per segment, km/h")
+    queue_veh: float = Field(default=0.0, ge=0, description="vehicles waiting at the mainline origin")
+
+
+class Scenario(BaseModel):
+    """A corridor, its parameters and the series of one analysis period.
+
+    When ``initial_state`` is omitted every segment starts at 90 km/h with density
+    demand(0) / (lanes(0) x 90) veh/km/lane and the queue is empty (the default of the paper's code).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(default="scenario", max_length=200)
+    segments: list[Segment] = Field(min_length=1, max_length=400)
+    capacity_veh_h_lane: float = Field(default=2400.0, gt=0, le=4000, description="Q, veh/h/lane")
+    rho_max_veh_km_lane: float = Field(default=180.0, gt=0, le=400, description="jam density, veh/km/lane")
+    step_s: float = Field(default=10.0, gt=0, le=600, description="time step delta, s")
+    steps: int = Field(ge=1, le=100_000, description="number of steps T")
+    demand_veh_h: list[float] = Field(description="upstream demand per step, veh/h (length T)")
+    downstream: Literal["free"] | list[float] = Field(
+        default="free",
+        description="downstream boundary: 'free' (density 0, free outflow) or a density series veh/km/lane (length T)",
+    )
+    on_ramps: list[OnRamp] = Field(default_factory=list)
+    off_ramps: list[OffRamp] = Field(default_factory=list)
+    control_zone: ControlZone
+    initial_state: InitialState | None = None
+    posted_speed_limit_kmh: float | None = Field(
+        default=None, gt=0, le=200, description="posted (static) limit, for the PHED threshold; default min v_free"
+    )
+
+    @field_validator("demand_veh_h")
+    @classmethod
+    def _finite_nonneg(cls, v: list[float]) -> list[float]:
+        arr = np.asarray(v, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("demand_veh_h contains NaN or infinite values; give a number (veh/h) for every step")
+        if np.any(arr < 0):
+            raise ValueError("demand_veh_h contains negative values; demand is a flow >= 0 veh/h")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        t = self.steps
+        n = len(self.segments)
+        step_h = self.step_s / 3600.0
+
+        def need_len(name: str, series: list[float]) -> None:
+            if len(series) != t:
+                raise ValueError(f"{name} has {len(series)} values but steps = {t}; give one value per step")
+            arr = np.asarray(series, dtype=float)
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise ValueError(f"{name} must be finite and >= 0 at every step")
+
+        need_len("demand_veh_h", self.demand_veh_h)
+        if self.downstream != "free":
+            need_len("downstream", self.downstream)
+        for i, seg in enumerate(self.segments):
+            cfl = seg.length_km / step_h
+            if seg.v_free_kmh > cfl + 1e-9:
+                raise ValueError(
+                    f"segments[{i}]: CFL condition violated: length_km / step_s = {cfl:.1f} km/h is below "
+                    f"v_free_kmh = {seg.v_free_kmh:g}; use longer segments (>= {seg.v_free_kmh * step_h:.3f} km) "
+                    f"or a shorter step (<= {seg.length_km / seg.v_free_kmh * 3600:.2f} s)"
+                )
+            if seg.rho_cr_veh_km_lane >= self.rho_max_veh_km_lane:
+                raise ValueError(f"segments[{i}].rho_cr_veh_km_lane must be below rho_max_veh_km_lane")
+        for j, ramp in enumerate(self.on_ramps):
+            if ramp.segment >= n:
+                raise ValueError(f"on_ramps[{j}].segment = {ramp.segment} is outside the corridor (0..{n - 1})")
+            need_len(f"on_ramps[{j}].inflow_veh_h", ramp.inflow_veh_h)
+        for j, ramp in enumerate(self.off_ramps):
+            if ramp.segment >= n:
+                raise ValueError(f"off_ramps[{j}].segment = {ramp.segment} is outside the corridor (0..{n - 1})")
+            need_len(f"off_ramps[{j}].split_ratio", ramp.split_ratio)
+            if max(ramp.split_ratio) >= 1.0:
+                raise ValueError(f"off_ramps[{j}].split_ratio must be below 1 (a share of the outflow)")
+        cz = self.control_zone
+        if cz.last_segment >= n:
+            raise ValueError(
+                f"control_zone.last_segment = {cz.last_segment} is outside the corridor; segments are 0..{n - 1}"
+            )
+        if self.initial_state is not None:
+            s = self.initial_state
+            if len(s.density_veh_km_lane) != n or len(s.speed_kmh) != n:
+                raise ValueError(f"initial_state needs one density and one speed per segment ({n})")
+            if min(s.density_veh_km_lane) < 0 or min(s.speed_kmh) < 0:
+                raise ValueError("initial_state densities and speeds must be >= 0")
+            if max(s.density_veh_km_lane) > self.rho_max_veh_km_lane:
+                raise ValueError("initial_state density above rho_max_veh_km_lane")
+        return self
+
+    # ---- arrays the engines read (computed once per scenario object) ----
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.segments)
+
+    @property
+    def step_h(self) -> float:
+        return self.step_s / 3600.0
+
+    @cached_property
+    def arrays(self) -> ScenarioArrays:
+        return ScenarioArrays.from_scenario(self)
+
+    @cached_property
+    def params(self) -> Params:
+        return params_from_arrays(self.arrays)
+
+    @cached_property
+    def exogenous(self) -> Exogenous:
+        a = self.arrays
+        return Exogenous(a.demand_veh_h, a.downstream_density, a.ramp_inflow_veh_h, a.split_ratio)
+
+    def control_mask(self) -> np.ndarray:
+        mask = np.zeros(self.n_segments, dtype=bool)
+        mask[self.control_zone.first_segment : self.control_zone.last_segment + 1] = True
+        return mask
+
+    def stability_warnings(self) -> list[str]:
+        """Parameter sets for which the explicit update is known to oscillate or lose positivity."""
+        out: list[str] = []
+        a = self.arrays
+        relax = self.step_s / a.tau_s
+        if np.any(relax > 1.0):
+            out.append(
+                f"step_s / tau_s = {relax.max():.2f} > 1: the speed relaxation overshoots; use tau_s >= step_s"
+            )
+        # speed reacts to the density gradient (anticipation) and density to the speed gradient, so the
+        # pair acts like diffusion of density with number nu*delta^2/(tau*L^2) * rho/(rho+kappa); the
+        # explicit update oscillates when it is large (measured: 0.24 stable, 0.47 oscillates).
+        number = (
+            a.nu_km2_h * self.step_h**2 / (a.tau_s / 3600.0) / a.length_km**2
+            * self.rho_max_veh_km_lane / (self.rho_max_veh_km_lane + a.kappa_veh_km_lane)
+        )
+        worst = float(np.max(number))
+        if worst > ANTICIPATION_NUMBER_LIMIT:
+            out.append(
+                f"anticipation number nu*delta^2/(tau*L^2)*rho_max/(rho_max+kappa) reaches {worst:.2f} "
+                f"(> {ANTICIPATION_NUMBER_LIMIT}): the explicit update may oscillate; lower nu_km2_h, "
+                "raise kappa_veh_km_lane or tau_s, or use a shorter step_s"
+            )
+        return out
+
+    def warn_if_unstable(self) -> None:
+        for msg in self.stability_warnings():
+            warnings.warn(msg, stacklevel=2)
+
+
+class ScenarioArrays:
+    """Per-segment parameters and per-step series as numpy arrays (rows = steps)."""
+
+    def __init__(self, **kw: np.ndarray | float) -> None:
+        self.__dict__.update(kw)
+
+    length_km: np.ndarray
+    lanes: np.ndarray
+    v_free_kmh: np.ndarray
+    rho_cr_veh_km_lane: np.ndarray
+    alpha: np.ndarray
+    tau_s: np.ndarray
+    nu_km2_h: np.ndarray
+    kappa_veh_km_lane: np.ndarray
+    capacity_veh_h_lane: float
+    rho_max_veh_km_lane: float
+    step_h: float
+    demand_veh_h: np.ndarray  # (T,)
+    downstream_density: np.ndarray  # (T,) veh/km/lane, 0 = free outflow
+    ramp_inflow_veh_h: np.ndarray  # (T, n)
+    split_ratio: np.ndarray  # (T, n)
+    control_mask: np.ndarray  # (n,) bool
+    rho0: np.ndarray
+    v0: np.ndarray
+    w0: float
+
+    @classmethod
+    def from_scenario(cls, s: Scenario) -> ScenarioArrays:
+        n, t = s.n_segments, s.steps
+
+        def col(name: str) -> np.ndarray:
+            return np.array([getattr(seg, name) for seg in s.segments], dtype=float)
+
+        ramps = np.zeros((t, n))
+        for r in s.on_ramps:
+            ramps[:, r.segment] += np.asarray(r.inflow_veh_h, dtype=float)
+        split = np.zeros((t, n))
+        for r in s.off_ramps:
+            split[:, r.segment] = np.asarray(r.split_ratio, dtype=float)
+        demand = np.asarray(s.demand_veh_h, dtype=float)
+        downstream = np.zeros(t) if s.downstream == "free" else np.asarray(s.downstream, dtype=float)
+        lanes = col("lanes")
+        if s.initial_state is None:
+            v0 = np.full(n, DEFAULT_INITIAL_SPEED_KMH)
+            rho0 = np.full(n, demand[0] / (lanes[0] * DEFAULT_INITIAL_SPEED_KMH))
+            w0 = 0.0
+        else:
+            rho0 = np.asarray(s.initial_state.density_veh_km_lane, dtype=float)
+            v0 = np.asarray(s.initial_state.speed_kmh, dtype=float)
+            w0 = s.initial_state.queue_veh
+        return cls(
+            length_km=col("length_km"),
+            lanes=lanes,
+            v_free_kmh=col("v_free_kmh"),
+            rho_cr_veh_km_lane=col("rho_cr_veh_km_lane"),
+            alpha=col("alpha"),
+            tau_s=col("tau_s"),
+            nu_km2_h=col("nu_km2_h"),
+            kappa_veh_km_lane=col("kappa_veh_km_lane"),
+            capacity_veh_h_lane=s.capacity_veh_h_lane,
+            rho_max_veh_km_lane=s.rho_max_veh_km_lane,
+            step_h=s.step_h,
+            demand_veh_h=demand,
+            downstream_density=downstream,
+            ramp_inflow_veh_h=ramps,
+            split_ratio=split,
+            control_mask=s.control_mask(),
+            rho0=rho0,
+            v0=v0,
+            w0=float(w0),
+        )
+
+
+#: the paper's code starts every segment at 90 km/h with the first demand spread over the first lanes
+DEFAULT_INITIAL_SPEED_KMH = 90.0
