@@ -1,0 +1,64 @@
+"""Options of one controllable-congestion analysis (MPC horizons, solver limits, operational constraints)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ccong.scenario import SPEED_LIMIT_MAX_KMH
+
+
+class ConstraintOptions(BaseModel):
+    """Operational constraints of the paper's section "Operational Constraints"; None = inactive."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    hold_steps: int | None = Field(default=None, ge=1, le=1000, description="H: a limit stays constant for H steps")
+    min_speed_limit_kmh: float = Field(default=0.0, ge=0, description="U_min, km/h")
+    max_spatial_step_kmh: float | None = Field(
+        default=None, ge=0, description="S_spat: |u(l) - u(l+1)| bound between adjacent segments, km/h"
+    )
+    max_temporal_step_kmh: float | None = Field(
+        default=None, ge=0, description="S_temp: |u_t - u_t+1| bound per step, km/h"
+    )
+
+    @model_validator(mode="after")
+    def _feasible(self) -> ConstraintOptions:
+        if self.min_speed_limit_kmh > SPEED_LIMIT_MAX_KMH:
+            raise ValueError(
+                f"min_speed_limit_kmh = {self.min_speed_limit_kmh:g} is above the upper bound of every limit "
+                f"({SPEED_LIMIT_MAX_KMH:g} km/h); choose a value in 0..{SPEED_LIMIT_MAX_KMH:g}"
+            )
+        return self
+
+
+class AnalysisOptions(BaseModel):
+    """How the receding-horizon MPC runs. Defaults are the paper's."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    backend: Literal["casadi", "pyomo"] = "casadi"
+    np: int | None = Field(default=None, ge=1, le=400, description="prediction horizon Np, steps (default 40, or 2H)")
+    nc: int | None = Field(default=None, ge=1, le=400, description="control horizon Nc, steps (default 5, or H)")
+    starts: int = Field(default=1, ge=1, le=10, description="solve each window from this many cascade starts, keep the best")
+    max_iter: int = Field(default=40_000, ge=1, le=1_000_000, description="IPOPT iterations per window")
+    max_cpu_s: float = Field(default=180.0, gt=0, le=3600, description="IPOPT CPU seconds per window")
+    max_total_s: float | None = Field(default=None, gt=0, description="wall budget of the whole analysis, s")
+    constraints: ConstraintOptions = Field(default_factory=ConstraintOptions)
+
+    @property
+    def horizons(self) -> tuple[int, int]:
+        """(Np, Nc): explicit values win; with a hold length H they default to (2H, H) as in the paper."""
+        hold = self.constraints.hold_steps
+        np_default, nc_default = (2 * hold, hold) if hold else (40, 5)
+        n_p = self.np if self.np is not None else np_default
+        n_c = self.nc if self.nc is not None else min(nc_default, n_p)
+        return n_p, n_c
+
+    @model_validator(mode="after")
+    def _horizons(self) -> AnalysisOptions:
+        n_p, n_c = self.horizons
+        if n_c > n_p:
+            raise ValueError(f"nc = {n_c} exceeds np = {n_p}; the control horizon must be <= the prediction horizon")
+        return self

@@ -1,0 +1,98 @@
+"""The result of one analysis: plain data (a summary dict, per-window records, arrays) that the CLI
+writes, the database stores and the figure code reads."""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+#: arrays of a result; rows = steps. States have T+1 rows (steps 0..T), flows and limits T rows.
+FIELD_NAMES = (
+    "density_uncontrolled",  # veh/km/lane (T+1, n)
+    "speed_uncontrolled",  # km/h (T+1, n)
+    "flow_uncontrolled",  # veh/h (T, n)
+    "queue_uncontrolled",  # veh (T+1,)
+    "density_controlled",
+    "speed_controlled",
+    "flow_controlled",
+    "queue_controlled",
+    "speed_limits",  # km/h (T, n_controlled), the limits applied to the plant
+)
+
+
+class Cancelled(Exception):
+    """The analysis was cancelled between two windows."""
+
+
+@dataclass
+class Progress:
+    windows_done: int
+    windows_total: int
+    elapsed_s: float
+
+    @property
+    def eta_s(self) -> float | None:
+        if self.windows_done == 0:
+            return None
+        return self.elapsed_s / self.windows_done * (self.windows_total - self.windows_done)
+
+
+@dataclass
+class Geometry:
+    """What the figures need to draw the corridor."""
+
+    length_km: list[float]
+    lanes: list[float]
+    control_first: int
+    control_last: int
+    step_s: float
+    on_ramps: list[int] = field(default_factory=list)
+    off_ramps: list[int] = field(default_factory=list)
+
+    @property
+    def position_km(self) -> np.ndarray:
+        """Upstream edge of each segment, km from the corridor start."""
+        return np.concatenate([[0.0], np.cumsum(self.length_km)[:-1]])
+
+    @property
+    def lane_drops_km(self) -> list[float]:
+        ends = np.cumsum(self.length_km)
+        return [float(ends[i]) for i in range(len(self.lanes) - 1) if self.lanes[i + 1] < self.lanes[i] - 0.5]
+
+
+@dataclass
+class AnalysisResult:
+    summary: dict[str, Any]
+    windows: list[dict[str, Any]]
+    fields: dict[str, np.ndarray]
+    geometry: Geometry
+    observed: dict[str, np.ndarray] | None = None  # speed/density fields the scenario came from, if any
+
+    def fields_npz(self) -> bytes:
+        buf = io.BytesIO()
+        arrays = dict(self.fields)
+        for k, v in (self.observed or {}).items():
+            arrays[f"observed_{k}"] = v
+        np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+        return buf.getvalue()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe description without the arrays (see :meth:`fields_npz`)."""
+        return {"summary": self.summary, "windows": self.windows, "geometry": self.geometry.__dict__}
+
+    @classmethod
+    def from_stored(cls, data: dict[str, Any], npz: bytes) -> AnalysisResult:
+        with np.load(io.BytesIO(npz)) as z:
+            arrays = {k: z[k] for k in z.files}
+        observed = {k[len("observed_"):]: v for k, v in arrays.items() if k.startswith("observed_")}
+        fields = {k: v for k, v in arrays.items() if not k.startswith("observed_")}
+        return cls(
+            summary=data["summary"],
+            windows=data["windows"],
+            fields=fields,
+            geometry=Geometry(**data["geometry"]),
+            observed=observed or None,
+        )
