@@ -1,0 +1,1 @@
+"""The REST service (FastAPI): ``create_app(settings)`` in ``ccong.api.app``."""

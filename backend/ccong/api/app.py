@@ -1,0 +1,126 @@
+"""The app factory: ``create_app(settings)``.
+
+Start-up: the database is migrated (embedded mode) or checked (production: refuses an unmigrated
+database and names the command); the local agency exists; the job queue (Celery, or the embedded
+process pool) and the stale-job reaper start. The dashboard (``frontend/``) is served at ``/``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic.json_schema import models_json_schema
+from sqlalchemy.orm import Session, sessionmaker
+
+from ccong.api import errors
+from ccong.api.routes import analyses, charts, corridors, health, sweeps
+from ccong.api.schemas import CorridorIn, ScenarioIn
+from ccong.db import migrate
+from ccong.db.repo import Agencies
+from ccong.db.session import get_engine, get_sessionmaker
+from ccong.jobs import store
+from ccong.jobs.queue import make_queue
+from ccong.jobs.reaper import ReaperThread
+from ccong.settings import Settings
+
+log = logging.getLogger("ccong.api")
+API_PREFIX = "/api/v1"
+
+
+def prepare_database(settings: Settings) -> str:
+    """Migrate (embedded) or check the migration (production); return the local agency's id."""
+    if settings.migrate_on_start:
+        migrate.upgrade(settings.database_url, settings.migrations_dir)
+    else:
+        migrate.check(settings.database_url, settings.migrations_dir)
+    sm: sessionmaker[Session] = get_sessionmaker(settings.database_url)
+    with sm() as s:
+        agency_id = Agencies(s).get_or_create(settings.local_agency).id
+        s.commit()
+    return agency_id
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    settings: Settings = app.state.settings
+    queue = make_queue(settings)
+    app.state.queue = queue
+    if settings.embedded:  # the pool is new: send it the jobs a previous run left queued
+        for analysis_id in store.queued_ids(settings.database_url):
+            queue.enqueue(analysis_id)
+    reaper = ReaperThread(settings.database_url, settings.heartbeat_stale_s, settings.reaper_interval_s, queue.enqueue)
+    reaper.start()
+    log.info(
+        "ccong service: %s mode, database %s, %s",
+        "embedded" if settings.embedded else "production",
+        app.state.engine.url.render_as_string(hide_password=True),
+        "API keys required" if settings.require_keys
+        else f"no API keys required: every request acts for the local agency '{settings.local_agency}'",
+    )
+    try:
+        yield
+    finally:
+        reaper.stop()
+        queue.close()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    local_agency_id = prepare_database(settings)
+    app = FastAPI(
+        title="ccong",
+        version="0.1.0",
+        summary="Controllable congestion analyses as jobs: corridors, scenarios, analyses, sweeps, figures",
+        lifespan=_lifespan,
+        docs_url="/docs",
+        openapi_url="/openapi.json",
+    )
+    app.state.settings = settings
+    app.state.engine = get_engine(settings.database_url)
+    app.state.sessionmaker = get_sessionmaker(settings.database_url)
+    app.state.local_agency_id = local_agency_id
+    errors.install(app)
+    for r in (corridors.router, analyses.router, sweeps.router, charts.router):
+        app.include_router(r, prefix=API_PREFIX)
+    app.include_router(health.router)
+    _install_openapi(app)
+    static = settings.static_dir
+    if static is not None and (static / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=static, html=True), name="dashboard")
+    else:
+        @app.get("/", include_in_schema=False)
+        def root() -> JSONResponse:
+            return JSONResponse({"message": "ccong service; the dashboard is not installed (frontend/index.html). "
+                                 "API under /api/v1, docs at /docs"})
+    return app
+
+
+def _install_openapi(app: FastAPI) -> None:
+    """Add the upload bodies' schemas (declared by hand for JSON-or-multipart endpoints)."""
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema:
+            return app.openapi_schema
+        schema = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
+        _, defs = models_json_schema(
+            [(CorridorIn, "validation"), (ScenarioIn, "validation")], ref_template="#/components/schemas/{model}"
+        )
+        comps = schema.setdefault("components", {}).setdefault("schemas", {})
+        for name, s in defs.get("$defs", {}).items():
+            comps.setdefault(name, s)
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+def create_app_from_env() -> FastAPI:
+    """For ``uvicorn --factory ccong.api.app:create_app_from_env``."""
+    return create_app(Settings())

@@ -1,0 +1,71 @@
+"""Typed dependencies: ``SessionDep``, ``SettingsDep``, ``AgencyDep``, ``RepoDep``, ``QueueDep``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Header, Request
+from sqlalchemy.orm import Session
+
+from ccong.api.errors import ApiError
+from ccong.db.repo import Agencies, Repo
+from ccong.jobs.queue import JobQueue
+from ccong.settings import Settings
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings  # type: ignore[no-any-return]
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    session: Session = request.app.state.sessionmaker()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def get_queue(request: Request) -> JobQueue:
+    return request.app.state.queue  # type: ignore[no-any-return]
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+QueueDep = Annotated[JobQueue, Depends(get_queue)]
+
+UNAUTHORIZED = (
+    "a valid API key is required: send 'Authorization: Bearer KEY' "
+    "(an agency's key is printed once by `ccong agency create NAME`)"
+)
+
+
+def get_agency_id(
+    request: Request,
+    settings: SettingsDep,
+    session: SessionDep,
+    authorization: Annotated[str | None, Header(description="Bearer API key")] = None,
+) -> str:
+    """The caller's agency: the API key's, or the local agency when keys are not required."""
+    if authorization:
+        scheme, _, key = authorization.partition(" ")
+        if scheme.lower() != "bearer" or not key.strip():
+            raise ApiError(401, UNAUTHORIZED, "Authorization", {"WWW-Authenticate": "Bearer"})
+        agency = Agencies(session).by_key(key.strip())
+        if agency is None:
+            raise ApiError(401, "unknown or revoked API key. " + UNAUTHORIZED, "Authorization",
+                           {"WWW-Authenticate": "Bearer"})
+        return agency.id
+    if settings.require_keys:
+        raise ApiError(401, UNAUTHORIZED, "Authorization", {"WWW-Authenticate": "Bearer"})
+    return request.app.state.local_agency_id  # type: ignore[no-any-return]
+
+
+AgencyDep = Annotated[str, Depends(get_agency_id)]
+
+
+def get_repo(session: SessionDep, agency_id: AgencyDep) -> Repo:
+    return Repo(session, agency_id)
+
+
+RepoDep = Annotated[Repo, Depends(get_repo)]

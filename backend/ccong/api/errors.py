@@ -1,0 +1,90 @@
+"""Errors as JSON: ``{"message": "...", "errors": [{"field": "options.np", "message": "..."}]}``.
+
+Every message names the field and says what to change."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+
+class ApiError(Exception):
+    def __init__(self, status: int, message: str, field: str | None = None,
+                 headers: dict[str, str] | None = None) -> None:
+        super().__init__(message)
+        self.status, self.message, self.field, self.headers = status, message, field, headers
+
+
+def not_found(kind: str, id_: str) -> ApiError:
+    return ApiError(404, f"no {kind} with id '{id_}' (it does not exist or belongs to another agency)", f"{kind}_id")
+
+
+def _loc(loc: tuple[Any, ...] | list[Any], drop_body: bool = True) -> str:
+    parts = [str(p) for p in loc]
+    if drop_body and parts and parts[0] in ("body", "query", "path", "header"):
+        parts = parts[1:]
+    out = ""
+    for p in parts:
+        if p.isdigit():
+            out += f"[{p}]"
+        elif p in ("function-after", "function-before", "tagged-union", "literal['free']", "list[float]") or \
+                p.startswith(("function-", "literal[")):
+            continue
+        else:
+            out += f".{p}" if out else p
+    return out or "body"
+
+
+def validation_items(errors: list[Any], prefix: str = "", drop_body: bool = True) -> list[dict[str, str]]:
+    items = []
+    for e in errors:
+        field = _loc(e.get("loc", ()), drop_body)
+        if prefix:
+            field = prefix if field == "body" else f"{prefix}.{field}"
+        msg = str(e.get("msg", "invalid"))
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        if e.get("type") == "extra_forbidden":
+            msg = "unknown field; remove it (see the schema at /docs)"
+        elif e.get("type") == "missing":
+            msg = "required field is missing; add it"
+        items.append({"field": field, "message": msg})
+    return items
+
+
+def validation_response(items: list[dict[str, str]], status: int = 422) -> JSONResponse:
+    head = "; ".join(f"{i['field']}: {i['message']}" for i in items[:5])
+    more = f" (and {len(items) - 5} more)" if len(items) > 5 else ""
+    return JSONResponse({"message": f"invalid request: {head}{more}", "errors": items}, status_code=status)
+
+
+def install(app: FastAPI) -> None:
+    @app.exception_handler(ApiError)
+    async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
+        body: dict[str, Any] = {"message": exc.message, "errors": []}
+        if exc.field:
+            body["errors"] = [{"field": exc.field, "message": exc.message}]
+        return JSONResponse(body, status_code=exc.status, headers=exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _request_validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        return validation_response(validation_items(list(exc.errors())))
+
+    @app.exception_handler(ValidationError)
+    async def _pydantic_validation(_: Request, exc: ValidationError) -> JSONResponse:
+        return validation_response(validation_items(list(exc.errors()), drop_body=False))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        if exc.status_code == 404 and message == "Not Found":
+            message = "no such endpoint; the API is under /api/v1 (see /docs)"
+        if exc.status_code == 405:
+            message = f"method not allowed here: {message}"
+        return JSONResponse({"message": message, "errors": []}, status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))

@@ -1,0 +1,91 @@
+"""Figures from stored results (never recomputed): plotly figure JSON built by ``ccong.figures``.
+
+A succeeded analysis never changes, so its figure JSON is cached per (analysis, name, units)."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections import OrderedDict
+from typing import Any
+
+from ccong.api.errors import ApiError, not_found
+from ccong.db.models import SUCCEEDED, Analysis, Sweep
+from ccong.db.repo import Repo
+from ccong.result import AnalysisResult
+
+ANALYSIS_FIGURES = ("time-space", "speed-limits")
+SWEEP_FIGURES = ("delay-bars",)
+_CACHE: OrderedDict[tuple[str, str, str], dict[str, Any]] = OrderedDict()
+_CACHE_SIZE = 256
+_LOCK = threading.Lock()
+
+
+def _to_json(fig: Any) -> dict[str, Any]:
+    return json.loads(fig.to_json())  # type: ignore[no-any-return]
+
+
+def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> dict[str, Any]:
+    if name in SWEEP_FIGURES:
+        if a.sweep_id is None:
+            raise ApiError(404, f"'{name}' is a figure of a sweep and analysis '{a.id}' is not part of one; "
+                           f"the figures of an analysis are {', '.join(ANALYSIS_FIGURES)}", "name")
+        sweep = repo.get_sweep(a.sweep_id)
+        if sweep is None:
+            raise not_found("sweep", a.sweep_id)
+        return sweep_figure(repo, sweep, name, units)
+    if name not in ANALYSIS_FIGURES:
+        raise ApiError(404, f"no figure '{name}'; the figures of an analysis are {', '.join(ANALYSIS_FIGURES)}"
+                       f" (and {', '.join(SWEEP_FIGURES)} for an analysis of a sweep)", "name")
+    if a.status != SUCCEEDED:
+        raise ApiError(409, f"analysis '{a.id}' is {a.status}; its figures exist once it has succeeded "
+                       "(poll GET /api/v1/analyses/{id})", "analysis_id")
+    key = (a.id, name, units)
+    with _LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key]
+    stored = repo.get_result(a.id)
+    if stored is None:
+        raise ApiError(409, f"analysis '{a.id}' has no stored result; resubmit it", "analysis_id")
+    from ccong import figures
+
+    result = AnalysisResult.from_stored(stored.data, stored.fields_npz)
+    out = _to_json(figures.build(name, result, units))
+    with _LOCK:
+        _CACHE[key] = out
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return out
+
+
+def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> dict[str, Any]:
+    if name not in SWEEP_FIGURES:
+        raise ApiError(404, f"no figure '{name}' for a sweep; the figures of a sweep are {', '.join(SWEEP_FIGURES)}"
+                       f"; per-analysis figures ({', '.join(ANALYSIS_FIGURES)}) are under /analyses/{{id}}/figures",
+                       "name")
+    from ccong import figures
+    from ccong.api.services import sweep_out
+
+    table = sweep_out(repo, sweep).table
+    rows = [r.model_dump() | {"parameter": sweep.parameter} for r in table if r.status == SUCCEEDED]
+    return _to_json(figures.delay_bars(rows, units))
+
+
+def decision_points(repo: Repo) -> list[dict[str, Any]]:
+    return [
+        {
+            "id": a.id,
+            "label": a.label,
+            "sweep_id": a.sweep_id,
+            "delay_per_vehicle_min": summary.get("delay_per_vehicle_min"),
+            "controllable_congestion": summary.get("controllable_congestion"),
+        }
+        for a, summary in repo.finished_with_summary()
+    ]
+
+
+def decision_chart(repo: Repo, units: str) -> dict[str, Any]:
+    from ccong import figures
+
+    return _to_json(figures.decision_chart(decision_points(repo), units))

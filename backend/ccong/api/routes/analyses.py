@@ -1,0 +1,92 @@
+"""Analyses: submit (202, queued), read status/progress/result, cancel, figures."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from fastapi import APIRouter, Query, Response
+
+from ccong.api import services
+from ccong.api.deps import QueueDep, RepoDep, SettingsDep
+from ccong.api.errors import ApiError, not_found
+from ccong.api.figures import analysis_figure
+from ccong.api.schemas import AnalysisAccepted, AnalysisCreate, AnalysisList, AnalysisOut, ErrorOut, Units
+from ccong.db.models import TERMINAL
+
+router = APIRouter(tags=["analyses"])
+Status = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+@router.post(
+    "/analyses",
+    status_code=202,
+    response_model=AnalysisAccepted,
+    responses={404: {"model": ErrorOut}, 422: {"model": ErrorOut}, 503: {"model": ErrorOut}},
+    summary="Submit an analysis of a stored scenario or of a built-in one",
+)
+def create_analysis(body: AnalysisCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep,
+                    response: Response) -> AnalysisAccepted:
+    if body.builtin is not None:
+        scenario = services.builtin_scenario(body.builtin, body.peak_demand_veh_h, body.steps)
+        row = services.add_scenario(repo, scenario, f"builtin:{body.builtin}", None)
+    else:
+        assert body.scenario_id is not None
+        found = repo.get_scenario(body.scenario_id)
+        if found is None:
+            raise not_found("scenario", body.scenario_id)
+        row = found
+    a = services.new_analysis(repo, settings, row, body.options, body.label)
+    services.enqueue_committed(repo, queue, [a])
+    url = f"/api/v1/analyses/{a.id}"
+    response.headers["Location"] = url
+    return AnalysisAccepted(id=a.id, status="queued", url=url)
+
+
+@router.get("/analyses", response_model=AnalysisList)
+def list_analyses(
+    repo: RepoDep,
+    status: Status | None = None,
+    sweep_id: str | None = None,
+    limit: int = Query(100, ge=1, le=1000),
+    offset: int = Query(0, ge=0),
+) -> AnalysisList:
+    rows = repo.list_analyses(status, sweep_id, limit, offset)
+    summaries = repo.summaries([a.id for a in rows if a.status == "succeeded"])
+    return AnalysisList(items=[services.analysis_out(a, summaries.get(a.id)) for a in rows])
+
+
+@router.get("/analyses/{analysis_id}", response_model=AnalysisOut, responses={404: {"model": ErrorOut}})
+def get_analysis(analysis_id: str, repo: RepoDep) -> AnalysisOut:
+    a = services.get_analysis_or_404(repo, analysis_id)
+    result = repo.get_result(a.id) if a.status == "succeeded" else None
+    return services.analysis_out(a, result.summary if result else None)
+
+
+@router.post(
+    "/analyses/{analysis_id}/cancel",
+    response_model=AnalysisOut,
+    responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}},
+    summary="Cancel: a queued analysis ends cancelled at once, a running one at its next window",
+)
+def cancel_analysis(analysis_id: str, repo: RepoDep) -> AnalysisOut:
+    a = services.get_analysis_or_404(repo, analysis_id)
+    if a.status in TERMINAL:
+        raise ApiError(409, f"analysis '{analysis_id}' already ended ({a.status}); there is nothing to cancel",
+                       "analysis_id")
+    a2 = repo.request_cancel(analysis_id)
+    repo.s.commit()
+    if a2 is None:
+        raise not_found("analysis", analysis_id)
+    return services.analysis_out(a2, None)
+
+
+@router.get(
+    "/analyses/{analysis_id}/figures/{name}",
+    responses={404: {"model": ErrorOut}, 409: {"model": ErrorOut}},
+    summary="Plotly figure JSON: time-space, speed-limits (and delay-bars for an analysis of a sweep)",
+)
+def get_figure(analysis_id: str, name: str, repo: RepoDep, units: Units = "metric") -> dict[str, Any]:
+    a = repo.get_analysis(analysis_id)
+    if a is None:
+        raise not_found("analysis", analysis_id)
+    return analysis_figure(repo, a, name, units)

@@ -1,0 +1,39 @@
+"""GET /healthz: the database (and its migration) and the broker (or the embedded pool)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
+from sqlalchemy import text
+
+from ccong.db.migrate import current_revision, head_revision
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", summary="Database and broker health (503 when either is down)")
+def healthz(request: Request) -> JSONResponse:
+    state = request.app.state
+    settings = state.settings
+    db: dict[str, Any] = {"dialect": state.engine.dialect.name}
+    try:
+        with state.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+        db["migration"] = current_revision(settings.database_url)
+        db["ok"] = db["migration"] == head_revision(settings.migrations_dir)
+        if not db["ok"]:
+            db["error"] = "the database is not at the migration head: run `alembic upgrade head`"
+    except Exception as e:
+        db.update(ok=False, error=f"{type(e).__name__}: {e}")
+    broker = state.queue.health()
+    ok = bool(db["ok"] and broker.get("ok"))
+    body = {
+        "status": "ok" if ok else "unavailable",
+        "mode": "embedded" if settings.embedded else "production",
+        "require_keys": settings.require_keys,
+        "database": db,
+        "broker": broker,
+    }
+    return JSONResponse(body, status_code=200 if ok else 503)

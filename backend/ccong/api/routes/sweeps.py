@@ -1,0 +1,88 @@
+"""Sweeps: one analysis per value of a peak demand or a constraint, and their table."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Query, Response
+
+from ccong.api import services
+from ccong.api.deps import QueueDep, RepoDep, SettingsDep
+from ccong.api.errors import ApiError, not_found
+from ccong.api.figures import sweep_figure
+from ccong.api.schemas import ErrorOut, SweepCreate, SweepList, SweepOut, Units
+from ccong.scenario import Scenario
+
+router = APIRouter(tags=["sweeps"])
+
+
+@router.post(
+    "/sweeps",
+    status_code=202,
+    response_model=SweepOut,
+    responses={404: {"model": ErrorOut}, 422: {"model": ErrorOut}, 503: {"model": ErrorOut}},
+    summary="Submit one analysis per value (peak demand or a constraint); they run in parallel across workers",
+)
+def create_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep,
+                 response: Response) -> SweepOut:
+    base_row = None
+    if body.scenario_id is not None:
+        base_row = repo.get_scenario(body.scenario_id)
+        if base_row is None:
+            raise not_found("scenario", body.scenario_id)
+        base = Scenario.model_validate(base_row.body)
+    sweep = repo.add_sweep(body.scenario_id, body.builtin, body.parameter, list(body.values),
+                           body.options.model_dump(mode="json"))
+    analyses = []
+    for i, value in enumerate(body.values):
+        if body.parameter == "peak_demand_veh_h":
+            options = body.options
+            if body.builtin is not None:
+                scenario = services.builtin_scenario(body.builtin, value, body.steps)
+                source = f"builtin:{body.builtin}"
+            else:
+                scenario = services.scaled_peak(base, value)
+                source = "sweep"
+            row = services.add_scenario(repo, scenario, source, base_row.corridor_id if base_row else None)
+            label = scenario.name
+        else:
+            options = services.sweep_options(body.options, body.parameter, value, i)
+            if base_row is None:
+                assert body.builtin is not None
+                base_row = services.add_scenario(
+                    repo, services.builtin_scenario(body.builtin, body.peak_demand_veh_h, body.steps),
+                    f"builtin:{body.builtin}", None,
+                )
+            row = base_row
+            label = f"{row.name}, {body.parameter} = {value:g}"
+        analyses.append(services.new_analysis(repo, settings, row, options, label, sweep, value))
+    if not analyses:
+        raise ApiError(422, "values is empty; give at least one value", "values")
+    services.enqueue_committed(repo, queue, analyses)
+    response.headers["Location"] = f"/api/v1/sweeps/{sweep.id}"
+    return services.sweep_out(repo, sweep)
+
+
+@router.get("/sweeps", response_model=SweepList)
+def list_sweeps(repo: RepoDep, limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0)) -> SweepList:
+    return SweepList(items=[services.sweep_out(repo, s) for s in repo.list_sweeps(limit, offset)])
+
+
+@router.get("/sweeps/{sweep_id}", response_model=SweepOut, responses={404: {"model": ErrorOut}})
+def get_sweep(sweep_id: str, repo: RepoDep) -> SweepOut:
+    sweep = repo.get_sweep(sweep_id)
+    if sweep is None:
+        raise not_found("sweep", sweep_id)
+    return services.sweep_out(repo, sweep)
+
+
+@router.get(
+    "/sweeps/{sweep_id}/figures/{name}",
+    responses={404: {"model": ErrorOut}},
+    summary="Plotly figure JSON of a sweep: delay-bars",
+)
+def get_sweep_figure(sweep_id: str, name: str, repo: RepoDep, units: Units = Query("metric")) -> dict[str, Any]:
+    sweep = repo.get_sweep(sweep_id)
+    if sweep is None:
+        raise not_found("sweep", sweep_id)
+    return sweep_figure(repo, sweep, name, units)

@@ -1,0 +1,232 @@
+"""Request and response bodies of /api/v1 (apart from the ORM models). Request bodies forbid unknown
+fields, so a misspelt field answers 422 naming it."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from ccong.builtin import SYNTHETIC
+from ccong.options import AnalysisOptions
+from ccong.scenario import ControlZone, InitialState, OffRamp, OnRamp, Segment
+
+BuiltinName = Literal["synthetic-bottleneck"]
+SweepParameter = Literal[
+    "peak_demand_veh_h", "hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh"
+]
+CONSTRAINT_PARAMETERS = ("hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh")
+Units = Literal["metric", "us"]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+def _aware(v: datetime | None) -> datetime | None:
+    """SQLite returns naive datetimes; everything is stored in UTC."""
+    if v is not None and v.tzinfo is None:
+        return v.replace(tzinfo=UTC)
+    return v
+
+
+class Out(BaseModel):
+    @field_validator("*", mode="after")
+    @classmethod
+    def _utc(cls, v: Any) -> Any:
+        return _aware(v) if isinstance(v, datetime) else v
+
+
+# ---- corridors and scenarios ----
+
+
+class CorridorIn(Strict):
+    """Geometry and METANET parameters of a corridor: a Scenario without its series."""
+
+    name: str = Field(default="corridor", min_length=1, max_length=200)
+    segments: list[Segment] = Field(min_length=1, max_length=400)
+    capacity_veh_h_lane: float = Field(default=2400.0, gt=0, le=4000)
+    rho_max_veh_km_lane: float = Field(default=180.0, gt=0, le=400)
+    step_s: float = Field(default=10.0, gt=0, le=600)
+    control_zone: ControlZone
+    posted_speed_limit_kmh: float | None = Field(default=None, gt=0, le=200)
+
+
+CORRIDOR_FIELDS = tuple(CorridorIn.model_fields)
+
+
+class CorridorOut(Out):
+    id: str
+    name: str
+    n_segments: int
+    length_km: float
+    definition: dict[str, Any]
+    created_at: datetime
+    scenario_id: str | None = Field(default=None, description="set when the upload was a full scenario")
+
+
+class ScenarioIn(Strict):
+    """The series of one analysis period on a corridor (demand and boundary)."""
+
+    name: str | None = Field(default=None, max_length=200)
+    steps: int = Field(ge=1, le=100_000)
+    demand_veh_h: list[float]
+    downstream: Literal["free"] | list[float] = "free"
+    on_ramps: list[OnRamp] = Field(default_factory=list)
+    off_ramps: list[OffRamp] = Field(default_factory=list)
+    initial_state: InitialState | None = None
+
+
+class ScenarioOut(Out):
+    id: str
+    corridor_id: str | None
+    name: str
+    source: str
+    steps: int
+    step_s: float
+    n_segments: int
+    created_at: datetime
+    warnings: list[str] = Field(default_factory=list)
+
+
+class ScenarioDetail(ScenarioOut):
+    scenario: dict[str, Any]
+
+
+# ---- analyses ----
+
+
+class AnalysisCreate(Strict):
+    scenario_id: str | None = Field(default=None, description="a stored scenario (POST /corridors/{id}/scenarios)")
+    builtin: BuiltinName | None = Field(default=None, description=f"or a built-in scenario: '{SYNTHETIC}'")
+    peak_demand_veh_h: float | None = Field(default=None, ge=0, le=20_000, description="built-in only; default 5500")
+    steps: int | None = Field(default=None, ge=1, le=720, description="built-in only: truncate the period (default 720)")
+    options: AnalysisOptions = Field(default_factory=AnalysisOptions)
+    label: str | None = Field(default=None, max_length=200)
+
+    @model_validator(mode="after")
+    def _one_source(self) -> AnalysisCreate:
+        _check_source(self.scenario_id, self.builtin, self.peak_demand_veh_h, self.steps)
+        return self
+
+
+def _check_source(scenario_id: str | None, builtin: str | None, peak: float | None, steps: int | None) -> None:
+    if (scenario_id is None) == (builtin is None):
+        raise ValueError(
+            "give exactly one of scenario_id (a stored scenario) or builtin (e.g. \"synthetic-bottleneck\")"
+        )
+    if scenario_id is not None and (peak is not None or steps is not None):
+        raise ValueError("peak_demand_veh_h and steps apply to a builtin scenario only; remove them or use builtin")
+
+
+class ProgressOut(BaseModel):
+    windows_done: int
+    windows_total: int | None
+    elapsed_s: float | None
+    eta_s: float | None
+
+
+class AnalysisOut(Out):
+    id: str
+    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    label: str
+    scenario_id: str
+    sweep_id: str | None
+    sweep_value: float | None
+    options: dict[str, Any]
+    progress: ProgressOut
+    result: dict[str, Any] | None = Field(description="the summary of `ccong run --json`, once succeeded")
+    error: str | None
+    cancel_requested: bool
+    attempts: int
+    max_attempts: int
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    heartbeat_at: datetime | None
+
+
+class AnalysisAccepted(BaseModel):
+    id: str
+    status: Literal["queued"]
+    url: str
+
+
+class AnalysisList(BaseModel):
+    items: list[AnalysisOut]
+
+
+# ---- sweeps ----
+
+
+class SweepCreate(Strict):
+    scenario_id: str | None = None
+    builtin: BuiltinName | None = None
+    steps: int | None = Field(default=None, ge=1, le=720, description="built-in only")
+    peak_demand_veh_h: float | None = Field(
+        default=None, ge=0, le=20_000, description="built-in only: the peak of a constraint sweep (default 5500)"
+    )
+    parameter: SweepParameter = Field(
+        default="peak_demand_veh_h",
+        description="peak_demand_veh_h (a stored scenario's demand is scaled so its maximum is the value) or a "
+        "constraint of options.constraints",
+    )
+    values: list[float] = Field(min_length=1, max_length=200)
+    options: AnalysisOptions = Field(default_factory=AnalysisOptions)
+
+    @model_validator(mode="after")
+    def _check(self) -> SweepCreate:
+        _check_source(self.scenario_id, self.builtin, self.peak_demand_veh_h if self.scenario_id else None,
+                      self.steps)
+        if self.parameter == "peak_demand_veh_h" and self.peak_demand_veh_h is not None:
+            raise ValueError("peak_demand_veh_h is the swept parameter; give the peaks in values")
+        if self.parameter == "peak_demand_veh_h" and any(v < 0 for v in self.values):
+            raise ValueError("values: peak demands are flows >= 0 veh/h")
+        if self.parameter == "hold_steps" and any(v != int(v) or v < 1 for v in self.values):
+            raise ValueError("values: hold_steps are whole numbers of steps >= 1")
+        if len(set(self.values)) != len(self.values):
+            raise ValueError("values contains duplicates; give each value once")
+        return self
+
+
+class SweepRow(BaseModel):
+    analysis_id: str
+    value: float
+    status: str
+    peak_demand_veh_h: float | None = None
+    delay_per_vehicle_min: float | None = None
+    controllable_congestion: float | None = None
+    tt_reduced_per_vehicle_min: float | None = None
+    uncontrolled_delay_veh_h: float | None = None
+    controlled_delay_veh_h: float | None = None
+    vehicles: float | None = None
+    error: str | None = None
+
+
+class SweepOut(Out):
+    id: str
+    parameter: str
+    values: list[float]
+    builtin: str | None
+    scenario_id: str | None
+    options: dict[str, Any]
+    status: Literal["queued", "running", "succeeded", "failed", "cancelled", "partial"]
+    counts: dict[str, int]
+    analyses: list[str]
+    table: list[SweepRow]
+    created_at: datetime
+
+
+class SweepList(BaseModel):
+    items: list[SweepOut]
+
+
+class ErrorItem(BaseModel):
+    field: str
+    message: str
+
+
+class ErrorOut(BaseModel):
+    message: str = Field(description="what is wrong and how to fix it")
+    errors: list[ErrorItem] = Field(default_factory=list)

@@ -1,0 +1,264 @@
+"""What the routers do, apart from HTTP: turning bodies into validated Scenarios, creating analyses and
+enqueueing them after their row commits, and shaping rows into response bodies."""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+from pydantic import ValidationError
+
+from ccong.api.errors import ApiError, not_found
+from ccong.api.schemas import (
+    CONSTRAINT_PARAMETERS,
+    CORRIDOR_FIELDS,
+    AnalysisOut,
+    CorridorIn,
+    CorridorOut,
+    ProgressOut,
+    ScenarioIn,
+    ScenarioOut,
+    SweepOut,
+    SweepRow,
+)
+from ccong.builtin import BUILTINS
+from ccong.db.models import FAILED, QUEUED, RUNNING, SUCCEEDED, Analysis, Corridor, ScenarioRow, Sweep, utcnow
+from ccong.db.repo import Repo
+from ccong.jobs.queue import JobQueue
+from ccong.options import AnalysisOptions
+from ccong.scenario import Scenario
+from ccong.settings import Settings
+
+log = logging.getLogger("ccong.api")
+DEFAULT_PEAK_VEH_H = 5500.0
+
+
+# ---- corridors and scenarios ----
+
+
+def corridor_definition(body: CorridorIn) -> dict[str, Any]:
+    """Validate the corridor as the engine would (CFL, control zone) with a one-step empty period."""
+    definition = body.model_dump(mode="json")
+    Scenario.model_validate({**definition, "steps": 1, "demand_veh_h": [0.0]})
+    return definition
+
+
+def parse_json_bytes(data: bytes, what: str) -> Any:
+    try:
+        return json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ApiError(422, f"{what} is not valid JSON ({e}); send a JSON object", what) from e
+
+
+def corridor_from_upload(obj: Any) -> tuple[CorridorIn, Scenario | None]:
+    """A corridor JSON object, or a full scenario JSON (then its series become a scenario too)."""
+    if not isinstance(obj, dict):
+        raise ApiError(422, "the corridor must be a JSON object with segments and control_zone", "body")
+    if "demand_veh_h" in obj or "steps" in obj:
+        scenario = Scenario.model_validate(obj)
+        corridor = CorridorIn.model_validate({k: v for k, v in obj.items() if k in CORRIDOR_FIELDS})
+        return corridor, scenario
+    return CorridorIn.model_validate(obj), None
+
+
+def scenario_on_corridor(corridor: Corridor, body: ScenarioIn) -> Scenario:
+    series = body.model_dump(mode="json", exclude={"name"})
+    name = body.name or f"{corridor.name} scenario"
+    return Scenario.model_validate({**corridor.definition, **series, "name": name})
+
+
+def scenario_from_observed_upload(corridor: Corridor, filename: str, data: bytes) -> Scenario:
+    """Hook for observed fields (issue 4, ``ccong.io``): a file upload to POST /corridors/{id}/scenarios.
+
+    Today a JSON file holding the series (the ScenarioIn body) is accepted; the observed-field formats
+    of ``ccong.io`` (CSV long, .npy/Parquet matrices) plug in here once their scenario builder exists.
+    """
+    if filename.lower().endswith(".json") or not filename:
+        return scenario_on_corridor(corridor, ScenarioIn.model_validate(parse_json_bytes(data, "file")))
+    raise ApiError(
+        415,
+        f"'{filename}': only JSON series files are accepted here for now (the ScenarioIn fields: steps, "
+        "demand_veh_h, downstream, ...); send the series as a JSON body or a .json file",
+        "file",
+    )
+
+
+def add_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str | None) -> ScenarioRow:
+    return repo.add_scenario(scenario.name, source, scenario.model_dump(mode="json"), corridor_id)
+
+
+def builtin_scenario(name: str, peak: float | None, steps: int | None) -> Scenario:
+    return BUILTINS[name](DEFAULT_PEAK_VEH_H if peak is None else peak, 720 if steps is None else steps)
+
+
+def corridor_out(c: Corridor, scenario_id: str | None = None) -> CorridorOut:
+    segs = c.definition["segments"]
+    return CorridorOut(
+        id=c.id,
+        name=c.name,
+        n_segments=len(segs),
+        length_km=float(sum(s["length_km"] for s in segs)),
+        definition=c.definition,
+        created_at=c.created_at,
+        scenario_id=scenario_id,
+    )
+
+
+def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False) -> dict[str, Any]:
+    body = row.body
+    out = ScenarioOut(
+        id=row.id,
+        corridor_id=row.corridor_id,
+        name=row.name,
+        source=row.source,
+        steps=int(body["steps"]),
+        step_s=float(body["step_s"]),
+        n_segments=len(body["segments"]),
+        created_at=row.created_at,
+        warnings=Scenario.model_validate(body).stability_warnings() if (detail or warnings) else [],
+    ).model_dump(mode="json")
+    if detail:
+        out["scenario"] = body
+    return out
+
+
+# ---- analyses ----
+
+
+def enqueue_committed(repo: Repo, queue: JobQueue, analyses: list[Analysis]) -> None:
+    """Commit the rows, then send their jobs (a worker must find the row it is given)."""
+    repo.s.commit()
+    for a in analyses:
+        try:
+            queue.enqueue(a.id)
+        except Exception as e:
+            log.exception("could not enqueue %s", a.id)
+            a.status = FAILED
+            a.finished_at = utcnow()
+            a.error = f"the job broker could not be reached ({type(e).__name__}: {e}); resubmit when /healthz is ok"
+            repo.s.commit()
+            raise ApiError(503, a.error, "broker") from e
+
+
+def new_analysis(
+    repo: Repo,
+    settings: Settings,
+    scenario_row: ScenarioRow,
+    options: AnalysisOptions,
+    label: str | None,
+    sweep: Sweep | None = None,
+    value: float | None = None,
+) -> Analysis:
+    return repo.add_analysis(
+        scenario_row.id,
+        options.model_dump(mode="json"),
+        label or scenario_row.name,
+        settings.max_attempts,
+        sweep_id=sweep.id if sweep else None,
+        sweep_value=value,
+    )
+
+
+def analysis_out(a: Analysis, summary: dict[str, Any] | None) -> AnalysisOut:
+    return AnalysisOut(
+        id=a.id,
+        status=a.status,  # type: ignore[arg-type]
+        label=a.label,
+        scenario_id=a.scenario_id,
+        sweep_id=a.sweep_id,
+        sweep_value=a.sweep_value,
+        options=a.options,
+        progress=ProgressOut(
+            windows_done=a.windows_done, windows_total=a.windows_total, elapsed_s=a.elapsed_s, eta_s=a.eta_s
+        ),
+        result=summary if a.status == SUCCEEDED else None,
+        error=a.error if a.status != SUCCEEDED else None,
+        cancel_requested=a.cancel_requested,
+        attempts=a.attempts,
+        max_attempts=a.max_attempts,
+        created_at=a.created_at,
+        started_at=a.started_at,
+        finished_at=a.finished_at,
+        heartbeat_at=a.heartbeat_at,
+    )
+
+
+def get_analysis_or_404(repo: Repo, analysis_id: str) -> Analysis:
+    a = repo.get_analysis(analysis_id)
+    if a is None:
+        raise not_found("analysis", analysis_id)
+    return a
+
+
+# ---- sweeps ----
+
+
+def scaled_peak(scenario: Scenario, peak: float) -> Scenario:
+    """The scenario with its demand scaled so that its maximum is ``peak`` veh/h."""
+    top = max(scenario.demand_veh_h)
+    if top <= 0:
+        raise ApiError(422, "the scenario's demand is zero at every step; a peak-demand sweep needs demand", "values")
+    body = scenario.model_dump(mode="json")
+    body["demand_veh_h"] = [d * peak / top for d in scenario.demand_veh_h]
+    body["name"] = f"{scenario.name} peak {peak:g} veh/h"
+    return Scenario.model_validate(body)
+
+
+def sweep_options(options: AnalysisOptions, parameter: str, value: float, index: int) -> AnalysisOptions:
+    assert parameter in CONSTRAINT_PARAMETERS
+    data = options.model_dump(mode="json")
+    data["constraints"][parameter] = int(value) if parameter == "hold_steps" else value
+    try:
+        return AnalysisOptions.model_validate(data)
+    except ValidationError as e:
+        first = e.errors()[0]
+        msg = str(first.get("msg", "")).removeprefix("Value error, ")
+        raise ApiError(422, f"values[{index}] = {value:g} is not a valid {parameter}: {msg}", f"values[{index}]") from e
+
+
+def sweep_status(counts: dict[str, int]) -> str:
+    total = sum(counts.values())
+    if counts.get(QUEUED, 0) == total:
+        return QUEUED
+    if counts.get(QUEUED, 0) or counts.get(RUNNING, 0):
+        return RUNNING
+    for s in (SUCCEEDED, FAILED, "cancelled"):
+        if counts.get(s, 0) == total:
+            return s
+    return "partial"
+
+
+SUMMARY_COLUMNS = ("delay_per_vehicle_min", "controllable_congestion", "tt_reduced_per_vehicle_min",
+                   "uncontrolled_delay_veh_h", "controlled_delay_veh_h", "vehicles")
+
+
+def sweep_out(repo: Repo, sweep: Sweep) -> SweepOut:
+    analyses = list(repo.sweep_analyses(sweep.id))
+    summaries = repo.summaries([a.id for a in analyses])
+    counts: dict[str, int] = {}
+    rows: list[SweepRow] = []
+    for a in analyses:
+        counts[a.status] = counts.get(a.status, 0) + 1
+        summ = summaries.get(a.id) if a.status == SUCCEEDED else None
+        value = float(a.sweep_value if a.sweep_value is not None else 0.0)
+        row: dict[str, Any] = {"analysis_id": a.id, "value": value, "status": a.status,
+                               "error": a.error if a.status == FAILED else None}
+        if sweep.parameter == "peak_demand_veh_h":
+            row["peak_demand_veh_h"] = value
+        if summ:
+            row.update({k: summ.get(k) for k in SUMMARY_COLUMNS})
+        rows.append(SweepRow(**row))
+    return SweepOut(
+        id=sweep.id,
+        parameter=sweep.parameter,
+        values=list(sweep.values),
+        builtin=sweep.builtin,
+        scenario_id=sweep.scenario_id,
+        options=sweep.options,
+        status=sweep_status(counts),  # type: ignore[arg-type]
+        counts=counts,
+        analyses=[a.id for a in analyses],
+        table=rows,
+        created_at=sweep.created_at,
+    )

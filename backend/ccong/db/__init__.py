@@ -1,0 +1,1 @@
+"""Persistence: SQLAlchemy models, engine/session setup, migrations check and repositories."""

@@ -1,0 +1,247 @@
+"""Repositories. Every query that reads or writes tenant data lives here and is scoped to one agency:
+:class:`Repo` is built with an ``agency_id`` and filters every statement on it, so another agency's id
+reads as "not found". The unscoped operations the job machinery needs (claim, heartbeat, store by
+analysis id) live in :mod:`ccong.jobs.store`; agency and key management is in :class:`Agencies`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import secrets
+from collections.abc import Sequence
+from typing import Any, TypeVar
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
+
+from ccong.db.models import (
+    CANCELLED,
+    QUEUED,
+    RUNNING,
+    SUCCEEDED,
+    Agency,
+    Analysis,
+    AnalysisResultRow,
+    ApiKey,
+    Base,
+    Corridor,
+    ScenarioRow,
+    Sweep,
+    utcnow,
+)
+
+T = TypeVar("T", bound=Base)
+KEY_PREFIX = "ccg_"
+
+
+def hash_key(key: str) -> str:
+    return hashlib.sha256(key.encode()).hexdigest()
+
+
+class Agencies:
+    """Agencies and their API keys (not tenant-scoped: this is how a tenant is found)."""
+
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    def get_or_create(self, name: str) -> Agency:
+        agency = self.s.scalar(select(Agency).where(Agency.name == name))
+        if agency is None:
+            agency = Agency(name=name)
+            self.s.add(agency)
+            self.s.flush()
+        return agency
+
+    def create(self, name: str) -> tuple[Agency, str]:
+        """A new agency and its first API key (returned in clear once; stored hashed)."""
+        agency = Agency(name=name)
+        self.s.add(agency)
+        self.s.flush()
+        return agency, self.add_key(agency.id)
+
+    def add_key(self, agency_id: str) -> str:
+        key = KEY_PREFIX + secrets.token_urlsafe(32)
+        self.s.add(ApiKey(agency_id=agency_id, key_hash=hash_key(key), prefix=key[:10]))
+        self.s.flush()
+        return key
+
+    def by_key(self, key: str) -> Agency | None:
+        return self.s.scalar(
+            select(Agency)
+            .join(ApiKey, ApiKey.agency_id == Agency.id)
+            .where(ApiKey.key_hash == hash_key(key), ApiKey.revoked_at.is_(None))
+        )
+
+
+class Repo:
+    """Tenant data of one agency."""
+
+    def __init__(self, session: Session, agency_id: str) -> None:
+        self.s = session
+        self.agency_id = agency_id
+
+    # ---- generic scoped helpers ----
+    def _get(self, model: type[T], id_: str) -> T | None:
+        return self.s.scalar(
+            select(model).where(model.id == id_, model.agency_id == self.agency_id)  # type: ignore[attr-defined]
+        )
+
+    def _add(self, row: T) -> T:
+        row.agency_id = self.agency_id  # type: ignore[attr-defined]
+        self.s.add(row)
+        self.s.flush()
+        return row
+
+    # ---- corridors ----
+    def add_corridor(self, name: str, definition: dict[str, Any]) -> Corridor:
+        return self._add(Corridor(name=name, definition=definition))
+
+    def get_corridor(self, id_: str) -> Corridor | None:
+        return self._get(Corridor, id_)
+
+    def list_corridors(self, limit: int = 100, offset: int = 0) -> Sequence[Corridor]:
+        return self.s.scalars(
+            select(Corridor)
+            .where(Corridor.agency_id == self.agency_id)
+            .order_by(Corridor.created_at.desc(), Corridor.id)
+            .limit(limit)
+            .offset(offset)
+        ).all()
+
+    # ---- scenarios ----
+    def add_scenario(self, name: str, source: str, body: dict[str, Any], corridor_id: str | None) -> ScenarioRow:
+        return self._add(ScenarioRow(name=name, source=source, body=body, corridor_id=corridor_id))
+
+    def get_scenario(self, id_: str) -> ScenarioRow | None:
+        return self._get(ScenarioRow, id_)
+
+    def list_scenarios(self, corridor_id: str) -> Sequence[ScenarioRow]:
+        return self.s.scalars(
+            select(ScenarioRow)
+            .where(ScenarioRow.agency_id == self.agency_id, ScenarioRow.corridor_id == corridor_id)
+            .order_by(ScenarioRow.created_at.desc(), ScenarioRow.id)
+        ).all()
+
+    # ---- analyses ----
+    def add_analysis(
+        self,
+        scenario_id: str,
+        options: dict[str, Any],
+        label: str,
+        max_attempts: int,
+        sweep_id: str | None = None,
+        sweep_value: float | None = None,
+    ) -> Analysis:
+        return self._add(
+            Analysis(
+                scenario_id=scenario_id,
+                options=options,
+                label=label,
+                status=QUEUED,
+                max_attempts=max_attempts,
+                sweep_id=sweep_id,
+                sweep_value=sweep_value,
+                attempts=0,
+                windows_done=0,
+                cancel_requested=False,
+            )
+        )
+
+    def get_analysis(self, id_: str) -> Analysis | None:
+        return self._get(Analysis, id_)
+
+    def list_analyses(
+        self, status: str | None = None, sweep_id: str | None = None, limit: int = 100, offset: int = 0
+    ) -> Sequence[Analysis]:
+        q = select(Analysis).where(Analysis.agency_id == self.agency_id)
+        if status is not None:
+            q = q.where(Analysis.status == status)
+        if sweep_id is not None:
+            q = q.where(Analysis.sweep_id == sweep_id)
+        q = q.order_by(Analysis.created_at.desc(), Analysis.id).limit(limit).offset(offset)
+        return self.s.scalars(q).all()
+
+    def count_active(self) -> int:
+        return int(
+            self.s.scalar(
+                select(func.count())
+                .select_from(Analysis)
+                .where(Analysis.agency_id == self.agency_id, Analysis.status.in_((QUEUED, RUNNING)))
+            )
+            or 0
+        )
+
+    def request_cancel(self, id_: str) -> Analysis | None:
+        """Queued: cancelled at once. Running: the worker stops at its next window. Terminal: unchanged."""
+        a = self.get_analysis(id_)
+        if a is None:
+            return None
+        now = utcnow()
+        self.s.execute(
+            update(Analysis)
+            .where(Analysis.id == id_, Analysis.agency_id == self.agency_id, Analysis.status == QUEUED)
+            .values(status=CANCELLED, cancel_requested=True, finished_at=now, error=None)
+        )
+        self.s.execute(
+            update(Analysis)
+            .where(Analysis.id == id_, Analysis.agency_id == self.agency_id, Analysis.status == RUNNING)
+            .values(cancel_requested=True)
+        )
+        self.s.flush()
+        self.s.refresh(a)
+        return a
+
+    # ---- results ----
+    def get_result(self, analysis_id: str) -> AnalysisResultRow | None:
+        return self.s.scalar(
+            select(AnalysisResultRow).where(
+                AnalysisResultRow.analysis_id == analysis_id, AnalysisResultRow.agency_id == self.agency_id
+            )
+        )
+
+    def summaries(self, analysis_ids: Sequence[str]) -> dict[str, dict[str, Any]]:
+        if not analysis_ids:
+            return {}
+        rows = self.s.execute(
+            select(AnalysisResultRow.analysis_id, AnalysisResultRow.summary).where(
+                AnalysisResultRow.agency_id == self.agency_id, AnalysisResultRow.analysis_id.in_(analysis_ids)
+            )
+        ).all()
+        return {r[0]: r[1] for r in rows}
+
+    def finished_with_summary(self, limit: int = 1000) -> Sequence[tuple[Analysis, dict[str, Any]]]:
+        rows = self.s.execute(
+            select(Analysis, AnalysisResultRow.summary)
+            .join(AnalysisResultRow, AnalysisResultRow.analysis_id == Analysis.id)
+            .where(Analysis.agency_id == self.agency_id, Analysis.status == SUCCEEDED)
+            .order_by(Analysis.created_at, Analysis.id)
+            .limit(limit)
+        ).all()
+        return [(r[0], r[1]) for r in rows]
+
+    # ---- sweeps ----
+    def add_sweep(
+        self, scenario_id: str | None, builtin: str | None, parameter: str, values: list[float], options: dict[str, Any]
+    ) -> Sweep:
+        return self._add(
+            Sweep(scenario_id=scenario_id, builtin=builtin, parameter=parameter, values=values, options=options)
+        )
+
+    def get_sweep(self, id_: str) -> Sweep | None:
+        return self._get(Sweep, id_)
+
+    def list_sweeps(self, limit: int = 100, offset: int = 0) -> Sequence[Sweep]:
+        return self.s.scalars(
+            select(Sweep)
+            .where(Sweep.agency_id == self.agency_id)
+            .order_by(Sweep.created_at.desc(), Sweep.id)
+            .limit(limit)
+            .offset(offset)
+        ).all()
+
+    def sweep_analyses(self, sweep_id: str) -> Sequence[Analysis]:
+        return self.s.scalars(
+            select(Analysis)
+            .where(Analysis.agency_id == self.agency_id, Analysis.sweep_id == sweep_id)
+            .order_by(Analysis.sweep_value, Analysis.id)
+        ).all()

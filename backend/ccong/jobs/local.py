@@ -1,0 +1,46 @@
+"""The embedded runner: with no broker, the service runs the same job function (``run_job``) in a local
+process pool. Jobs that were queued when the service stopped are sent again at start-up; jobs that were
+running are found by the reaper (stale heartbeat) and requeued."""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+from typing import Any
+
+from ccong.jobs.runner import run_job
+from ccong.settings import Settings
+
+log = logging.getLogger("ccong.jobs.local")
+
+
+class LocalQueue:
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        # spawn: a fresh interpreter, never a fork of the server's threads and connections
+        self.pool = ProcessPoolExecutor(
+            max_workers=settings.local_workers, mp_context=multiprocessing.get_context("spawn")
+        )
+        self._closed = False
+
+    def enqueue(self, analysis_id: str) -> None:
+        fut = self.pool.submit(run_job, analysis_id, self.settings.database_url, self.settings.heartbeat_interval_s)
+        fut.add_done_callback(lambda f, i=analysis_id: self._done(i, f))
+
+    @staticmethod
+    def _done(analysis_id: str, fut: Future[str]) -> None:
+        if fut.cancelled():
+            return
+        exc = fut.exception()
+        if exc is not None:  # run_job records engine errors itself; this is a crash of the pool process
+            log.error("embedded job %s crashed: %r (the reaper will requeue it)", analysis_id, exc)
+        else:
+            log.info("embedded job %s: %s", analysis_id, fut.result())
+
+    def health(self) -> dict[str, Any]:
+        return {"ok": not self._closed, "kind": "embedded", "workers": self.settings.local_workers}
+
+    def close(self) -> None:
+        self._closed = True
+        self.pool.shutdown(wait=False, cancel_futures=True)

@@ -1,0 +1,58 @@
+"""Finds analyses left ``running`` by a worker that died (heartbeat older than ``heartbeat_stale_s``)
+and requeues them, or fails them with that reason once ``max_attempts`` runs were spent. Safe to run
+in several processes at once: each change is a compare-and-set on the attempt's run token."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+
+from ccong.db.models import CANCELLED, FAILED, QUEUED
+from ccong.jobs import store
+
+log = logging.getLogger("ccong.jobs.reaper")
+
+
+def reap(database_url: str, stale_s: float, requeue: Callable[[str], None]) -> list[tuple[str, str]]:
+    """One pass; returns (analysis id, new status) for every analysis it changed."""
+    changed: list[tuple[str, str]] = []
+    for analysis_id, token, attempts, max_attempts, cancel, beat in store.stale_running(database_url, stale_s):
+        why = f"its worker stopped sending heartbeats (last at {beat.isoformat() if beat else 'never'}, limit {stale_s:g} s)"
+        if cancel:
+            status, msg = CANCELLED, f"cancelled; {why}"
+        elif attempts < max_attempts:
+            status, msg = QUEUED, f"attempt {attempts} of {max_attempts} was lost: {why}; requeued"
+        else:
+            status = FAILED
+            msg = (f"worker lost: {why} on attempt {attempts} of {max_attempts}; giving up. "
+                   "Resubmit the analysis, or raise CCONG_MAX_ATTEMPTS if workers are restarted often")
+        if store.release_stale(database_url, analysis_id, token, status, msg):
+            log.warning("analysis %s -> %s: %s", analysis_id, status, msg)
+            changed.append((analysis_id, status))
+            if status == QUEUED:
+                try:
+                    requeue(analysis_id)
+                except Exception:
+                    log.exception("could not requeue %s; the next pass of a reaper with a broker will", analysis_id)
+    return changed
+
+
+class ReaperThread(threading.Thread):
+    def __init__(self, database_url: str, stale_s: float, interval_s: float, requeue: Callable[[str], None]) -> None:
+        super().__init__(daemon=True, name="ccong-reaper")
+        self.args_ = (database_url, stale_s, requeue)
+        self.interval_s = interval_s
+        self.stop_event = threading.Event()
+
+    def run(self) -> None:
+        while True:
+            try:
+                reap(*self.args_)
+            except Exception:
+                log.exception("reaper pass failed")
+            if self.stop_event.wait(self.interval_s):
+                return
+
+    def stop(self) -> None:
+        self.stop_event.set()

@@ -1,0 +1,194 @@
+"""Database operations of a job, addressed by analysis id (not agency-scoped: a job acts for the agency
+that owns its analysis row). Every write of an attempt is conditional on its ``run_token``, so an
+attempt that lost its claim (its worker was presumed dead and the job requeued) changes nothing."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from typing import Any
+
+from sqlalchemy import delete, select, update
+from sqlalchemy.engine import CursorResult
+
+from ccong.db.models import (
+    CANCELLED,
+    FAILED,
+    QUEUED,
+    RUNNING,
+    SUCCEEDED,
+    Analysis,
+    AnalysisResultRow,
+    ScenarioRow,
+    new_id,
+    utcnow,
+)
+from ccong.db.session import session_scope
+
+
+class LostClaim(Exception):
+    """This attempt no longer owns the analysis (it was requeued or finished elsewhere)."""
+
+
+@dataclass
+class Claim:
+    analysis_id: str
+    agency_id: str
+    token: str
+    attempt: int
+    scenario: dict[str, Any]
+    options: dict[str, Any]
+
+
+def _rowcount(res: Any) -> int:
+    assert isinstance(res, CursorResult)
+    return int(res.rowcount)
+
+
+def claim(url: str, analysis_id: str, worker: str) -> Claim | str:
+    """Move a queued analysis to running for this attempt; else return its status (nothing to do)."""
+    token = new_id()
+    now = utcnow()
+    with session_scope(url) as s:
+        res = s.execute(
+            update(Analysis)
+            .where(Analysis.id == analysis_id, Analysis.status == QUEUED, Analysis.attempts < Analysis.max_attempts)
+            .values(
+                status=RUNNING,
+                attempts=Analysis.attempts + 1,
+                run_token=token,
+                worker=worker[:200],
+                started_at=now,
+                heartbeat_at=now,
+                windows_done=0,
+                eta_s=None,
+                elapsed_s=None,
+                error=None,
+            )
+        )
+        if _rowcount(res) == 1:
+            row = s.execute(
+                select(Analysis.agency_id, Analysis.attempts, ScenarioRow.body, Analysis.options)
+                .join(ScenarioRow, ScenarioRow.id == Analysis.scenario_id)
+                .where(Analysis.id == analysis_id)
+            ).one()
+            return Claim(analysis_id, row[0], token, int(row[1]), row[2], row[3])
+        a = s.get(Analysis, analysis_id)
+        if a is None:
+            return "missing"
+        if a.status == QUEUED:  # attempts exhausted
+            a.status = FAILED
+            a.finished_at = now
+            a.error = (a.error or "") + f" Gave up after {a.attempts} attempts (max_attempts = {a.max_attempts})."
+            return FAILED
+        return a.status
+
+
+def progress(url: str, c: Claim, windows_done: int, windows_total: int, elapsed_s: float, eta_s: float | None) -> None:
+    with session_scope(url) as s:
+        res = s.execute(
+            update(Analysis)
+            .where(Analysis.id == c.analysis_id, Analysis.run_token == c.token, Analysis.status == RUNNING)
+            .values(
+                windows_done=windows_done,
+                windows_total=windows_total,
+                elapsed_s=elapsed_s,
+                eta_s=eta_s,
+                heartbeat_at=utcnow(),
+            )
+        )
+        if _rowcount(res) != 1:
+            raise LostClaim(c.analysis_id)
+
+
+def heartbeat(url: str, c: Claim) -> bool:
+    with session_scope(url) as s:
+        res = s.execute(
+            update(Analysis)
+            .where(Analysis.id == c.analysis_id, Analysis.run_token == c.token, Analysis.status == RUNNING)
+            .values(heartbeat_at=utcnow())
+        )
+        return _rowcount(res) == 1
+
+
+def cancel_requested(url: str, c: Claim) -> bool:
+    """True when a cancel was requested; raises :class:`LostClaim` when this attempt lost the job."""
+    with session_scope(url) as s:
+        row = s.execute(
+            select(Analysis.cancel_requested, Analysis.run_token, Analysis.status).where(Analysis.id == c.analysis_id)
+        ).one_or_none()
+    if row is None or row[1] != c.token or row[2] != RUNNING:
+        raise LostClaim(c.analysis_id)
+    return bool(row[0])
+
+
+def finish(url: str, c: Claim, status: str, error: str | None = None, elapsed_s: float | None = None) -> bool:
+    """End this attempt as ``failed`` or ``cancelled`` (no result row)."""
+    assert status in (FAILED, CANCELLED)
+    with session_scope(url) as s:
+        values: dict[str, Any] = {"status": status, "error": error, "finished_at": utcnow(), "eta_s": None}
+        if elapsed_s is not None:
+            values["elapsed_s"] = elapsed_s
+        res = s.execute(
+            update(Analysis)
+            .where(Analysis.id == c.analysis_id, Analysis.run_token == c.token, Analysis.status == RUNNING)
+            .values(**values)
+        )
+        return _rowcount(res) == 1
+
+
+def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, Any], npz: bytes,
+                 windows_total: int | None, elapsed_s: float | None) -> bool:
+    """Write the result and mark the analysis succeeded, in one transaction. A rerun replaces the row
+    (unique ``analysis_id``), so the database ends in the same state; a stale attempt writes nothing."""
+    with session_scope(url) as s:
+        res = s.execute(
+            update(Analysis)
+            .where(Analysis.id == c.analysis_id, Analysis.run_token == c.token, Analysis.status == RUNNING)
+            .values(
+                status=SUCCEEDED,
+                error=None,
+                finished_at=utcnow(),
+                eta_s=0.0,
+                windows_done=windows_total if windows_total is not None else Analysis.windows_done,
+                windows_total=windows_total if windows_total is not None else Analysis.windows_total,
+                elapsed_s=elapsed_s,
+            )
+        )
+        if _rowcount(res) != 1:
+            s.rollback()
+            return False
+        s.execute(delete(AnalysisResultRow).where(AnalysisResultRow.analysis_id == c.analysis_id))
+        s.add(AnalysisResultRow(analysis_id=c.analysis_id, agency_id=c.agency_id, summary=summary, data=data,
+                                fields_npz=npz))
+    return True
+
+
+# ---- reaper queries ----
+
+def stale_running(url: str, stale_s: float) -> list[tuple[str, str | None, int, int, bool, datetime | None]]:
+    cutoff = utcnow() - timedelta(seconds=stale_s)
+    with session_scope(url) as s:
+        rows = s.execute(
+            select(Analysis.id, Analysis.run_token, Analysis.attempts, Analysis.max_attempts,
+                   Analysis.cancel_requested, Analysis.heartbeat_at)
+            .where(Analysis.status == RUNNING, Analysis.heartbeat_at < cutoff)
+        ).all()
+    return [(r[0], r[1], int(r[2]), int(r[3]), bool(r[4]), r[5]) for r in rows]
+
+
+def release_stale(url: str, analysis_id: str, token: str | None, status: str, error: str) -> bool:
+    """CAS: move a stale running attempt to ``status`` (queued/failed/cancelled) unless someone else did."""
+    values: dict[str, Any] = {"status": status, "error": error, "run_token": None, "eta_s": None}
+    if status != QUEUED:
+        values["finished_at"] = utcnow()
+    with session_scope(url) as s:
+        cond = [Analysis.id == analysis_id, Analysis.status == RUNNING]
+        cond.append(Analysis.run_token == token if token is not None else Analysis.run_token.is_(None))
+        res = s.execute(update(Analysis).where(*cond).values(**values))
+        return _rowcount(res) == 1
+
+
+def queued_ids(url: str) -> list[str]:
+    with session_scope(url) as s:
+        return list(s.scalars(select(Analysis.id).where(Analysis.status == QUEUED).order_by(Analysis.created_at)))
