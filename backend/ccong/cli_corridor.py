@@ -1,0 +1,110 @@
+"""The corridor CLI subcommands, registered into ``ccong`` by ``ccong.cli``:
+
+- ``ccong fields TRAJECTORIES.json --direction west --from-mile 58.8 --to-mile 62.8 --cell-m 400
+  --step-s 10 --start ISO --end ISO --out DIR [--lanes 4,4,5,... --on-ramp-cells 2,11 --off-ramp-cells 0]``:
+  Edie fields (q_hat, rho_hat, v_hat .npy + meta.json; the mappings when lanes are given) from I-24
+  MOTION trajectories.
+- ``ccong calibrate OBSERVED_DIR --out PARAMS.json [--json]``: fit one day; ``--json`` prints one
+  object with ``tts_error``, ``mape_speed``, ``mape_density`` (fractions) and ``wall_s``.
+
+Each subcommand sets ``func`` (``args -> exit code``) on its parser; errors in the inputs print one
+line naming the file, row/column and fix, and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from ccong.io.errors import DataFormatError
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.split(",") if x.strip()]
+
+
+def register(subparsers: Any) -> None:
+    fields = subparsers.add_parser(
+        "fields", help="trajectories (I-24 MOTION JSON) -> Edie speed/density/flow fields",
+        description="Stream an I-24 MOTION trajectory file, keep one direction and a mile-marker range, and "
+        "write flow (veh/h), density (veh/km, all lanes) and speed (km/h) per cell and step computed with "
+        "Edie's generalized definitions (docs/formats.md).",
+    )
+    fields.add_argument("trajectories", help="trajectory JSON (an array of records)")
+    fields.add_argument("--direction", required=True, choices=["west", "east"])
+    fields.add_argument("--from-mile", type=float, required=True, help="lower mile marker of the range")
+    fields.add_argument("--to-mile", type=float, required=True, help="upper mile marker of the range")
+    fields.add_argument("--cell-m", type=float, default=400.0, help="cell length, m (default 400)")
+    fields.add_argument("--step-s", type=float, default=10.0, help="time step, s (default 10)")
+    fields.add_argument("--start", required=True, help="ISO 8601 start, e.g. 2022-11-30T08:00:00-06:00 (no offset = UTC)")
+    fields.add_argument("--end", required=True, help="ISO 8601 end")
+    fields.add_argument("--out", required=True, help="output directory")
+    fields.add_argument("--lanes", type=_floats, default=None,
+                        help="lanes per cell, comma-separated (or one value for all); writes the mappings")
+    fields.add_argument("--on-ramp-cells", type=_ints, default=None, help="cells with an on-ramp, e.g. 2,11,14")
+    fields.add_argument("--off-ramp-cells", type=_ints, default=None, help="cells with an off-ramp")
+    fields.add_argument("--json", action="store_true", help="print a JSON summary")
+    fields.set_defaults(func=cmd_fields)
+
+    cal = subparsers.add_parser(
+        "calibrate", help="fit METANET parameters and ramp series to one observed day",
+        description="Calibrate per-segment tau, nu, kappa, rho_cr, v_free, alpha and the ramp series (one NLP, "
+        "IPOPT) to observed fields; the fit is checked on the exact model (docs/formats.md).",
+    )
+    cal.add_argument("observed", help="directory of observed fields (q_hat/rho_hat/v_hat + mappings, or observed.csv)")
+    cal.add_argument("--out", required=True, help="calibrated-parameter JSON to write")
+    cal.add_argument("--json", action="store_true", help="print one JSON object with the fit errors")
+    cal.add_argument("--max-wall-s", type=float, default=540.0, help="IPOPT wall-time limit, s (default 540)")
+    cal.add_argument("--verbose", action="store_true", help="print IPOPT's iterations")
+    cal.set_defaults(func=cmd_calibrate)
+
+
+def cmd_fields(args: argparse.Namespace) -> int:
+    from ccong.io.trajectories import trajectories_to_fields, write_fields
+
+    try:
+        grid = trajectories_to_fields(args.trajectories, args.direction, args.from_mile, args.to_mile,
+                                      args.start, args.end, args.cell_m, args.step_s)
+        out = write_fields(grid, args.out, args.lanes, args.on_ramp_cells, args.off_ramp_cells)
+    except (DataFormatError, ValueError) as e:
+        print(f"ccong fields: {e}", file=sys.stderr)
+        return 2
+    summary = {"out": str(out), "steps": grid.flow_veh_h.shape[0], "cells": grid.flow_veh_h.shape[1],
+               "vehicles": grid.vehicles, "empty_cells": int((grid.time_h == 0).sum())}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"ccong fields: {summary['steps']} steps x {summary['cells']} cells from {grid.vehicles} vehicles "
+              f"-> {out}")
+        if args.lanes is None:
+            print("ccong fields: no --lanes given: add lane_mapping.npy, on_ramp_mapping.npy and "
+                  "off_ramp_mapping.npy before calibrating", file=sys.stderr)
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from ccong.calibrate import CalibrationOptions, calibrate
+    from ccong.io.observed import load_observed
+    from ccong.io.params import save_params
+
+    try:
+        obs = load_observed(args.observed)
+    except DataFormatError as e:
+        print(f"ccong calibrate: {e}", file=sys.stderr)
+        return 2
+    res = calibrate(obs, CalibrationOptions(max_wall_s=args.max_wall_s, print_level=5 if args.verbose else 0))
+    save_params(res.params, args.out)
+    summary = {**res.summary(), "out": args.out}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"ccong calibrate: TTS error {res.tts_error:.1%}, MAPE speed {res.mape_speed:.1%}, "
+              f"MAPE density {res.mape_density:.1%} (exact model), {res.wall_s:.0f} s, IPOPT: {res.solver_status}; "
+              f"wrote {args.out}")
+    return 0

@@ -1,0 +1,95 @@
+"""CSV headers with units: a column is named ``<quantity>_<unit>`` (``speed_mph``, ``length_m``) and is
+converted to the metric unit used inside (km, h or s, km/h, veh/km, veh/h)."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+from ccong.io.errors import DataFormatError
+
+MI_KM = 1.609344
+
+#: unit suffix -> factor to the internal unit of that kind
+UNIT_FACTORS: dict[str, float] = {
+    "": 1.0,
+    # time -> s
+    "s": 1.0, "min": 60.0, "h": 3600.0,
+    # speed -> km/h
+    "kmh": 1.0, "mph": MI_KM,
+    # length -> km
+    "km": 1.0, "m": 1e-3, "mi": MI_KM, "ft": 0.0003048,
+    # densities -> veh/km (per lane where the quantity says so)
+    "veh_km": 1.0, "veh_mi": 1.0 / MI_KM, "veh_km_lane": 1.0, "veh_mi_lane": 1.0 / MI_KM,
+    # flows -> veh/h
+    "veh_h": 1.0, "veh_min": 60.0, "veh_h_lane": 1.0,
+    # anticipation constant
+    "km2_h": 1.0,
+    # split ratios
+    "share": 1.0, "pct": 0.01,
+}
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    unit: str
+    factor: float
+
+
+def csv_rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    """Header (stripped, lower-case) and rows of a CSV file, with errors that name the file and row."""
+    if not path.exists():
+        raise DataFormatError(path, "file not found", "check the path")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise DataFormatError(path, "not UTF-8 text", "save the table as CSV (UTF-8)") from e
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise DataFormatError(path, "empty file", "write a header row and one row per record")
+    reader = csv.reader(lines)
+    header = [h.strip().lower() for h in next(reader)]
+    if len(set(header)) != len(header):
+        dup = next(h for h in header if header.count(h) > 1)
+        raise DataFormatError(path, f"column '{dup}' appears twice", "give each column once", row=0, column=dup)
+    rows: list[dict[str, str]] = []
+    for i, values in enumerate(reader, start=1):
+        if len(values) != len(header):
+            raise DataFormatError(path, f"{len(values)} values but the header has {len(header)} columns",
+                                  "give one value per column on every row", row=i)
+        rows.append({h: v.strip() for h, v in zip(header, values, strict=True)})
+    return header, rows
+
+
+def find_column(
+    path: Path, header: list[str], quantity: str, units: tuple[str, ...], required: bool
+) -> Column | None:
+    """The column for ``quantity`` in one of ``units`` (``""`` = dimensionless, bare name)."""
+    for unit in units:
+        name = quantity if unit == "" else f"{quantity}_{unit}"
+        if name in header:
+            return Column(name, unit, UNIT_FACTORS[unit])
+    # the quantity is there with a unit we do not know, or without its unit
+    others = [h for h in header if h == quantity or h.startswith(quantity + "_")]
+    accepted = ", ".join(quantity if u == "" else f"{quantity}_{u}" for u in units)
+    if others:
+        raise DataFormatError(path, f"unknown unit in header '{others[0]}'",
+                              f"name the column one of: {accepted}", row=0, column=others[0])
+    if required:
+        raise DataFormatError(path, f"no column for {quantity}", f"add a column named one of: {accepted}", row=0)
+    return None
+
+
+def number(path: Path, row: dict[str, str], col: Column, i: int) -> float:
+    raw = row.get(col.name, "")
+    try:
+        value = float(raw)
+    except ValueError:
+        raise DataFormatError(path, f"'{raw}' is not a number", f"give a number in {col.name}",
+                              row=i, column=col.name) from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise DataFormatError(path, f"'{raw}' is not a finite number", f"give a finite number in {col.name}",
+                              row=i, column=col.name)
+    return value * col.factor
