@@ -1,0 +1,66 @@
+"""API tests: the app in-process (TestClient) on a real PostgreSQL database and a real Redis broker.
+Each test gets its own agency and API key, so tests are isolated the way tenants are."""
+
+from __future__ import annotations
+
+import sys
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from service_fixtures import pg_url, queue_name, redis_url  # noqa: E402,F401
+
+from ccong.api.app import create_app  # noqa: E402
+from ccong.db.repo import Agencies  # noqa: E402
+from ccong.db.session import session_scope  # noqa: E402
+from ccong.settings import Settings  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def api_settings(pg_url: str, redis_url: str) -> Settings:  # noqa: F811
+    return Settings(
+        database_url=pg_url,
+        broker_url=redis_url,
+        require_keys=True,
+        queue_name=f"ccong-api-{uuid.uuid4().hex[:8]}",
+        heartbeat_interval_s=1.0,
+    )
+
+
+@pytest.fixture(scope="session")
+def app(api_settings: Settings) -> Iterator[object]:
+    application = create_app(api_settings)
+    with TestClient(application):  # runs the lifespan: queue + reaper
+        yield application
+
+
+def new_agency_key(settings: Settings) -> tuple[str, str]:
+    with session_scope(settings.database_url) as s:
+        agency, key = Agencies(s).create(f"agency-{uuid.uuid4().hex[:10]}")
+        return agency.id, key
+
+
+@pytest.fixture()
+def agency(api_settings: Settings) -> tuple[str, str]:
+    return new_agency_key(api_settings)
+
+
+@pytest.fixture()
+def client(app: object, agency: tuple[str, str]) -> TestClient:
+    return TestClient(app, headers={"Authorization": f"Bearer {agency[1]}"})  # type: ignore[arg-type]
+
+
+@pytest.fixture()
+def other_client(app: object, api_settings: Settings) -> TestClient:
+    _, key = new_agency_key(api_settings)
+    return TestClient(app, headers={"Authorization": f"Bearer {key}"})  # type: ignore[arg-type]
+
+
+@pytest.fixture()
+def anonymous(app: object) -> TestClient:
+    return TestClient(app)  # type: ignore[arg-type]
