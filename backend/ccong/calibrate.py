@@ -330,10 +330,15 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
     )
     traj = simulate_observed(obs, cp)
     errs = fit_errors(obs, traj, _numeric_params(obs, cp))
+    # the NLP's own (smoothed) trajectory, to show how far the exact plant drifts from it
+    rho_nlp = xs[6 * n : 6 * n + m].reshape(K, n)
+    w_nlp = xs[6 * n + 2 * m : 6 * n + 2 * m + K]
+    tts_nlp = float(obs.step_s / 3600.0 * (np.sum(rho_nlp * obs.cell_km * obs.lanes[1:-1]) + np.sum(w_nlp)))
+    drift = float(np.max(np.abs(traj.rho[1:T] - rho_nlp)))
     wall = time.perf_counter() - t0
     status = str(stats.get("return_status", "unknown"))
     iters = int(stats.get("iter_count", -1))
-    cp.fit = {**errs, "wall_s": wall, "solver_status": status, "iterations": iters,
+    cp.fit = {**errs, "tts_nlp_veh_h": tts_nlp, "max_density_drift_veh_km_lane": drift, "wall_s": wall, "solver_status": status, "iterations": iters,
               "objective": float(sol["f"])}
     cp.source = {"observed": obs.source, "cells": obs.cells, "steps": T, "cell_km": obs.cell_km,
                  "step_s": obs.step_s}
@@ -341,7 +346,7 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         params=cp, tts_error=errs["tts_error"], mape_speed=errs["mape_speed"], mape_density=errs["mape_density"],
         tts_observed_veh_h=errs["tts_observed_veh_h"], tts_simulated_veh_h=errs["tts_simulated_veh_h"],
         wall_s=wall, solver_status=status, iterations=iters, simulated=traj,
-        extra={"objective": float(sol["f"])},
+        extra={"objective": float(sol["f"]), "tts_nlp_veh_h": tts_nlp, "max_density_drift_veh_km_lane": drift},
     )
 
 
