@@ -82,9 +82,8 @@ class Repo:
 
     # ---- generic scoped helpers ----
     def _get(self, model: type[T], id_: str) -> T | None:
-        return self.s.scalar(
-            select(model).where(model.id == id_, model.agency_id == self.agency_id)  # type: ignore[attr-defined]
-        )
+        stmt: Any = select(model).where(model.id == id_, model.agency_id == self.agency_id)  # type: ignore[attr-defined]
+        return self.s.scalar(stmt)  # type: ignore[no-any-return]
 
     def _add(self, row: T) -> T:
         row.agency_id = self.agency_id  # type: ignore[attr-defined]

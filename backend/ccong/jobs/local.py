@@ -26,7 +26,11 @@ class LocalQueue:
 
     def enqueue(self, analysis_id: str) -> None:
         fut = self.pool.submit(run_job, analysis_id, self.settings.database_url, self.settings.heartbeat_interval_s)
-        fut.add_done_callback(lambda f, i=analysis_id: self._done(i, f))
+
+        def done(f: Future[str]) -> None:
+            self._done(analysis_id, f)
+
+        fut.add_done_callback(done)
 
     @staticmethod
     def _done(analysis_id: str, fut: Future[str]) -> None:

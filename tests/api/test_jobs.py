@@ -1,0 +1,157 @@
+"""The job function on real PostgreSQL: run, idempotent rerun, lost worker (reaper), attempt cap,
+cancel between windows, figures and charts from the stored result. Jobs run in-process here
+(``run_job`` is what the Celery task and the embedded pool call); tests/e2e runs them in real workers."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from service_fixtures import wait_for
+from sqlalchemy import func, select
+
+from ccong.db.models import Analysis, AnalysisResultRow
+from ccong.db.session import session_scope
+from ccong.jobs import store
+from ccong.jobs.reaper import reap
+from ccong.jobs.runner import run_job
+from ccong.settings import Settings
+
+pytestmark = pytest.mark.service
+SHORT = {"np": 10, "nc": 5}
+
+
+def submit(client: TestClient, peak: float = 5500, steps: int = 40, **options: Any) -> str:
+    r = client.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "peak_demand_veh_h": peak,
+                                              "steps": steps, "options": SHORT | options})
+    assert r.status_code == 202, r.text
+    return str(r.json()["id"])
+
+
+def result_rows(settings: Settings, aid: str) -> int:
+    with session_scope(settings.database_url) as s:
+        return int(s.scalar(select(func.count()).select_from(AnalysisResultRow)
+                            .where(AnalysisResultRow.analysis_id == aid)) or 0)
+
+
+def db_state(settings: Settings, aid: str) -> dict[str, Any]:
+    with session_scope(settings.database_url) as s:
+        a = s.get(Analysis, aid)
+        assert a is not None
+        row = {c.name: getattr(a, c.name) for c in Analysis.__table__.columns}
+        res = s.scalars(select(AnalysisResultRow).where(AnalysisResultRow.analysis_id == aid)).all()
+        row["results"] = [(r.id, r.summary, r.created_at, len(r.fields_npz)) for r in res]
+        return row
+
+
+def reap_one(settings: Settings, aid: str) -> list[str]:
+    requeued: list[str] = []
+    changed = reap(settings.database_url, 0.0, requeued.append)
+    return [status for i, status in changed if i == aid] + [f"requeued:{i}" for i in requeued if i == aid]
+
+
+def test_job_runs_and_a_rerun_changes_nothing(client: TestClient, api_settings: Settings) -> None:
+    aid = submit(client)
+    assert run_job(aid, api_settings.database_url, 1.0) == "succeeded"
+    a = client.get(f"/api/v1/analyses/{aid}").json()
+    assert a["status"] == "succeeded" and a["attempts"] == 1 and a["error"] is None
+    assert a["progress"]["windows_total"] > 0
+    assert a["progress"]["windows_done"] == a["progress"]["windows_total"]
+    for key in ("controllable_congestion", "delay_per_vehicle_min", "uncontrolled_tts_veh_h", "windows"):
+        assert key in a["result"]
+    before = db_state(api_settings, aid)
+    assert len(before["results"]) == 1
+    assert run_job(aid, api_settings.database_url, 1.0) == "succeeded"  # e.g. a redelivered message
+    assert db_state(api_settings, aid) == before
+
+
+def test_a_lost_worker_is_requeued_and_the_job_runs_once(client: TestClient, api_settings: Settings) -> None:
+    aid = submit(client, peak=5300)
+    doomed = store.claim(api_settings.database_url, aid, "worker-that-dies")
+    assert isinstance(doomed, store.Claim)
+    assert client.get(f"/api/v1/analyses/{aid}").json()["status"] == "running"
+    assert reap_one(api_settings, aid) == ["queued", f"requeued:{aid}"]
+    a = client.get(f"/api/v1/analyses/{aid}").json()
+    assert a["status"] == "queued" and "heartbeat" in a["error"] and a["attempts"] == 1
+    # the dead attempt, were it to wake up, can write nothing
+    with pytest.raises(store.LostClaim):
+        store.progress(api_settings.database_url, doomed, 1, 8, 0.1, None)
+    assert not store.store_result(api_settings.database_url, doomed, {}, {}, b"", None, None)
+    assert run_job(aid, api_settings.database_url, 1.0) == "succeeded"
+    a = client.get(f"/api/v1/analyses/{aid}").json()
+    assert a["status"] == "succeeded" and a["attempts"] == 2
+    assert result_rows(api_settings, aid) == 1
+
+
+def test_the_attempt_cap_fails_the_job_with_the_reason(client: TestClient, api_settings: Settings) -> None:
+    aid = submit(client, peak=5200)
+    statuses = []
+    for _ in range(api_settings.max_attempts):
+        assert isinstance(store.claim(api_settings.database_url, aid, "flaky-worker"), store.Claim)
+        statuses += reap_one(api_settings, aid)
+    assert [s for s in statuses if not s.startswith("requeued")] == ["queued"] * (api_settings.max_attempts - 1) + [
+        "failed"]
+    a = client.get(f"/api/v1/analyses/{aid}").json()
+    assert a["status"] == "failed" and a["attempts"] == api_settings.max_attempts
+    assert "worker lost" in a["error"] and f"attempt {api_settings.max_attempts} of" in a["error"]
+    assert run_job(aid, api_settings.database_url, 1.0) == "failed"  # a late redelivery runs nothing
+    assert result_rows(api_settings, aid) == 0
+
+
+def test_cancel_stops_a_running_job_between_windows(client: TestClient, api_settings: Settings) -> None:
+    aid = submit(client, steps=200)
+    out: list[str] = []
+    t = threading.Thread(target=lambda: out.append(run_job(aid, api_settings.database_url, 1.0)))
+    t.start()
+    try:
+        wait_for(lambda: client.get(f"/api/v1/analyses/{aid}").json()["progress"]["windows_done"] >= 1, 120,
+                 "the first window")
+        r = client.post(f"/api/v1/analyses/{aid}/cancel")
+        assert r.status_code == 200 and r.json()["cancel_requested"]
+    finally:
+        t.join(timeout=300)
+    assert out == ["cancelled"]
+    a = client.get(f"/api/v1/analyses/{aid}").json()
+    assert a["status"] == "cancelled" and a["result"] is None
+    assert a["progress"]["windows_done"] < a["progress"]["windows_total"]
+    assert result_rows(api_settings, aid) == 0
+
+
+def test_figures_tables_and_the_decision_chart_come_from_stored_results(
+    client: TestClient, api_settings: Settings
+) -> None:
+    peaks = [5000.0, 6000.0]
+    sweep = client.post("/api/v1/sweeps", json={"builtin": "synthetic-bottleneck", "steps": 40, "values": peaks,
+                                                "options": SHORT}).json()
+    queued_aid = submit(client)
+    r = client.get(f"/api/v1/analyses/{queued_aid}/figures/time-space")
+    assert r.status_code == 409 and "queued" in r.json()["message"]
+    for aid in sweep["analyses"]:
+        assert run_job(aid, api_settings.database_url, 1.0) == "succeeded"
+    table = client.get(f"/api/v1/sweeps/{sweep['id']}").json()
+    assert table["status"] == "succeeded"
+    for row in table["table"]:
+        a = client.get(f"/api/v1/analyses/{row['analysis_id']}").json()
+        assert row["controllable_congestion"] == a["result"]["controllable_congestion"]
+        assert row["delay_per_vehicle_min"] == a["result"]["delay_per_vehicle_min"]
+    aid = sweep["analyses"][0]
+    for name in ("time-space", "speed-limits"):
+        metric = client.get(f"/api/v1/analyses/{aid}/figures/{name}")
+        us = client.get(f"/api/v1/analyses/{aid}/figures/{name}?units=us")
+        assert metric.status_code == 200 and us.status_code == 200
+        assert metric.json()["data"] and metric.json()["layout"]
+        assert metric.json() != us.json()
+    r = client.get(f"/api/v1/analyses/{aid}/figures/contour")
+    assert r.status_code == 404 and "time-space" in r.json()["message"]
+    assert client.get(f"/api/v1/analyses/{aid}/figures/time-space?units=furlongs").status_code == 422
+    bars = client.get(f"/api/v1/sweeps/{sweep['id']}/figures/delay-bars")
+    assert bars.status_code == 200 and bars.json()["data"]
+    assert client.get(f"/api/v1/analyses/{aid}/figures/delay-bars").json() == bars.json()
+    assert client.get(f"/api/v1/analyses/{queued_aid}/figures/delay-bars").status_code == 404
+    chart = client.get("/api/v1/decision-chart")
+    assert chart.status_code == 200
+    text = chart.text
+    labels = [client.get(f"/api/v1/analyses/{i}").json()["label"] for i in sweep["analyses"]]
+    assert all(label in text for label in labels)

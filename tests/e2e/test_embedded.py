@@ -1,0 +1,59 @@
+"""The embedded default: `ccong serve` with no environment (SQLite ./ccong.db, jobs in a local pool)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import httpx
+import pytest
+from service_fixtures import SHORT_OPTIONS, SHORT_STEPS, poll_analysis, start_server
+
+from ccong.builtin import synthetic_bottleneck
+from ccong.options import AnalysisOptions
+
+pytestmark = pytest.mark.service
+
+
+def test_embedded_default_on_sqlite(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CCONG_")}
+    env["PYTHONUNBUFFERED"] = "1"
+    server, base = start_server(env, tmp_path, cwd=tmp_path)
+    try:
+        with httpx.Client(base_url=base, timeout=30) as http:
+            health = http.get("/healthz").json()
+            assert health["mode"] == "embedded" and health["database"]["dialect"] == "sqlite"
+            assert health["broker"]["kind"] == "embedded"
+            assert (tmp_path / "ccong.db").is_file()
+            r = http.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "peak_demand_veh_h": 5500,
+                                                    "steps": SHORT_STEPS, "options": SHORT_OPTIONS})
+            assert r.status_code == 202 and r.json()["status"] == "queued"
+            url = r.json()["url"]
+            a = poll_analysis(http, url)
+            assert a["status"] == "succeeded", f"{a}\n{server.log()}"
+            fig = http.get(url + "/figures/speed-limits?units=us")
+            assert fig.status_code == 200 and fig.json()["data"]
+            assert http.get("/api/v1/decision-chart").status_code == 200
+    finally:
+        server.stop()
+    assert "no API keys" in server.log()
+
+    from ccong.engine import run_analysis
+
+    direct = run_analysis(synthetic_bottleneck(5500, steps=SHORT_STEPS), AnalysisOptions(**SHORT_OPTIONS))
+    assert a["result"]["controllable_congestion"] == direct.summary["controllable_congestion"]
+
+    # a restart finds the same database: the result is still there, and keys are enforced on request
+    server, base = start_server(env, tmp_path, cwd=tmp_path, extra=["--require-keys"])
+    try:
+        with httpx.Client(base_url=base, timeout=30) as http:
+            assert http.get(url).status_code == 401
+    finally:
+        server.stop()
+    server, base = start_server(env, tmp_path, cwd=tmp_path)
+    try:
+        with httpx.Client(base_url=base, timeout=30) as http:
+            again = http.get(url).json()
+            assert again["status"] == "succeeded" and again["result"] == a["result"]
+    finally:
+        server.stop()

@@ -1,0 +1,141 @@
+"""The production topology with real processes: `ccong serve` (API) on PostgreSQL, Redis as the broker,
+`celery -A worker.celery_app worker` processes."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from service_fixtures import (
+    SHORT_OPTIONS,
+    SHORT_STEPS,
+    ccong_command,
+    create_database,
+    drop_database,
+    poll_analysis,
+    service_env,
+    start_server,
+    start_worker,
+    wait_for,
+)
+from sqlalchemy import func, select
+
+from ccong.builtin import synthetic_bottleneck
+from ccong.db.models import Analysis, AnalysisResultRow
+from ccong.db.session import session_scope
+from ccong.options import AnalysisOptions
+
+pytestmark = pytest.mark.service
+
+
+@pytest.fixture()
+def stack(pg_url: str, redis_url: str, queue_name: str, tmp_path: Path) -> Iterator[tuple[dict[str, str], httpx.Client]]:
+    env = service_env(pg_url, redis_url, queue_name)
+    server, base = start_server(env, tmp_path)
+    with httpx.Client(base_url=base, timeout=30) as http:
+        try:
+            yield env, http
+        finally:
+            server.stop()
+
+
+def submit(http: httpx.Client, steps: int, peak: float = 5500) -> str:
+    r = http.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "peak_demand_veh_h": peak,
+                                            "steps": steps, "options": SHORT_OPTIONS})
+    assert r.status_code == 202, r.text
+    assert r.json()["status"] == "queued"
+    return str(r.json()["url"])
+
+
+def rows(pg_url: str, aid: str) -> tuple[int, dict[str, Any]]:
+    with session_scope(pg_url) as s:
+        n = s.scalar(select(func.count()).select_from(AnalysisResultRow).where(AnalysisResultRow.analysis_id == aid))
+        a = s.get(Analysis, aid)
+        assert a is not None
+        return int(n or 0), {"worker": a.worker, "attempts": a.attempts}
+
+
+def test_builtin_analysis_through_http_and_a_celery_worker(
+    stack: tuple[dict[str, str], httpx.Client], tmp_path: Path, pg_url: str
+) -> None:
+    env, http = stack
+    health = http.get("/healthz").json()
+    assert health["mode"] == "production" and health["broker"]["kind"] == "redis"
+    worker = start_worker(env, "w1", tmp_path)
+    try:
+        url = submit(http, SHORT_STEPS)
+        a = poll_analysis(http, url)
+        assert a["status"] == "succeeded", f"{a}\n{worker.log()}"
+        assert a["progress"]["windows_done"] == a["progress"]["windows_total"]
+        fig = http.get(url + "/figures/time-space")
+        assert fig.status_code == 200 and fig.json()["data"]
+        # the service's answer is the engine's answer
+        from ccong.engine import run_analysis
+
+        direct = run_analysis(synthetic_bottleneck(5500, steps=SHORT_STEPS), AnalysisOptions(**SHORT_OPTIONS))
+        assert a["result"]["controllable_congestion"] == direct.summary["controllable_congestion"]
+        assert rows(pg_url, a["id"])[0] == 1
+    finally:
+        worker.stop()
+
+
+def test_a_worker_killed_mid_job_is_replaced_without_duplicates(
+    stack: tuple[dict[str, str], httpx.Client], tmp_path: Path, pg_url: str
+) -> None:
+    env, http = stack
+    first = start_worker(env, "doomed", tmp_path)
+    second = None
+    try:
+        url = submit(http, steps=200)
+        a = wait_for(lambda: (lambda b: b if b["status"] == "running" and b["progress"]["windows_done"] >= 1 else None)(
+            http.get(url).json()), 180, "the job to start its windows")
+        assert a["progress"]["windows_done"] < a["progress"]["windows_total"], "the job ended before the kill"
+        first_worker = rows(pg_url, a["id"])[1]["worker"]
+        first.kill()  # SIGKILL, the worker and its pool child: no chance to requeue or clean up
+        second = start_worker(env, "rescuer", tmp_path)
+        a = poll_analysis(http, url, timeout_s=300)
+        n, row = rows(pg_url, a["id"])
+        assert a["status"] == "succeeded", f"expected the second worker to finish it: {a}\n{second.log()}"
+        assert a["attempts"] == 2 and row["worker"] != first_worker
+        assert n == 1  # exactly one result row
+    finally:
+        first.stop()
+        if second is not None:
+            second.stop()
+
+
+def test_a_sweep_runs_across_two_workers(stack: tuple[dict[str, str], httpx.Client], tmp_path: Path) -> None:
+    env, http = stack
+    workers = [start_worker(env, f"w{i}", tmp_path) for i in (1, 2)]
+    try:
+        peaks = [5200.0, 5800.0, 6400.0]
+        r = http.post("/api/v1/sweeps", json={"builtin": "synthetic-bottleneck", "steps": SHORT_STEPS,
+                                              "values": peaks, "options": SHORT_OPTIONS})
+        assert r.status_code == 202, r.text
+        sid = r.json()["id"]
+        sweep = wait_for(lambda: (lambda b: b if b["status"] not in ("queued", "running") else None)(
+            http.get(f"/api/v1/sweeps/{sid}").json()), 240, "the sweep to end")
+        assert sweep["status"] == "succeeded", [w.log() for w in workers]
+        assert [row["peak_demand_veh_h"] for row in sweep["table"]] == peaks
+        assert all(row["controllable_congestion"] is not None for row in sweep["table"])
+        bars = http.get(f"/api/v1/sweeps/{sid}/figures/delay-bars")
+        assert bars.status_code == 200 and bars.json()["data"]
+    finally:
+        for w in workers:
+            w.stop()
+
+
+def test_serve_refuses_an_unmigrated_database(redis_url: str, queue_name: str) -> None:
+    url = create_database("ccong_unmigrated")
+    try:
+        env = service_env(url, redis_url, queue_name)
+        p = subprocess.run([*ccong_command(), "serve", "--port", "1"], env=env, capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 2, p.stdout + p.stderr
+        assert "alembic upgrade head" in p.stderr
+    finally:
+        drop_database(url)
