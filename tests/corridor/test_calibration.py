@@ -1,0 +1,101 @@
+"""Calibration on a synthetic day made by the exact model with known parameters; the parameter file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ccong.calibrate import (
+    CalibrationOptions,
+    calibrate,
+    fit_errors,
+    scenario_from_fields,
+    scenario_from_observed,
+    simulate_observed,
+)
+from ccong.cli_corridor import register
+from ccong.io.observed import ObservedFields, save_observed
+from ccong.io.params import load_params, save_params
+from ccong.model.simulate import simulate
+
+from .conftest import TRUE
+
+
+def test_recovers_known_parameters_and_ramp_series(synthetic: tuple[ObservedFields, dict[str, np.ndarray]]) -> None:
+    obs, truth = synthetic
+    res = calibrate(obs, CalibrationOptions())
+    assert res.solver_status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert res.tts_error < 1e-3 and res.mape_speed < 1e-3 and res.mape_density < 1e-3
+    for seg in res.params.segment_list(obs.n_segments):
+        for name, value in TRUE.items():
+            assert getattr(seg, name) == pytest.approx(value, rel=0.02), name
+    assert len(res.params.on_ramps) == 1 and res.params.on_ramps[0].segment == 1
+    assert np.allclose(res.params.on_ramps[0].inflow_veh_h, truth["ramp"][: obs.steps - 1], rtol=0.02)
+    assert res.params.off_ramps[0].segment == 3
+    assert np.allclose(res.params.off_ramps[0].split_ratio, truth["split"][: obs.steps - 1], atol=0.005)
+    # the NLP's trajectory is the model's: the exact plant does not drift from it
+    assert res.extra["max_density_drift_veh_km_lane"] < 0.05
+
+
+def test_parameter_file_round_trip_gives_the_same_fit(
+    synthetic: tuple[ObservedFields, dict[str, np.ndarray]], tmp_path: Path
+) -> None:
+    obs, _ = synthetic
+    res = calibrate(obs, CalibrationOptions())
+    path = save_params(res.params, tmp_path / "p.json")
+    back = load_params(path)
+    assert back.fit is not None and back.fit["tts_error"] == pytest.approx(res.tts_error)
+    traj = simulate_observed(obs, back)
+    assert np.allclose(traj.rho, res.simulated.rho)
+    scenario, observed = scenario_from_fields(obs, back)
+    assert scenario.control_zone.first_segment == 2 and scenario.steps == obs.steps
+    sim = simulate(scenario.params, scenario.arrays.rho0, scenario.arrays.v0, 0.0, None, scenario.exogenous)
+    # the scenario runs one step more than the fit (T steps from row 0); on the common rows it is the fit
+    assert np.allclose(sim.rho[: obs.steps], traj.rho[: obs.steps])
+    assert observed["speed"].shape == (obs.steps, obs.n_segments)
+
+
+def test_calibrate_cli_prints_one_json_object(
+    synthetic: tuple[ObservedFields, dict[str, np.ndarray]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    obs, _ = synthetic
+    d = save_observed(obs, tmp_path / "day")
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    out = tmp_path / "params.json"
+    args = parser.parse_args(["calibrate", str(d), "--out", str(out), "--json"])
+    assert args.func(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for key in ("tts_error", "mape_speed", "mape_density", "wall_s"):
+        assert isinstance(summary[key], float)
+    assert summary["tts_error"] < 1e-3
+    scenario, _ = scenario_from_observed(d, out)
+    assert scenario.n_segments == obs.n_segments
+
+
+def test_calibrate_cli_rejects_a_bad_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(["calibrate", str(tmp_path), "--out", str(tmp_path / "p.json")])
+    assert args.func(args) == 2
+    err = capsys.readouterr().err
+    assert "q_hat" in err and "Fix:" in err
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_fit_errors_are_fractions_on_observed_rows(synthetic: tuple[ObservedFields, dict[str, np.ndarray]]) -> None:
+    obs, _ = synthetic
+    cp = calibrate(obs, CalibrationOptions()).params
+    traj = simulate_observed(obs, cp)
+    # perturb the observation: 10 % more density everywhere -> TTS error 1/1.1 - 1 ~ 9.1 %
+    worse = ObservedFields(obs.flow_veh_h, obs.density_veh_km * 1.1, obs.speed_kmh, obs.lanes, obs.on_ramp,
+                           obs.off_ramp, obs.cell_km, obs.step_s)
+    from ccong.calibrate import _numeric_params
+
+    e = fit_errors(worse, traj, _numeric_params(obs, cp))
+    assert e["tts_error"] == pytest.approx(1 - 1 / 1.1, rel=1e-3)
+    assert e["mape_density"] == pytest.approx(1 - 1 / 1.1, rel=1e-3)
