@@ -103,7 +103,8 @@ class Proc:
         return self.p.poll() is None
 
     def log(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")[-6000:]
 
     def kill(self) -> None:

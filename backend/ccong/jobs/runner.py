@@ -48,8 +48,6 @@ class _Heartbeat(threading.Thread):
 
 def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 10.0) -> str:
     """Run analysis ``analysis_id`` if it is queued; return its final status (or why nothing ran)."""
-    from ccong.engine import run_analysis  # the engine is imported only where it runs
-
     claim = store.claim(database_url, analysis_id, worker_name())
     if isinstance(claim, str):
         log.info("analysis %s not run: status %s", analysis_id, claim)
@@ -59,6 +57,11 @@ def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 1
     beat = _Heartbeat(url, claim, heartbeat_interval_s)
     beat.start()
     try:
+        try:
+            from ccong.engine import run_analysis  # the engine is imported only where it runs
+        except ImportError as e:
+            store.finish(url, claim, FAILED, f"the engine could not be loaded on worker {worker_name()}: {e}")
+            return FAILED
         try:
             scenario = Scenario.model_validate(claim.scenario)
             options = AnalysisOptions.model_validate(claim.options)
