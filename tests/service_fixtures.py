@@ -84,9 +84,14 @@ def wait_for(predicate: Callable[[], Any], timeout_s: float, what: str, interval
 
 
 def ccong_command() -> list[str]:
-    """The installed ``ccong`` console script (beside this interpreter)."""
+    """The installed ``ccong`` console script (beside this interpreter); the service subcommands alone
+    (``python -m ccong.cli_service``) while the main CLI module is absent."""
+    import importlib.util
+
     exe = Path(sys.executable).with_name("ccong")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "ccong.cli"]
+    if exe.exists() and importlib.util.find_spec("ccong.cli") is not None:
+        return [str(exe)]
+    return [sys.executable, "-m", "ccong.cli_service"]
 
 
 class Proc:

@@ -251,3 +251,17 @@ def test_openapi_documents_the_upload_bodies(anonymous: TestClient) -> None:
     assert set(body) == {"application/json", "multipart/form-data"}
     assert "CorridorIn" in spec["components"]["schemas"] and "Segment" in spec["components"]["schemas"]
     assert "/api/v1/decision-chart" in spec["paths"]
+
+
+def test_peak_sweep_of_a_stored_scenario_scales_its_demand(client: TestClient) -> None:
+    corridor = client.post("/api/v1/corridors", json=corridor_body()).json()
+    series = series_body()
+    series["demand_veh_h"] = [3000.0] * 10 + [5000.0] * 20 + [3000.0] * 10
+    sc = client.post(f"/api/v1/corridors/{corridor['id']}/scenarios", json=series).json()
+    r = client.post("/api/v1/sweeps", json={"scenario_id": sc["id"], "values": [5500, 6000], "options": SHORT})
+    assert r.status_code == 202, r.text
+    for row in r.json()["table"]:
+        a = client.get(f"/api/v1/analyses/{row['analysis_id']}").json()
+        demand = client.get(f"/api/v1/scenarios/{a['scenario_id']}").json()["scenario"]["demand_veh_h"]
+        assert max(demand) == pytest.approx(row["value"])
+        assert demand[0] / max(demand) == pytest.approx(3000.0 / 5000.0)

@@ -57,3 +57,33 @@ def test_embedded_default_on_sqlite(tmp_path: Path) -> None:
             assert again["status"] == "succeeded" and again["result"] == a["result"]
     finally:
         server.stop()
+
+
+def test_agency_keys_scope_the_embedded_service(tmp_path: Path) -> None:
+    import subprocess
+
+    from service_fixtures import ccong_command
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CCONG_")}
+    made = subprocess.run([*ccong_command(), "agency", "create", "county-dot"], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert made.returncode == 0, made.stderr
+    key = made.stdout.split("API key (shown once, store it now):")[1].strip()
+    again = subprocess.run([*ccong_command(), "agency", "create", "county-dot"], env=env, cwd=tmp_path,
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 1 and "exists already" in again.stderr
+    server, base = start_server(env, tmp_path, cwd=tmp_path, extra=["--require-keys"])
+    try:
+        with httpx.Client(base_url=base, timeout=30) as http:
+            assert http.get("/api/v1/corridors").status_code == 401
+            assert http.get("/healthz").status_code == 200
+            auth = {"Authorization": f"Bearer {key}"}
+            r = http.post("/api/v1/analyses", headers=auth, json={"builtin": "synthetic-bottleneck",
+                                                                  "steps": SHORT_STEPS, "options": SHORT_OPTIONS})
+            assert r.status_code == 202
+            assert http.get(r.json()["url"], headers=auth).status_code == 200
+            assert http.get(r.json()["url"], headers={"Authorization": "Bearer ccg_wrong"}).status_code == 401
+            assert http.post(r.json()["url"] + "/cancel", headers=auth).status_code == 200
+    finally:
+        server.stop()
+    assert "API keys required" in server.log()
