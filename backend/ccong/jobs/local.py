@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import multiprocessing
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from ccong.jobs.runner import run_job
@@ -18,14 +19,23 @@ log = logging.getLogger("ccong.jobs.local")
 class LocalQueue:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
-        # spawn: a fresh interpreter, never a fork of the server's threads and connections
-        self.pool = ProcessPoolExecutor(
-            max_workers=settings.local_workers, mp_context=multiprocessing.get_context("spawn")
-        )
+        self.pool = self._new_pool()
         self._closed = False
 
+    def _new_pool(self) -> ProcessPoolExecutor:
+        # spawn: a fresh interpreter, never a fork of the server's threads and connections
+        return ProcessPoolExecutor(
+            max_workers=self.settings.local_workers, mp_context=multiprocessing.get_context("spawn")
+        )
+
     def enqueue(self, analysis_id: str) -> None:
-        fut = self.pool.submit(run_job, analysis_id, self.settings.database_url, self.settings.heartbeat_interval_s)
+        args = (analysis_id, self.settings.database_url, self.settings.heartbeat_interval_s)
+        try:
+            fut = self.pool.submit(run_job, *args)
+        except BrokenProcessPool:  # a pool process died (killed, out of memory): start a new pool
+            log.warning("the embedded job pool broke; starting a new one")
+            self.pool = self._new_pool()
+            fut = self.pool.submit(run_job, *args)
 
         def done(f: Future[str]) -> None:
             self._done(analysis_id, f)
