@@ -59,6 +59,8 @@ class CalibrationOptions:
     weight_density: float = 1.0
     #: penalty on step-to-step changes of the ramp series (per 1000 veh/h, per unit split), keeps them smooth
     weight_ramp_smoothness: float = 1e-3
+    #: weight of ((TTS_model - TTS_obs) / TTS_obs)^2, the aggregate controllable congestion is defined on
+    weight_tts: float = 0.0
     #: keep nu*delta^2/(tau*L^2)*rho_max/(rho_max+kappa) below this (stability of the explicit update)
     anticipation_limit: float | None = 0.35
     max_iter: int = 3000
@@ -271,6 +273,12 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
             obj += opt.weight_ramp_smoothness * ca.sumsqr(R_on[:, 1:] - R_on[:, :-1]) / max(n_on * K, 1)
         if n_off:
             obj += opt.weight_ramp_smoothness * ca.sumsqr(B_off[:, 1:] - B_off[:, :-1]) / max(n_off * K, 1)
+
+    if opt.weight_tts > 0:
+        tts_obs = obs.tts_veh_h(first_step=1)
+        lam_l = ca.DM(obs.cell_km * obs.lanes[1:-1])
+        tts_model = obs.step_s / 3600.0 * (ca.sum1(ca.mtimes(lam_l.T, RHO).T) + ca.sum2(W))
+        obj += opt.weight_tts * ((tts_model - tts_obs) / tts_obs) ** 2
 
     if opt.anticipation_limit is not None:
         tau_s, nu, kappa = theta[0:n], theta[n : 2 * n], theta[2 * n : 3 * n]

@@ -110,7 +110,7 @@ def test_bad_trajectory_files(tmp_path: Path) -> None:
     p = tmp_path / "bad.json"
     p.write_text('[{"timestamp": [1, 2], "direction": -1}]')
     with pytest.raises(DataFormatError) as e:
-        list(edie_fields(iter_records(p), "west", 0, 1, 0, 100))
+        edie_fields(iter_records(p), "west", 0, 1, 0, 100)
     assert e.value.row == 1 and "x_position" in str(e.value)
     p.write_text("hello")
     with pytest.raises(DataFormatError):
