@@ -60,7 +60,7 @@ class CalibrationOptions:
     #: penalty on step-to-step changes of the ramp series (per 1000 veh/h, per unit split), keeps them smooth
     weight_ramp_smoothness: float = 1e-3
     #: weight of ((TTS_model - TTS_obs) / TTS_obs)^2, the aggregate controllable congestion is defined on
-    weight_tts: float = 0.0
+    weight_tts: float = 1.0
     #: keep nu*delta^2/(tau*L^2)*rho_max/(rho_max+kappa) below this (stability of the explicit update)
     anticipation_limit: float | None = 0.35
     max_iter: int = 3000
@@ -274,11 +274,15 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         if n_off:
             obj += opt.weight_ramp_smoothness * ca.sumsqr(B_off[:, 1:] - B_off[:, :-1]) / max(n_off * K, 1)
 
+    # the model's TTS as one auxiliary variable tied by a linear constraint (keeps the Hessian sparse)
+    tts_obs = obs.tts_veh_h(first_step=1)
+    S = ca.MX.sym("TTS")
+    lam_l = ca.DM(obs.cell_km * obs.lanes[1:-1])
+    g.append((S - obs.step_s / 3600.0 * (ca.sum2(ca.mtimes(lam_l.T, RHO)) + ca.sum2(W))) / tts_obs)
+    lbg.append(np.zeros(1))
+    ubg.append(np.zeros(1))
     if opt.weight_tts > 0:
-        tts_obs = obs.tts_veh_h(first_step=1)
-        lam_l = ca.DM(obs.cell_km * obs.lanes[1:-1])
-        tts_model = obs.step_s / 3600.0 * (ca.sum1(ca.mtimes(lam_l.T, RHO).T) + ca.sum2(W))
-        obj += opt.weight_tts * ((tts_model - tts_obs) / tts_obs) ** 2
+        obj += opt.weight_tts * ((S - tts_obs) / tts_obs) ** 2
 
     if opt.anticipation_limit is not None:
         tau_s, nu, kappa = theta[0:n], theta[n : 2 * n], theta[2 * n : 3 * n]
@@ -288,7 +292,7 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         lbg.append(np.full(n, -np.inf))
         ubg.append(np.full(n, opt.anticipation_limit))
 
-    x = ca.vertcat(theta, ca.vec(RHO), ca.vec(V), ca.vec(W), ca.vec(R_on), ca.vec(B_off))
+    x = ca.vertcat(theta, ca.vec(RHO), ca.vec(V), ca.vec(W), ca.vec(R_on), ca.vec(B_off), S)
     lb_theta = np.concatenate([np.full(n, getattr(b, nm)[0]) for nm in PARAM_NAMES])
     ub_theta = np.concatenate([np.full(n, getattr(b, nm)[1]) for nm in PARAM_NAMES])
     init_theta = np.concatenate([
@@ -302,11 +306,11 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         )
     ])
     lbx = np.concatenate([lb_theta, np.full(m, 1e-3), np.full(m, 0.5), np.zeros(K),
-                          np.full(n_on * K, b.on_ramp_veh_h[0] / 1000.0), np.full(n_off * K, b.split_ratio[0])])
+                          np.full(n_on * K, b.on_ramp_veh_h[0] / 1000.0), np.full(n_off * K, b.split_ratio[0]), [0.0]])
     ubx = np.concatenate([ub_theta, np.full(m, rho_max), np.full(m, 200.0), np.full(K, np.inf),
-                          np.full(n_on * K, b.on_ramp_veh_h[1] / 1000.0), np.full(n_off * K, b.split_ratio[1])])
+                          np.full(n_on * K, b.on_ramp_veh_h[1] / 1000.0), np.full(n_off * K, b.split_ratio[1]), [np.inf]])
     x0 = np.concatenate([init_theta, k_obs[1:].T.ravel(order="F"), v_obs[1:].T.ravel(order="F"), np.zeros(K),
-                         np.full(n_on * K, 0.3), np.full(n_off * K, 0.1)])
+                         np.full(n_on * K, 0.3), np.full(n_off * K, 0.1), [tts_obs]])
 
     nlp = {"x": x, "f": obj, "g": ca.vertcat(*g)}
     ipopt: dict[str, Any] = {
