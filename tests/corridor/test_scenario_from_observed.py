@@ -96,3 +96,15 @@ def test_planner_metrics_on_known_fields() -> None:
 def test_phed_threshold_floor() -> None:
     assert phed_threshold_kmh(40.0) == pytest.approx(20 * MI_KM)  # 60 % of 40 km/h is below 20 mph
     assert phed_threshold_kmh(70 * MI_KM) == pytest.approx(42 * MI_KM)
+
+
+def test_hand_written_params_run_the_engine() -> None:
+    """The hand-written parameter file through the MPC engine (skipped until the engine exists)."""
+    engine = pytest.importorskip("ccong.engine")
+    from ccong.options import AnalysisOptions
+
+    scenario, observed = scenario_from_observed(EXAMPLES / "observed-small", EXAMPLES / "observed-small" / "params.json")
+    result = engine.run_analysis(scenario, AnalysisOptions(np=10, nc=5), progress=lambda _p: None,
+                                 should_cancel=lambda: False)
+    assert result.fields["speed_controlled"].shape == (scenario.steps + 1, scenario.n_segments)
+    assert np.all(np.isfinite(result.fields["density_controlled"]))
