@@ -90,7 +90,7 @@ def test_a_worker_killed_mid_job_is_replaced_without_duplicates(
     first = start_worker(env, "doomed", tmp_path)
     second = None
     try:
-        url = submit(http, steps=200)
+        url = submit(http, steps=120)
         a = wait_for(lambda: (lambda b: b if b["status"] == "running" and b["progress"]["windows_done"] >= 1 else None)(
             http.get(url).json()), 180, "the job to start its windows")
         assert a["progress"]["windows_done"] < a["progress"]["windows_total"], "the job ended before the kill"
