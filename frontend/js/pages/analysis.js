@@ -1,0 +1,293 @@
+// One analysis: while it runs, a progress bar (windows done / total, time left) and a cancel button;
+// once it succeeded, the result: headline numbers, time-space diagrams, the speed-limit field and
+// downloads. And the list of all analyses.
+
+import { h, clear, fmtDate, fmtDuration, announce, download, badge } from '../dom.js';
+import { get, post, figure, TERMINAL, ApiError } from '../api.js';
+import { fmt, describeKey, units, unit, show } from '../units.js';
+import { loadFigure } from '../plots.js';
+import { sortableTable, kv } from '../table.js';
+import { schematic, describe } from '../schematic.js';
+
+// ---- the headline numbers ----
+
+const pick = (obj, keys) => {
+  for (const k of keys) if (obj && obj[k] !== undefined && obj[k] !== null) return obj[k];
+  return undefined;
+};
+
+export const HEADLINE = [
+  { key: 'uncontrolled_tts', label: 'Total time spent, no control', unit: 'veh·h', digits: 1,
+    keys: ['uncontrolled_tts_veh_h', 'tts_uncontrolled_veh_h', 'tts_uc_veh_h'] },
+  { key: 'controlled_tts', label: 'Total time spent, with speed limits', unit: 'veh·h', digits: 1,
+    keys: ['controlled_tts_veh_h', 'tts_controlled_veh_h', 'tts_c_veh_h'] },
+  { key: 'delay_per_vehicle', label: 'Delay per vehicle, no control', unit: 'min', digits: 2,
+    keys: ['delay_per_vehicle_min', 'uncontrolled_delay_per_vehicle_min'] },
+  { key: 'controllable_congestion', label: 'Controllable congestion', unit: '%', digits: 1, scale: 100, primary: true,
+    keys: ['controllable_congestion'], note: 'share of the delay speed limits remove' },
+  { key: 'minutes_saved', label: 'Minutes saved per vehicle', unit: 'min', digits: 2,
+    keys: ['tt_reduced_per_vehicle_min', 'minutes_saved_per_vehicle', 'time_saved_per_vehicle_min'] },
+];
+
+export function headlineValue(summary, item) {
+  const v = pick(summary, item.keys);
+  if (v === undefined || typeof v !== 'number') return undefined;
+  return v * (item.scale || 1);
+}
+
+function cards(summary) {
+  return h('div.cards', { role: 'list', 'aria-label': 'Headline figures' }, HEADLINE.map((it) => {
+    const v = headlineValue(summary, it);
+    return h('div.card', { role: 'listitem', class: it.primary ? 'primary' : '', dataset: { metric: it.key } },
+      h('div.k', it.label),
+      h('div.v', v === undefined ? '–' : fmt(v, it.digits), h('span.u', it.unit)),
+      it.note ? h('div.d', it.note) : null);
+  }));
+}
+
+/** summary -> [[label, value, unit, key]] in the current units (nested objects flattened) */
+export function summaryRows(summary, prefix = '') {
+  const out = [];
+  for (const [k, v] of Object.entries(summary || {})) {
+    const path = prefix ? `${prefix}.${k}` : k;
+    if (v && typeof v === 'object' && !Array.isArray(v)) out.push(...summaryRows(v, path));
+    else if (Array.isArray(v)) {
+      if (v.length && v.every((x) => typeof x !== 'object')) out.push([path.replace(/_/g, ' '), v.join(' '), '', path]);
+    } else {
+      const d = describeKey(k, v);
+      if (!d) continue;
+      const label = prefix ? `${prefix.replace(/[._]/g, ' ')}: ${d.label}` : d.label;
+      out.push([label, d.numeric ? d.value : String(v), d.unit, path]);
+    }
+  }
+  return out;
+}
+
+function fmtValue(v) {
+  if (typeof v !== 'number') return String(v);
+  const a = Math.abs(v);
+  return fmt(v, a >= 1000 ? 0 : a >= 10 ? 1 : a >= 1 ? 2 : 3);
+}
+
+function csvCell(v) {
+  const s = v === null || v === undefined ? '' : String(v);
+  return /[",\n]/.test(s) ? `"${s.replace(/"/g, '""')}"` : s;
+}
+
+export function resultCsv(a) {
+  const lines = [`# ccong analysis ${a.id}: ${a.label}`, `# units: ${units() === 'us' ? 'US customary' : 'metric'}`, 'quantity,value,unit,key'];
+  for (const [label, value, u, key] of summaryRows(a.result)) lines.push([label, value, u, key].map(csvCell).join(','));
+  const windows = a.result && Array.isArray(a.result.windows) ? a.result.windows : null;
+  if (windows && windows.length && typeof windows[0] === 'object') {
+    const cols = [...new Set(windows.flatMap((w) => Object.keys(w).filter((k) => typeof w[k] !== 'object' || w[k] === null)))];
+    lines.push('', '# MPC windows', cols.join(','));
+    for (const w of windows) lines.push(cols.map((c) => csvCell(w[c])).join(','));
+  }
+  return `${lines.join('\n')}\n`;
+}
+
+// ---- progress ----
+
+function progressView(a) {
+  const p = a.progress || {};
+  const total = p.windows_total || 0;
+  const done = p.windows_done || 0;
+  const bar = h('progress', { max: total || 1, value: total ? done : 0, 'aria-labelledby': 'prog-label', 'aria-describedby': 'prog-stats', dataset: { testid: 'progress' } });
+  if (!total) bar.removeAttribute('value'); // indeterminate until the job knows its windows
+  const pctText = total ? `${Math.round((100 * done) / total)} %` : '';
+  return h('div.progress',
+    h('div#prog-label', h('strong', a.status === 'queued' ? 'Waiting for a worker…' : 'Running the MPC, window by window'), pctText ? ` · ${pctText}` : ''),
+    bar,
+    h('div#prog-stats.stats',
+      h('span', { dataset: { testid: 'windows' } }, `windows ${done} / ${total || '?'}`),
+      h('span', `elapsed ${fmtDuration(p.elapsed_s)}`),
+      h('span', `time left ${p.eta_s === null || p.eta_s === undefined ? '–' : `about ${fmtDuration(p.eta_s)}`}`),
+      a.attempts > 1 ? h('span', `attempt ${a.attempts} of ${a.max_attempts}`) : null));
+}
+
+// ---- the page ----
+
+export async function detail(root, ctx) {
+  const [id] = ctx.params;
+  let a = await get(`analyses/${id}`, { signal: ctx.signal });
+  ctx.setTitle(a.label);
+  const head = h('div');
+  const body = h('div');
+  root.append(h('p.crumbs', h('a', { href: '#/analyses' }, 'Analyses'), ' / '), head, body);
+  let lastStatus = null;
+  let lastDone = -1;
+  let scenario = null;
+
+  function drawHead() {
+    clear(head);
+    head.append(h('div.row', h('h1', a.label), badge(a.status), h('span.spacer'),
+      a.sweep_id ? h('a', { href: `#/sweeps/${a.sweep_id}` }, 'its sweep') : null));
+    const o = a.options || {};
+    const cons = o.constraints || {};
+    const parts = [`${o.backend || 'casadi'}`, `Np ${o.np ?? 'default'}`, `Nc ${o.nc ?? 'default'}`];
+    if (cons.hold_steps) parts.push(`hold ${cons.hold_steps} steps`);
+    if (cons.min_speed_limit_kmh) parts.push(`limits ≥ ${show('speed', cons.min_speed_limit_kmh, 0)}`);
+    if (cons.max_spatial_step_kmh !== null && cons.max_spatial_step_kmh !== undefined) parts.push(`spatial step ≤ ${show('speed', cons.max_spatial_step_kmh, 0)}`);
+    if (cons.max_temporal_step_kmh !== null && cons.max_temporal_step_kmh !== undefined) parts.push(`temporal step ≤ ${show('speed', cons.max_temporal_step_kmh, 0)}`);
+    head.append(h('p.muted', `options: ${parts.join(' · ')} · submitted ${fmtDate(a.created_at)}`));
+  }
+
+  async function drawRunning() {
+    if (lastStatus !== a.status) {
+      clear(body);
+      const cancel = h('button.danger', { type: 'button', disabled: a.cancel_requested }, a.cancel_requested ? 'Cancel requested' : 'Cancel analysis');
+      cancel.addEventListener('click', async () => {
+        cancel.disabled = true;
+        try {
+          a = await post(`analyses/${id}/cancel`, {}, { signal: ctx.signal });
+          cancel.textContent = 'Cancel requested';
+          announce(a.status === 'cancelled' ? 'Analysis cancelled' : 'Cancel requested: the analysis stops at its next window');
+          await update();
+        } catch (e) {
+          if (e.name !== 'AbortError') body.append(h('div.msg.error', { role: 'alert' }, e.message));
+        }
+      });
+      body.append(h('section.panel', { 'aria-labelledby': 'prog-h' }, h('h2#prog-h', 'Progress'),
+        h('div#prog-box'), h('div.row', cancel, h('span.hint', 'A running analysis stops at its next MPC window.'))));
+    }
+    const box = body.querySelector('#prog-box');
+    clear(box);
+    box.append(progressView(a));
+    if (a.cancel_requested) box.append(h('div.msg.warn', 'Cancel requested: the analysis stops at its next window.'));
+    const done = (a.progress || {}).windows_done || 0;
+    if (done !== lastDone) {
+      const p = a.progress || {};
+      announce(`${done} of ${p.windows_total || '?'} windows done${p.eta_s ? `, about ${fmtDuration(p.eta_s)} left` : ''}`);
+      lastDone = done;
+    }
+  }
+
+  async function drawResult() {
+    clear(body);
+    const s = a.result || {};
+    body.append(cards(s));
+    const tsPanel = h('section.panel', { 'aria-labelledby': 'ts-h' },
+      h('h2#ts-h', 'Time-space diagrams: speed without and with control'),
+      h('p.hint', `Time on the horizontal axis, distance (${unit('length')}, direction of travel upward) on the vertical; speed as colour on one scale, red = slow.`),
+      h('div.figure.tall', { dataset: { figure: 'time-space' } }));
+    const slPanel = h('section.panel', { 'aria-labelledby': 'sl-h' },
+      h('h2#sl-h', 'Speed limits applied'), h('div.figure', { dataset: { figure: 'speed-limits' } }));
+    body.append(tsPanel, slPanel);
+
+    const dl = h('div.row',
+      h('button.secondary', { type: 'button', onclick: () => download(`ccong-${a.id}.json`, JSON.stringify(a, null, 2), 'application/json') }, 'Download JSON'),
+      h('button.secondary', { type: 'button', onclick: () => download(`ccong-${a.id}-${units()}.csv`, resultCsv(a), 'text/csv') }, `Download CSV (${units() === 'us' ? 'US units' : 'metric'})`));
+    const rows = summaryRows(s).filter(([, v]) => v !== '' && v !== undefined);
+    const grid = h('div.grid');
+    grid.append(h('section.panel', { 'aria-labelledby': 'all-h' }, h('h2#all-h', 'All figures of the result'), dl,
+      sortableTable({
+        rows: rows.map(([label, value, u, key]) => ({ label, value, unit: u, key })),
+        columns: [
+          { key: 'label', label: 'quantity', header: true },
+          { key: 'value', label: 'value', num: true, render: (r) => fmtValue(r.value) },
+          { key: 'unit', label: 'unit' },
+        ],
+      })));
+    const corridorPanel = h('section.panel', { 'aria-labelledby': 'cor-h' }, h('h2#cor-h', 'Corridor'));
+    grid.append(corridorPanel);
+    body.append(grid);
+    if (scenario) {
+      const sc = scenario.scenario;
+      corridorPanel.append(h('div.schematic', schematic(sc, { on_ramps: sc.on_ramps || [], off_ramps: sc.off_ramps || [], known: true })),
+        h('p.hint', describe(sc, { on_ramps: sc.on_ramps || [], off_ramps: sc.off_ramps || [], known: true })),
+        kv([['scenario', scenario.corridor_id ? h('a', { href: `#/corridors/${scenario.corridor_id}` }, scenario.name) : scenario.name],
+          ['period', `${sc.steps} steps of ${fmt(sc.step_s, 0)} s (${fmt((sc.steps * sc.step_s) / 60, 0)} min)`],
+          ['peak demand', `${fmt(Math.max(...sc.demand_veh_h), 0)} veh/h`],
+          ['posted speed limit', sc.posted_speed_limit_kmh ? show('speed', sc.posted_speed_limit_kmh, 0) : '–']]));
+    }
+    await drawFigures();
+  }
+
+  async function drawFigures() {
+    const ts = body.querySelector('[data-figure="time-space"]');
+    const sl = body.querySelector('[data-figure="speed-limits"]');
+    await Promise.all([
+      ts && loadFigure(ts, () => figure(`analyses/${id}/figures/time-space`, { signal: ctx.signal }), { label: 'Time-space diagrams of speed without and with control' }),
+      sl && loadFigure(sl, () => figure(`analyses/${id}/figures/speed-limits`, { signal: ctx.signal }), { label: 'Speed limits applied in the control zone' }),
+    ]);
+  }
+
+  function drawEnded() {
+    clear(body);
+    if (a.status === 'failed') {
+      body.append(h('div.msg.error', { role: 'alert' }, h('strong', 'The analysis failed. '), a.error || 'no reason given',
+        h('p', h('a', { href: '#/new' }, 'Start a new analysis'), ' with other options.')));
+    } else {
+      body.append(h('div.msg.warn', { role: 'status' }, h('strong', 'Cancelled. '),
+        `It stopped after ${(a.progress || {}).windows_done || 0} of ${(a.progress || {}).windows_total || '?'} windows. `,
+        h('a', { href: '#/new' }, 'Start a new analysis'), '.'));
+    }
+  }
+
+  async function update() {
+    drawHead();
+    if (a.status === 'succeeded') {
+      if (lastStatus !== 'succeeded') {
+        if (!scenario) {
+          try { scenario = await get(`scenarios/${a.scenario_id}`, { signal: ctx.signal }); } catch (e) { if (e.name === 'AbortError') throw e; }
+        }
+        if (lastStatus) announce('Analysis finished: the result is shown');
+        await drawResult();
+      }
+    } else if (TERMINAL.has(a.status)) {
+      if (lastStatus !== a.status) { drawEnded(); announce(`Analysis ${a.status}`); }
+    } else {
+      await drawRunning();
+    }
+    lastStatus = a.status;
+  }
+
+  await update();
+  if (!TERMINAL.has(a.status)) {
+    ctx.every(700, async () => {
+      try {
+        a = await get(`analyses/${id}`, { signal: ctx.signal });
+      } catch (e) {
+        if (e instanceof ApiError && e.status === 0) return true; // the service restarts: keep polling
+        throw e;
+      }
+      await update();
+      return !TERMINAL.has(a.status);
+    });
+  }
+  return {
+    onUnits: async () => {
+      drawHead();
+      if (a.status === 'succeeded') { lastStatus = null; await update(); }
+    },
+  };
+}
+
+// ---- all analyses ----
+
+export async function list(root, ctx) {
+  ctx.setTitle('Analyses');
+  root.append(h('div.row', h('h1', 'Analyses'), h('span.spacer'), h('a.button', { href: '#/new' }, 'New analysis')));
+  const box = h('section.panel');
+  root.append(box);
+  async function draw() {
+    const { items } = await get('analyses', { signal: ctx.signal, query: { limit: 1000 } });
+    clear(box);
+    box.append(sortableTable({
+      caption: `${items.length} analys${items.length === 1 ? 'is' : 'es'}`,
+      rows: items,
+      sort: { key: 'created_at', dir: 'descending' },
+      empty: 'No analyses yet.',
+      columns: [
+        { key: 'label', label: 'analysis', header: true, render: (r) => h('a', { href: `#/analyses/${r.id}` }, r.label) },
+        { key: 'status', label: 'status', render: (r) => badge(r.status) },
+        { key: 'progress', label: 'windows', num: true, value: (r) => r.progress.windows_done, render: (r) => `${r.progress.windows_done} / ${r.progress.windows_total ?? '?'}` },
+        { key: 'delay', label: 'delay per vehicle (min)', num: true, value: (r) => r.result?.delay_per_vehicle_min, render: (r) => fmt(r.result?.delay_per_vehicle_min, 2) },
+        { key: 'cc', label: 'controllable congestion (%)', num: true, value: (r) => r.result?.controllable_congestion, render: (r) => (r.result ? fmt(r.result.controllable_congestion * 100, 1) : '–') },
+        { key: 'created_at', label: 'submitted', render: (r) => fmtDate(r.created_at) },
+      ],
+    }));
+    return items.some((r) => !TERMINAL.has(r.status));
+  }
+  if (await draw()) ctx.every(2000, draw);
+}

@@ -1,0 +1,100 @@
+// Portfolio: the congestion-vs-controllability decision chart over every finished analysis (each
+// point opens its result) and a sortable table beside it.
+
+import { h, clear } from '../dom.js';
+import { get, figure } from '../api.js';
+import { fmt } from '../units.js';
+import { loadFigure } from '../plots.js';
+import { sortableTable } from '../table.js';
+import { HEADLINE, headlineValue } from './analysis.js';
+import { go } from '../app.js';
+
+const ID_RE = /^[0-9a-f]{32}$|^[0-9a-f-]{36}$/i;
+
+function idOfPoint(pt, items) {
+  const cd = pt.customdata;
+  const cands = Array.isArray(cd) ? cd : [cd];
+  for (const c of cands) if (typeof c === 'string' && items.some((a) => a.id === c)) return c;
+  for (const c of cands) if (typeof c === 'string' && ID_RE.test(c)) return c;
+  if (pt.id && items.some((a) => a.id === pt.id)) return pt.id;
+  // nearest finished analysis to the clicked point (x: delay per vehicle, y: controllable congestion)
+  let best = null;
+  let bestD = Infinity;
+  for (const a of items) {
+    const x = a.result?.delay_per_vehicle_min;
+    const y = a.result?.controllable_congestion;
+    if (typeof x !== 'number' || typeof y !== 'number') continue;
+    for (const yy of [y, y * 100]) {
+      const d = Math.hypot((x - pt.x) / (Math.abs(pt.x) + 1), (yy - pt.y) / (Math.abs(pt.y) + 1));
+      if (d < bestD) { bestD = d; best = a.id; }
+    }
+  }
+  return bestD < 0.05 ? best : null;
+}
+
+/** Quadrant names from the figure's threshold lines and quadrant annotations (best effort). */
+function quadrantOf(fig) {
+  const layout = fig.layout || {};
+  const shapes = layout.shapes || [];
+  const vx = shapes.find((s) => s.type === 'line' && s.x0 === s.x1 && s.xref !== 'paper');
+  const hy = shapes.find((s) => s.type === 'line' && s.y0 === s.y1 && s.yref !== 'paper');
+  const notes = (layout.annotations || []).filter((n) => typeof n.text === 'string' && /action|deploy|atm|capacity/i.test(n.text));
+  if (!vx || !hy || notes.length < 3) return null;
+  const xt = Number(vx.x0);
+  const yt = Number(hy.y0);
+  const named = notes.map((n) => ({ text: n.text.replace(/<[^>]+>/g, ' ').replace(/\s+/g, ' ').trim(), x: n.x, y: n.y, xref: n.xref, yref: n.yref }));
+  const side = (n, axis) => {
+    const v = Number(n[axis]);
+    const ref = axis === 'x' ? n.xref : n.yref;
+    if (ref && ref.includes('paper')) return v >= 0.5;
+    return axis === 'x' ? v >= xt : v >= yt;
+  };
+  return (x, y) => {
+    const q = named.find((n) => side(n, 'x') === (x >= xt) && side(n, 'y') === (y >= yt));
+    return q ? q.text : null;
+  };
+}
+
+export async function render(root, ctx) {
+  ctx.setTitle('Portfolio');
+  root.append(h('h1', 'Portfolio: how congested, how controllable'));
+  const grid = h('div.grid.wide-left');
+  const chart = h('div.figure.tall', { dataset: { figure: 'decision-chart' } });
+  const chartPanel = h('section.panel', { 'aria-labelledby': 'dc-h' }, h('h2#dc-h', 'Decision chart'),
+    h('p.hint', 'x: delay per vehicle without control; y: controllable congestion (the share of that delay speed limits remove). Click a point to open its result.'),
+    chart);
+  const tablePanel = h('section.panel', { 'aria-labelledby': 'pt-h' }, h('h2#pt-h', 'Finished analyses'));
+  grid.append(chartPanel, tablePanel);
+  root.append(grid);
+
+  const { items } = await get('analyses', { signal: ctx.signal, query: { status: 'succeeded', limit: 1000 } });
+  const div = await loadFigure(chart, () => figure('decision-chart', { signal: ctx.signal }), { label: 'Decision chart: congestion versus controllability of every finished analysis' });
+  let classify = null;
+  if (div) {
+    classify = quadrantOf({ layout: div.layout });
+    div.on('plotly_click', (ev) => {
+      const pt = ev && ev.points && ev.points[0];
+      if (!pt) return;
+      const id = idOfPoint(pt, items);
+      if (id) go(`#/analyses/${id}`);
+    });
+  }
+  const cols = [
+    { key: 'label', label: 'analysis', header: true, render: (r) => h('a', { href: `#/analyses/${r.id}` }, r.label) },
+    ...HEADLINE.filter((it) => it.key !== 'controlled_tts').map((it) => ({
+      key: it.key, label: `${it.label} (${it.unit})`, num: true,
+      value: (r) => headlineValue(r.result, it), render: (r) => fmt(headlineValue(r.result, it), it.digits),
+    })),
+  ];
+  if (classify) {
+    cols.push({ key: 'quadrant', label: 'decision', value: (r) => classify(r.result?.delay_per_vehicle_min, r.result?.controllable_congestion) || '' });
+  }
+  clear(tablePanel);
+  tablePanel.append(h('h2#pt-h', 'Finished analyses'), sortableTable({
+    caption: `${items.length} finished analys${items.length === 1 ? 'is' : 'es'}`,
+    rows: items,
+    sort: { key: 'delay_per_vehicle', dir: 'descending' },
+    empty: 'No finished analyses yet: start one from New analysis.',
+    columns: cols,
+  }));
+}
