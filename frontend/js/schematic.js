@@ -74,8 +74,9 @@ export function schematic(def, ramps = {}) {
   svg.append(s('title', { id: titleId }, `Schematic of ${def.name || 'the corridor'}`));
   svg.append(s('desc', { id: descId }, describe(def, ramps)));
 
-  const cz = def.control_zone;
-  if (cz && segs.length) {
+  const cz0 = def.control_zone;
+  const cz = cz0 && segs.length ? { first_segment: Math.min(cz0.first_segment, segs.length - 1), last_segment: Math.min(Math.max(cz0.last_segment, cz0.first_segment), segs.length - 1) } : null;
+  if (cz) {
     const a = X(starts[cz.first_segment] ?? 0);
     const b = X((starts[cz.last_segment] ?? 0) + (segs[cz.last_segment]?.length_km ?? 0));
     svg.append(s('rect', { x: a, y: roadTop - 30, width: Math.max(1, b - a), height: maxLanes * laneH + 48, fill: '#fdf0c8', stroke: '#b07d00', 'stroke-dasharray': '6 3', rx: 4 }));

@@ -81,7 +81,7 @@ export function describeKey(key, value) {
     ['_veh_h_lane', 'veh/h/lane'], ['_person_h', 'person·h'], ['_min', 'min'], ['_s', 's'], ['_veh', 'veh'],
   ];
   if (key.endsWith('_veh_h')) {
-    const flow = /(demand|flow|capacity|inflow|outflow)/.test(key);
+    const flow = !/(tts|vht|delay|time)/.test(key) && /(demand|flow|capacity|inflow|outflow)/.test(key);
     return { label: key.slice(0, -6).replace(/_/g, ' '), unit: flow ? 'veh/h' : 'veh·h', value: n, numeric: true };
   }
   for (const [suf, u] of plain) {

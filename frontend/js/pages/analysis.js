@@ -57,14 +57,33 @@ export function summaryRows(summary, prefix = '') {
       const d = describeKey(k, v);
       if (!d) continue;
       const label = prefix ? `${prefix.replace(/[._]/g, ' ')}: ${d.label}` : d.label;
-      out.push([label, d.numeric ? d.value : String(v), d.unit, path]);
+      out.push([label, d.numeric ? d.value : v, d.unit, path]);
     }
   }
   return out;
 }
 
+const MPC_KEYS = new Set(['windows', 'windows_failed', 'windows_fallback', 'iterations_median', 'iterations_max',
+  'window_seconds_median', 'window_seconds_max', 'active_limit_share', 'backend', 'np', 'nc', 'starts', 'steps', 'step_s', 'wall_s']);
+const LABELS = {
+  uncontrolled_tts_veh_h: 'total time spent, no control', controlled_tts_veh_h: 'total time spent, with speed limits',
+  freeflow_tts_veh_h: 'total time spent at free flow', uncontrolled_delay_veh_h: 'delay, no control',
+  controlled_delay_veh_h: 'delay, with speed limits', controllable_congestion: 'controllable congestion',
+  delay_per_vehicle_min: 'delay per vehicle, no control', tt_reduced_per_vehicle_min: 'travel time saved per vehicle',
+  vehicles: 'vehicles served', congested: 'congested', windows: 'MPC windows', windows_failed: 'windows without a converged plan',
+  windows_fallback: 'windows that needed a second start', iterations_median: 'IPOPT iterations, median', iterations_max: 'IPOPT iterations, most',
+  window_seconds_median: 'solve time per window, median', window_seconds_max: 'solve time per window, longest',
+  active_limit_share: 'share of limits below the maximum', backend: 'optimizer backend', np: 'prediction horizon Np', nc: 'control horizon Nc',
+  starts: 'starts per window', steps: 'steps', step_s: 'time step', wall_s: 'wall time of the analysis',
+  'constraints.hold_steps': 'hold length H (steps)', 'constraints.min_speed_limit_kmh': 'lowest speed limit',
+  'constraints.max_spatial_step_kmh': 'largest change between adjacent segments', 'constraints.max_temporal_step_kmh': 'largest change per step',
+};
+
 function fmtValue(v) {
+  if (v === null || v === undefined || v === 'null') return 'none';
+  if (typeof v === 'boolean') return v ? 'yes' : 'no';
   if (typeof v !== 'number') return String(v);
+  if (Number.isInteger(v)) return fmt(v, 0);
   const a = Math.abs(v);
   return fmt(v, a >= 1000 ? 0 : a >= 10 ? 1 : a >= 1 ? 2 : 3);
 }
@@ -166,6 +185,9 @@ export async function detail(root, ctx) {
     clear(body);
     const s = a.result || {};
     body.append(cards(s));
+    if (Array.isArray(s.warnings) && s.warnings.length) {
+      body.append(h('div.msg.warn', { role: 'note' }, h('strong', 'Notes on this result'), h('ul', s.warnings.map((w) => h('li', w)))));
+    }
     const tsPanel = h('section.panel', { 'aria-labelledby': 'ts-h' },
       h('h2#ts-h', 'Time-space diagrams: speed without and with control'),
       h('p.hint', `Time on the horizontal axis, distance (${unit('length')}, direction of travel upward) on the vertical; speed as colour on one scale, red = slow.`),
@@ -177,17 +199,24 @@ export async function detail(root, ctx) {
     const dl = h('div.row',
       h('button.secondary', { type: 'button', onclick: () => download(`ccong-${a.id}.json`, JSON.stringify(a, null, 2), 'application/json') }, 'Download JSON'),
       h('button.secondary', { type: 'button', onclick: () => download(`ccong-${a.id}-${units()}.csv`, resultCsv(a), 'text/csv') }, `Download CSV (${units() === 'us' ? 'US units' : 'metric'})`));
-    const rows = summaryRows(s).filter(([, v]) => v !== '' && v !== undefined);
+    const rows = summaryRows(s).filter(([, v, , key]) => key !== 'scenario' && !key.startsWith('warnings'));
+    const groups = [
+      ['Congestion', rows.filter(([, , , k]) => !MPC_KEYS.has(k) && !k.startsWith('constraints.'))],
+      ['MPC run', rows.filter(([, , , k]) => MPC_KEYS.has(k))],
+      ['Operational constraints', rows.filter(([, , , k]) => k.startsWith('constraints.'))],
+    ];
     const grid = h('div.grid');
-    grid.append(h('section.panel', { 'aria-labelledby': 'all-h' }, h('h2#all-h', 'All figures of the result'), dl,
-      sortableTable({
-        rows: rows.map(([label, value, u, key]) => ({ label, value, unit: u, key })),
-        columns: [
-          { key: 'label', label: 'quantity', header: true },
-          { key: 'value', label: 'value', num: true, render: (r) => fmtValue(r.value) },
-          { key: 'unit', label: 'unit' },
-        ],
-      })));
+    const allPanel = h('section.panel', { 'aria-labelledby': 'all-h' }, h('h2#all-h', 'All figures of the result'), dl);
+    for (const [title, list0] of groups) {
+      if (!list0.length) continue;
+      allPanel.append(h('div.table-wrap', h('table.compact', h('caption', title),
+        h('thead', h('tr', h('th', { scope: 'col' }, 'quantity'), h('th.num', { scope: 'col' }, 'value'), h('th', { scope: 'col' }, 'unit'))),
+        h('tbody', list0.map(([label, value, u, key]) => h('tr', { dataset: { key } },
+          h('th', { scope: 'row' }, LABELS[key] || label),
+          h('td.num', fmtValue(value)),
+          h('td', u)))))));
+    }
+    grid.append(allPanel);
     const corridorPanel = h('section.panel', { 'aria-labelledby': 'cor-h' }, h('h2#cor-h', 'Corridor'));
     grid.append(corridorPanel);
     body.append(grid);
