@@ -295,16 +295,22 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
     x = ca.vertcat(theta, ca.vec(RHO), ca.vec(V), ca.vec(W), ca.vec(R_on), ca.vec(B_off), S)
     lb_theta = np.concatenate([np.full(n, getattr(b, nm)[0]) for nm in PARAM_NAMES])
     ub_theta = np.concatenate([np.full(n, getattr(b, nm)[1]) for nm in PARAM_NAMES])
+    # v_free must respect the CFL speed L / delta, which the scenario checks (2 % margin)
+    cfl_kmh = 0.98 * obs.cell_km / (obs.step_s / 3600.0)
+    vf = PARAM_NAMES.index("v_free_kmh")
+    ub_theta[vf * n : (vf + 1) * n] = np.minimum(ub_theta[vf * n : (vf + 1) * n], cfl_kmh)
+    lb_theta[vf * n : (vf + 1) * n] = np.minimum(lb_theta[vf * n : (vf + 1) * n], 0.5 * cfl_kmh)
     init_theta = np.concatenate([
         np.full(n, v) for v in (
             max(b.tau_s[0], min(b.tau_s[1], 20.0)),
             max(b.nu_km2_h[0], min(b.nu_km2_h[1], 20.0)),
             max(b.kappa_veh_km_lane[0], min(b.kappa_veh_km_lane[1], 30.0)),
             max(b.rho_cr_veh_km_lane[0], min(b.rho_cr_veh_km_lane[1], 30.0)),
-            max(b.v_free_kmh[0], min(b.v_free_kmh[1], float(np.percentile(v_obs, 95)))),
+            max(b.v_free_kmh[0], min(b.v_free_kmh[1], 0.95 * cfl_kmh, float(np.percentile(v_obs, 95)))),
             max(b.alpha[0], min(b.alpha[1], 1.5)),
         )
     ])
+    init_theta = np.clip(init_theta, lb_theta, ub_theta)
     lbx = np.concatenate([lb_theta, np.full(m, 1e-3), np.full(m, 0.5), np.zeros(K),
                           np.full(n_on * K, b.on_ramp_veh_h[0] / 1000.0), np.full(n_off * K, b.split_ratio[0]), [0.0]])
     ubx = np.concatenate([ub_theta, np.full(m, rho_max), np.full(m, 200.0), np.full(K, np.inf),

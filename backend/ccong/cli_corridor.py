@@ -61,6 +61,10 @@ def register(subparsers: Any) -> None:
     cal.add_argument("--out", required=True, help="calibrated-parameter JSON to write")
     cal.add_argument("--json", action="store_true", help="print one JSON object with the fit errors")
     cal.add_argument("--max-wall-s", type=float, default=540.0, help="IPOPT wall-time limit, s (default 540)")
+    cal.add_argument("--weight-speed", type=float, default=1.0, help="weight of the speed error (default 1)")
+    cal.add_argument("--weight-density", type=float, default=1.0, help="weight of the density error (default 1)")
+    cal.add_argument("--weight-tts", type=float, default=1.0,
+                     help="weight of the squared relative TTS error (default 1; 0 = pure speed/density fit)")
     cal.add_argument("--verbose", action="store_true", help="print IPOPT's iterations")
     cal.set_defaults(func=cmd_calibrate)
 
@@ -98,7 +102,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except DataFormatError as e:
         print(f"ccong calibrate: {e}", file=sys.stderr)
         return 2
-    res = calibrate(obs, CalibrationOptions(max_wall_s=args.max_wall_s, print_level=5 if args.verbose else 0))
+    res = calibrate(obs, CalibrationOptions(
+        max_wall_s=args.max_wall_s, print_level=5 if args.verbose else 0, weight_speed=args.weight_speed,
+        weight_density=args.weight_density, weight_tts=args.weight_tts,
+    ))
     save_params(res.params, args.out)
     summary = {**res.summary(), "out": args.out}
     if args.json:
