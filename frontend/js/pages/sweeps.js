@@ -133,11 +133,11 @@ function sensitivityFigure(sw) {
     ],
     layout: {
       title: { text: `Sensitivity to ${PARAMS[sw.parameter]?.label.toLowerCase() || sw.parameter}` },
-      xaxis: { title: { text: paramLabel(sw.parameter) }, zeroline: false },
-      yaxis: { title: { text: 'controllable congestion (%)' }, rangemode: 'tozero' },
-      yaxis2: { title: { text: 'minutes per vehicle' }, overlaying: 'y', side: 'right', rangemode: 'tozero' },
-      legend: { orientation: 'h', y: -0.25 },
-      margin: { t: 50, r: 70, l: 70, b: 90 },
+      xaxis: { title: { text: paramLabel(sw.parameter) }, zeroline: false, anchor: 'y2' },
+      yaxis: { title: { text: 'controllable<br>congestion (%)' }, domain: [0.56, 1], zeroline: true, zerolinecolor: '#888' },
+      yaxis2: { title: { text: 'minutes per<br>vehicle' }, domain: [0, 0.44], zeroline: true, zerolinecolor: '#888' },
+      legend: { orientation: 'h', y: -0.22 },
+      margin: { t: 50, r: 20, l: 80, b: 90 },
       height: 420,
     },
   };
