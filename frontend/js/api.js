@@ -16,6 +16,8 @@ async function request(method, path, { json, form, signal, query } = {}) {
   const url = new URL(path.startsWith('/') ? path : `${API}/${path}`, window.location.origin);
   for (const [k, v] of Object.entries(query || {})) if (v !== undefined && v !== null) url.searchParams.set(k, v);
   const init = { method, signal, headers: { Accept: 'application/json' } };
+  const key = apiKey();
+  if (key) init.headers.Authorization = `Bearer ${key}`;
   if (json !== undefined) {
     init.headers['Content-Type'] = 'application/json';
     init.body = JSON.stringify(json);
@@ -37,6 +39,15 @@ async function request(method, path, { json, form, signal, query } = {}) {
     throw new ApiError(resp.status, message, (body && Array.isArray(body.errors)) ? body.errors : []);
   }
   return body;
+}
+
+// ---- API keys (a service started with --require-keys): kept for this browser tab only ----
+const KEY = 'ccong.apiKey';
+export function apiKey() {
+  try { return sessionStorage.getItem(KEY) || ''; } catch { return ''; }
+}
+export function setApiKey(k) {
+  try { if (k) sessionStorage.setItem(KEY, k); else sessionStorage.removeItem(KEY); } catch { /* private mode */ }
 }
 
 export const get = (path, opts) => request('GET', path, opts);

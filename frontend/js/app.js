@@ -2,7 +2,7 @@
 // requests and timers when the route changes, ctx.every() polls.
 
 import { h, clear, announce } from './dom.js';
-import { get, ApiError } from './api.js';
+import { ApiError, apiKey, setApiKey } from './api.js';
 import { units, setUnits, onUnits } from './units.js';
 import { purgeAll } from './plots.js';
 import * as corridors from './pages/corridors.js';
@@ -81,6 +81,10 @@ async function route({ keepFocus = false } = {}) {
     active.page = (await found[1](main, ctx)) || null;
   } catch (e) {
     if (e.name === 'AbortError') return;
+    if (e instanceof ApiError && e.status === 401) {
+      main.append(keyForm(e.message));
+      return;
+    }
     console.error(e);
     main.append(h('div.msg.error', { role: 'alert' },
       e instanceof ApiError ? e.message : `Something went wrong: ${e.message}`));
@@ -89,6 +93,18 @@ async function route({ keepFocus = false } = {}) {
     const h1 = main.querySelector('h1');
     if (h1) { h1.setAttribute('tabindex', '-1'); h1.focus({ preventScroll: true }); }
   }
+}
+
+/** The service requires API keys: ask for one (sent as Authorization: Bearer KEY). */
+function keyForm(message) {
+  const input = h('input#api-key', { type: 'password', name: 'key', autocomplete: 'off', required: true });
+  const form = h('form.panel', { onsubmit: (ev) => { ev.preventDefault(); setApiKey(input.value.trim()); route(); } },
+    h('h1', 'API key needed'),
+    h('div.msg.warn', { role: 'alert' }, message, apiKey() ? ' The key given was refused.' : ''),
+    h('div.field', h('label', { for: 'api-key' }, 'Your agency\'s API key'), input,
+      h('div.hint', 'Created with `ccong agency create NAME`; kept in this browser tab only.')),
+    h('button', { type: 'submit' }, 'Use this key'));
+  return form;
 }
 
 function initUnits() {
