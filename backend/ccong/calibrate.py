@@ -47,7 +47,7 @@ class CalibrationBounds:
     kappa_veh_km_lane: tuple[float, float] = (5.0, 60.0)
     rho_cr_veh_km_lane: tuple[float, float] = (15.0, 60.0)
     v_free_kmh: tuple[float, float] = (60.0, 140.0)
-    alpha: tuple[float, float] = (0.5, 5.0)
+    alpha: tuple[float, float] = (1.0, 5.0)
     on_ramp_veh_h: tuple[float, float] = (0.0, 2500.0)
     split_ratio: tuple[float, float] = (0.0, 0.7)
 
