@@ -39,6 +39,10 @@ class AnalysisOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     backend: Literal["casadi", "pyomo"] = "casadi"
+    formulation: Literal["cap-inequality", "smooth"] = Field(
+        default="cap-inequality",
+        description="speed cap as inequality rows on the decided speed (fast) or the paper's sm equality",
+    )
     np: int | None = Field(default=None, ge=1, le=400, description="prediction horizon Np, steps (default 40, or 2H)")
     nc: int | None = Field(default=None, ge=1, le=400, description="control horizon Nc, steps (default 5, or H)")
     starts: int = Field(default=1, ge=1, le=10, description="solve each window from this many cascade starts, keep the best")

@@ -87,7 +87,7 @@ def desired_speed(ops: Ops, p: Params, rho: Any, u: Any) -> Any:
     a, b = p.control_first, p.control_last + 1
     if b <= a:
         return fd
-    return ops.concat(fd[:a], ops.min(fd[a:b], u), fd[b:])
+    return ops.concat(fd[:a], ops.cap(fd[a:b], u), fd[b:])
 
 
 def origin_inflow(ops: Ops, p: Params, rho_first: Any, w: Any, demand: Any) -> Any:

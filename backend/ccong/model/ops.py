@@ -49,17 +49,42 @@ class Ops:
     def concat(self, *parts: Any) -> np.ndarray:
         return np.concatenate([np.atleast_1d(p) for p in parts])
 
+    def cap(self, desired: Any, limit: Any) -> Any:
+        """The desired speed under a speed limit: min(V(rho), u) (smoothed when ``smooth``)."""
+        return self.min(desired, limit)
+
 
 class SymbolicOps(Ops):
-    """Operations on object arrays of an engine's scalar expressions (always smoothed)."""
+    """Operations on object arrays of an engine's scalar expressions (always smoothed).
+
+    With ``cap_as_constraint`` the speed-limit cap is not an operator but a choice: ``cap`` returns the
+    decision variable itself (the desired speed the limit imposes) and records the pair
+    (V(rho), decision) in ``cap_pairs``, for the formulation to add ``decision <= V(rho)``. The exact
+    min(V, u) with u free in [0, 150] reaches exactly the desired speeds in [0, V(rho)], so this is the
+    same set of controls without the kink of sm (see ``ccong.optimize.formulation``).
+    """
 
     symbolic = True
 
-    def __init__(self, exp: Callable[[Any], Any], sqrt: Callable[[Any], Any], eps: float = SMOOTH_EPS) -> None:
+    def __init__(
+        self,
+        exp: Callable[[Any], Any],
+        sqrt: Callable[[Any], Any],
+        eps: float = SMOOTH_EPS,
+        cap_as_constraint: bool = False,
+    ) -> None:
         super().__init__(smooth=True, eps=eps)
         self._exp = np.frompyfunc(exp, 1, 1)
         self._sqrt = np.frompyfunc(sqrt, 1, 1)
         self._sqrt_scalar = sqrt
+        self.cap_as_constraint = cap_as_constraint
+        self.cap_pairs: list[tuple[Any, Any]] = []
+
+    def cap(self, desired: Any, limit: Any) -> Any:
+        if not self.cap_as_constraint:
+            return self.min(desired, limit)
+        self.cap_pairs.extend(zip(desired, limit, strict=True))
+        return limit
 
     def exp(self, x: Any) -> Any:
         return self._exp(x)
@@ -85,16 +110,16 @@ EXACT = Ops(smooth=False)
 SMOOTH = Ops(smooth=True)
 
 
-def casadi_ops() -> SymbolicOps:
+def casadi_ops(cap_as_constraint: bool = False) -> SymbolicOps:
     import casadi as ca
 
-    return SymbolicOps(ca.exp, ca.sqrt)
+    return SymbolicOps(ca.exp, ca.sqrt, cap_as_constraint=cap_as_constraint)
 
 
-def pyomo_ops() -> SymbolicOps:
+def pyomo_ops(cap_as_constraint: bool = False) -> SymbolicOps:
     import pyomo.environ as pyo
 
-    return SymbolicOps(pyo.exp, pyo.sqrt)
+    return SymbolicOps(pyo.exp, pyo.sqrt, cap_as_constraint=cap_as_constraint)
 
 
 def as_objects(values: Any) -> np.ndarray:

@@ -1,0 +1,133 @@
+"""The engine's entry point: a Scenario and options in, an AnalysisResult out.
+
+The CLI, the Celery task and the embedded runner all call :func:`run_analysis`. Long work reports
+progress through a callback after every window and stops when ``should_cancel`` says so.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ccong.metrics import CongestionMetrics, freeflow_tts_veh_h, vehicles_served
+from ccong.model.simulate import Trajectory, simulate
+from ccong.optimize.constraints import violations
+from ccong.optimize.mpc import run_mpc
+from ccong.optimize.window import SolverLimits, WindowSolver
+from ccong.options import AnalysisOptions
+from ccong.result import AnalysisResult, Geometry, Progress
+from ccong.scenario import Scenario
+
+
+def make_solver(backend: str, formulation: str = "cap-inequality") -> WindowSolver:
+    if backend == "casadi":
+        from ccong.optimize.casadi_backend import CasadiWindowSolver
+
+        return CasadiWindowSolver(formulation)
+    if backend == "pyomo":
+        from ccong.optimize.pyomo_backend import PyomoWindowSolver
+
+        return PyomoWindowSolver(formulation)
+    raise ValueError(f"backend = {backend!r} is unknown; use 'casadi' or 'pyomo'")
+
+
+def geometry_of(scenario: Scenario) -> Geometry:
+    a = scenario.arrays
+    return Geometry(
+        length_km=a.length_km.tolist(),
+        lanes=a.lanes.tolist(),
+        control_first=scenario.control_zone.first_segment,
+        control_last=scenario.control_zone.last_segment,
+        step_s=scenario.step_s,
+        on_ramps=[r.segment for r in scenario.on_ramps],
+        off_ramps=[r.segment for r in scenario.off_ramps],
+    )
+
+
+def simulate_plan(scenario: Scenario, limits: np.ndarray | None) -> Trajectory:
+    """The exact plant over the whole period, without limits or under a given plan (T x n_controlled)."""
+    a = scenario.arrays
+    return simulate(scenario.params, a.rho0, a.v0, a.w0, limits, scenario.exogenous)
+
+
+def metrics_of(scenario: Scenario, uncontrolled: Trajectory, controlled: Trajectory) -> CongestionMetrics:
+    p, exo = scenario.params, scenario.exogenous
+    return CongestionMetrics(
+        uncontrolled_tts_veh_h=uncontrolled.tts_veh_h(p),
+        controlled_tts_veh_h=controlled.tts_veh_h(p),
+        freeflow_tts_veh_h=freeflow_tts_veh_h(p, exo),
+        vehicles=vehicles_served(p, exo),
+    )
+
+
+def state_fields(tag: str, traj: Trajectory) -> dict[str, np.ndarray]:
+    return {f"density_{tag}": traj.rho, f"speed_{tag}": traj.v, f"flow_{tag}": traj.q, f"queue_{tag}": traj.w}
+
+
+def run_analysis(
+    scenario: Scenario,
+    options: AnalysisOptions | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    should_cancel: Callable[[], bool] | None = None,
+    observed: dict[str, np.ndarray] | None = None,
+) -> AnalysisResult:
+    """Controllable congestion of one scenario: uncontrolled plant, MPC, controlled plant re-simulated."""
+    options = options or AnalysisOptions()
+    started = time.perf_counter()
+    notes = scenario.stability_warnings()
+    for msg in notes:
+        warnings.warn(msg, stacklevel=2)
+    n_p, n_c = options.horizons
+    a = scenario.arrays
+    uncontrolled = simulate_plan(scenario, None)
+    deadline = time.monotonic() + options.max_total_s if options.max_total_s else None
+    run = run_mpc(
+        scenario.params, a.rho0, a.v0, a.w0, scenario.exogenous,
+        solver=make_solver(options.backend, options.formulation),
+        constraints=options.constraints,
+        n_p=n_p, n_c=n_c, starts=options.starts,
+        limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
+        progress=progress, should_cancel=should_cancel, deadline=deadline,
+    )
+    # the reported metric comes from the applied limits re-simulated on the exact model
+    controlled = simulate_plan(scenario, run.limits)
+    metrics = metrics_of(scenario, uncontrolled, controlled)
+    broken = violations(options.constraints, run.limits)
+    if broken:
+        notes.append(f"applied limits break operational constraints: {broken}")
+    if metrics.congested and metrics.controllable_congestion < 0:
+        notes.append("the controlled run is slower than the uncontrolled one: the MPC found no useful control")
+    if run.windows_failed:
+        notes.append(f"{run.windows_failed} window(s) found no converged plan; the best feasible start was applied")
+    windows = [w.as_dict() for w in run.windows]
+    iters = [w["iterations"] for w in windows]
+    summary: dict[str, Any] = {
+        "scenario": scenario.name,
+        **metrics.as_dict(),
+        "windows": len(windows),
+        "windows_failed": run.windows_failed,
+        "windows_fallback": sum(1 for w in run.windows if w.starts_tried > 1),
+        "iterations_median": float(np.median(iters)) if iters else 0.0,
+        "iterations_max": int(max(iters)) if iters else 0,
+        "window_seconds_median": float(np.median([w["seconds"] for w in windows])) if windows else 0.0,
+        "window_seconds_max": float(max(w["seconds"] for w in windows)) if windows else 0.0,
+        "active_limit_share": float(np.mean([w["active_share"] for w in windows])) if windows else 0.0,
+        "backend": options.backend,
+        "formulation": options.formulation,
+        "np": n_p,
+        "nc": n_c,
+        "starts": options.starts,
+        "constraints": options.constraints.model_dump(),
+        "steps": scenario.steps,
+        "step_s": scenario.step_s,
+        "warnings": notes,
+        "wall_s": time.perf_counter() - started,
+    }
+    fields = {**state_fields("uncontrolled", uncontrolled), **state_fields("controlled", controlled),
+              "speed_limits": run.limits}
+    return AnalysisResult(summary=summary, windows=windows, fields=fields, geometry=geometry_of(scenario),
+                          observed=observed)

@@ -1,0 +1,214 @@
+"""The receding-horizon driver (paper, section "Model Predictive Control").
+
+At control step k (t_k = k Nc) the window {t_k, ..., t_k + Np} is solved from the measured plant state;
+the first Nc limits are applied to the exact (unsmoothed) plant, the window shifts by Nc, and the last
+window is truncated to the remaining horizon. Each window is tried from an ordered cascade of starts;
+candidates are judged by the window's TTS re-simulated on the exact model, never by solver status
+alone, so a solver that stops in the flat no-control region cannot beat a start that controls.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ccong.model.metanet import Params
+from ccong.model.simulate import Exogenous, simulate
+from ccong.optimize.constraints import project_start, violations
+from ccong.optimize.window import (
+    SolverLimits,
+    WindowProblem,
+    WindowSolution,
+    WindowSolver,
+    WindowStart,
+    make_start,
+    window_tts_exact,
+)
+from ccong.options import ConstraintOptions
+from ccong.result import Cancelled, Progress
+from ccong.scenario import SPEED_LIMIT_MAX_KMH
+
+#: constant-limit starts after the measured mean speed (paper's cascade), km/h
+CONSTANT_STARTS_KMH = (SPEED_LIMIT_MAX_KMH, 130.0, 100.0, 70.0, 50.0)
+#: a solved plan must re-simulate within this many veh-h of its start to count as a success
+TTS_TOLERANCE_VEH_H = 1e-6
+
+
+@dataclass
+class WindowRecord:
+    index: int
+    t_start: int
+    steps: int
+    status: str
+    outcome: str
+    iterations: int
+    seconds: float
+    start: str  # the start whose plan was applied
+    starts_tried: int
+    succeeded: bool  # some start converged to a plan at least as good as its own start
+    window_tts_veh_h: float
+    active_share: float  # share of applied segment-steps where the limit binds
+    attempts: list[dict[str, Any]] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class MpcRun:
+    limits: np.ndarray  # (T, m) applied limits, km/h
+    windows: list[WindowRecord]
+
+    @property
+    def windows_failed(self) -> int:
+        return sum(not w.succeeded for w in self.windows)
+
+
+def window_starts(t_start: int, steps: int, nc: int) -> list[tuple[int, int]]:
+    """(t_k, length) of every window over a horizon of ``steps``."""
+    return [(t, steps - t) for t in range(0, steps, nc)]
+
+
+def _cascade(
+    problem: WindowProblem, previous: np.ndarray | None, nc: int
+) -> Iterator[WindowStart]:
+    """The paper's ordered starts, each forward-simulated on the smoothed model; last a cold start."""
+    k, m = problem.steps, problem.params.n_controlled
+    c = problem.constraints
+    if previous is not None:
+        shifted = previous[nc:]
+        pad = np.repeat(previous[-1:], k - len(shifted), axis=0) if len(shifted) < k else shifted[:0]
+        yield make_start(problem, "previous", project_start(c, np.vstack([shifted, pad])[:k]))
+    mean_v = float(np.mean(problem.v0))
+    yield make_start(problem, "mean-speed", project_start(c, np.full((k, m), mean_v)))
+    for value in CONSTANT_STARTS_KMH:
+        yield make_start(problem, f"const-{value:g}", project_start(c, np.full((k, m), value)))
+    yield WindowStart(name="cold", u=project_start(c, np.full((k, m), SPEED_LIMIT_MAX_KMH)), traj=None)
+
+
+def _active_share(p: Params, rho: np.ndarray, u: np.ndarray, tol_kmh: float = 1.0) -> float:
+    """Share of segment-steps whose limit is below the uncapped desired speed (the limit binds)."""
+    from ccong.model.metanet import equilibrium_speed
+    from ccong.model.ops import EXACT
+
+    a, b = p.control_first, p.control_last + 1
+    fd = equilibrium_speed(EXACT, p, rho)[:, a:b]
+    return float(np.mean(u < fd - tol_kmh)) if u.size else 0.0
+
+
+def run_mpc(
+    p: Params,
+    rho0: np.ndarray,
+    v0: np.ndarray,
+    w0: float,
+    exo: Exogenous,
+    solver: WindowSolver,
+    constraints: ConstraintOptions,
+    n_p: int,
+    n_c: int,
+    starts: int = 1,
+    limits: SolverLimits | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    should_cancel: Callable[[], bool] | None = None,
+    deadline: float | None = None,
+    first_start_hook: Callable[[WindowStart], WindowStart] | None = None,
+) -> MpcRun:
+    """Run the receding-horizon MPC over ``exo.steps`` steps and return the applied limits."""
+    limits = limits or SolverLimits()
+    steps, m = exo.steps, p.n_controlled
+    applied = np.empty((steps, m))
+    rho, v, w = rho0.copy(), v0.copy(), float(w0)
+    previous: np.ndarray | None = None
+    u_prev: np.ndarray | None = None
+    records: list[WindowRecord] = []
+    schedule = [(t, min(n_p, steps - t)) for t in range(0, steps, n_c)]
+    started = time.perf_counter()
+    for index, (t_k, k) in enumerate(schedule):
+        if should_cancel is not None and should_cancel():
+            raise Cancelled(f"cancelled before window {index + 1} of {len(schedule)}")
+        problem = WindowProblem(p, rho, v, w, exo.window(t_k, k), t_k, u_prev, constraints)
+        plan, record = _solve_window(problem, solver, previous, n_c, starts, limits, index, first_start_hook,
+                                     deadline)
+        n_apply = min(n_c, k)
+        applied[t_k : t_k + n_apply] = plan[:n_apply]
+        plant = simulate(p, rho, v, w, plan[:n_apply], exo.window(t_k, n_apply))
+        record.active_share = _active_share(p, plant.rho[:-1], plan[:n_apply])
+        rho, v, w = plant.rho[-1], plant.v[-1], float(plant.w[-1])
+        previous, u_prev = plan, plan[n_apply - 1]
+        records.append(record)
+        if progress is not None:
+            progress(Progress(index + 1, len(schedule), time.perf_counter() - started))
+    return MpcRun(limits=applied, windows=records)
+
+
+def _solve_window(
+    problem: WindowProblem,
+    solver: WindowSolver,
+    previous: np.ndarray | None,
+    n_c: int,
+    starts: int,
+    limits: SolverLimits,
+    index: int,
+    first_start_hook: Callable[[WindowStart], WindowStart] | None,
+    deadline: float | None,
+) -> tuple[np.ndarray, WindowRecord]:
+    best_plan: np.ndarray | None = None
+    best_tts = np.inf
+    best_name = ""
+    best_sol: WindowSolution | None = None
+    successes = 0
+    attempts: list[dict[str, Any]] = []
+    total_iter, total_s = 0, 0.0
+    for i, start in enumerate(_cascade(problem, previous, n_c)):
+        if i == 0 and first_start_hook is not None:
+            start = first_start_hook(start)
+        start_tts = window_tts_exact(problem, start.u)
+        # every start is itself a plan the plant could follow: the best feasible one is the fallback
+        if not _violates(problem, start.u) and start_tts < best_tts:
+            best_plan, best_tts, best_name = start.u, start_tts, f"{start.name} (start plan)"
+        sol = solver.solve(problem, start, limits)
+        total_iter += sol.iterations
+        total_s += sol.seconds
+        sol_tts = window_tts_exact(problem, sol.u) if np.all(np.isfinite(sol.u)) else np.inf
+        feasible = np.isfinite(sol_tts) and not _violates(problem, sol.u)
+        success = sol.converged and feasible and sol_tts <= start_tts + TTS_TOLERANCE_VEH_H
+        attempts.append({"start": start.name, "outcome": sol.outcome, "iterations": sol.iterations,
+                         "seconds": round(sol.seconds, 4), "window_tts_veh_h": sol_tts, "start_tts_veh_h": start_tts})
+        if feasible and sol_tts < best_tts:
+            best_plan, best_tts, best_name, best_sol = sol.u, sol_tts, start.name, sol
+        if success:
+            successes += 1
+            if successes >= starts:
+                break
+        if deadline is not None and time.monotonic() > deadline:
+            break
+    if best_plan is None:
+        raise RuntimeError(f"window {index + 1}: no start plan satisfies the operational constraints")
+    last = best_sol if best_sol is not None else None
+    return best_plan, WindowRecord(
+        index=index,
+        t_start=problem.t_start,
+        steps=problem.steps,
+        status=last.status if last else attempts[-1]["outcome"],
+        outcome=last.outcome if last else attempts[-1]["outcome"],
+        iterations=total_iter,
+        seconds=total_s,
+        start=best_name,
+        starts_tried=len(attempts),
+        succeeded=successes > 0,
+        window_tts_veh_h=best_tts,
+        active_share=0.0,
+        attempts=attempts,
+    )
+
+
+def _violates(problem: WindowProblem, u: np.ndarray) -> bool:
+    """Whether a plan breaks an operational constraint, the boundary with the applied past included."""
+    if problem.u_prev is None:
+        return bool(violations(problem.constraints, u, t_offset=problem.t_start))
+    field = np.vstack([problem.u_prev, u])
+    return bool(violations(problem.constraints, field, t_offset=problem.t_start - 1))
