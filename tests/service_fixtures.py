@@ -8,6 +8,7 @@ CCONG_TEST_REDIS (default redis://127.0.0.1:6379/11).
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import socket
@@ -83,14 +84,15 @@ def wait_for(predicate: Callable[[], Any], timeout_s: float, what: str, interval
         time.sleep(interval_s)
 
 
+@functools.cache
 def ccong_command() -> list[str]:
-    """The installed ``ccong`` console script (beside this interpreter); the service subcommands alone
-    (``python -m ccong.cli_service``) while the main CLI module is absent."""
-    import importlib.util
-
+    """The installed ``ccong`` console script (beside this interpreter) when its ``serve`` subcommand works;
+    else the service subcommands alone (``python -m ccong.cli_service``, the same ``register``)."""
     exe = Path(sys.executable).with_name("ccong")
-    if exe.exists() and importlib.util.find_spec("ccong.cli") is not None:
-        return [str(exe)]
+    if exe.exists():
+        probe = subprocess.run([str(exe), "serve", "--help"], capture_output=True, text=True, timeout=120)
+        if probe.returncode == 0 and "--require-keys" in probe.stdout:
+            return [str(exe)]
     return [sys.executable, "-m", "ccong.cli_service"]
 
 
