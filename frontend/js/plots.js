@@ -30,6 +30,8 @@ export async function drawFigure(el, fig, { label, height } = {}) {
     return null;
   }
   const layout = { ...(fig.layout || {}) };
+  // plotly.py writes 'new text' for an hline annotation left without text: never show it
+  if (Array.isArray(layout.annotations)) layout.annotations = layout.annotations.filter((a) => a.text !== 'new text');
   delete layout.width;
   layout.autosize = true;
   if (height) layout.height = height;

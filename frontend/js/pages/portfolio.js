@@ -49,10 +49,33 @@ function quadrantOf(fig) {
     if (ref && ref.includes('paper')) return v >= 0.5;
     return axis === 'x' ? v >= xt : v >= yt;
   };
-  return (x, y) => {
-    const q = named.find((n) => side(n, 'x') === (x >= xt) && side(n, 'y') === (y >= yt));
+  const percent = /%/.test(JSON.stringify((layout.yaxis || {}).title || ''));
+  return (x, cc) => {
+    if (typeof x !== 'number' || typeof cc !== 'number') return null;
+    const y = percent ? cc * 100 : cc;
+    const sameX = named.filter((n) => side(n, 'x') === (x >= xt));
+    const q = sameX.length === 1 ? sameX[0] : sameX.find((n) => side(n, 'y') === (y >= yt));
     return q ? q.text : null;
   };
+}
+
+/** Widen a fixed axis range so that every point shows (e.g. a negative controllable congestion). */
+export function fitRange(fig) {
+  const layout = fig.layout || {};
+  for (const axis of ['x', 'y']) {
+    const ax = layout[`${axis}axis`];
+    if (!ax || !Array.isArray(ax.range)) continue;
+    const vals = (fig.data || []).filter((t) => !t.xaxis || t.xaxis === 'x')
+      .flatMap((t) => (Array.isArray(t[axis]) ? t[axis] : [])).filter((v) => typeof v === 'number' && Number.isFinite(v));
+    if (!vals.length) continue;
+    const [lo, hi] = ax.range;
+    const span = Math.abs(hi - lo) || 1;
+    const min = Math.min(...vals);
+    const max = Math.max(...vals);
+    if (min < lo) ax.range = [min - 0.06 * span, ax.range[1]];
+    if (max > ax.range[1]) ax.range = [ax.range[0], max + 0.06 * span];
+  }
+  return fig;
 }
 
 export async function render(root, ctx) {
@@ -68,7 +91,7 @@ export async function render(root, ctx) {
   root.append(grid);
 
   const { items } = await get('analyses', { signal: ctx.signal, query: { status: 'succeeded', limit: 1000 } });
-  const div = await loadFigure(chart, () => figure('decision-chart', { signal: ctx.signal }), { label: 'Decision chart: congestion versus controllability of every finished analysis' });
+  const div = await loadFigure(chart, async () => fitRange(await figure('decision-chart', { signal: ctx.signal })), { label: 'Decision chart: congestion versus controllability of every finished analysis' });
   let classify = null;
   if (div) {
     classify = quadrantOf({ layout: div.layout });
@@ -79,10 +102,11 @@ export async function render(root, ctx) {
       if (id) go(`#/analyses/${id}`);
     });
   }
+  const short = { delay_per_vehicle: 'delay per vehicle (min)', controllable_congestion: 'controllable congestion (%)', minutes_saved: 'minutes saved per vehicle' };
   const cols = [
     { key: 'label', label: 'analysis', header: true, render: (r) => h('a', { href: `#/analyses/${r.id}` }, r.label) },
-    ...HEADLINE.filter((it) => it.key !== 'controlled_tts').map((it) => ({
-      key: it.key, label: `${it.label} (${it.unit})`, num: true,
+    ...HEADLINE.filter((it) => short[it.key]).map((it) => ({
+      key: it.key, label: short[it.key], num: true,
       value: (r) => headlineValue(r.result, it), render: (r) => fmt(headlineValue(r.result, it), it.digits),
     })),
   ];
