@@ -156,28 +156,34 @@ def _solve_window(
     first_start_hook: Callable[[WindowStart], WindowStart] | None,
     deadline: float | None,
 ) -> tuple[np.ndarray, WindowRecord]:
+    """Solve one window down the cascade; return the plan to apply and the window's record."""
     best_plan: np.ndarray | None = None
     best_tts = np.inf
     best_name = ""
     best_sol: WindowSolution | None = None
+    cascade = list(_cascade(problem, previous, n_c))
+    if first_start_hook is not None:
+        cascade[0] = first_start_hook(cascade[0])
+    # every start is itself a plan the plant could follow (no limits among them): a solution counts as
+    # a success only if it beats the best of them, so a solver resting in the flat no-control region
+    # or in a worse local optimum never passes for an answer
+    for start in cascade:
+        tts = window_tts_exact(problem, start.u)
+        if tts < best_tts and not _violates(problem, start.u):
+            best_plan, best_tts, best_name = start.u, tts, f"{start.name} (start plan)"
+    bar = best_tts
     successes = 0
     attempts: list[dict[str, Any]] = []
     total_iter, total_s = 0, 0.0
-    for i, start in enumerate(_cascade(problem, previous, n_c)):
-        if i == 0 and first_start_hook is not None:
-            start = first_start_hook(start)
-        start_tts = window_tts_exact(problem, start.u)
-        # every start is itself a plan the plant could follow: the best feasible one is the fallback
-        if not _violates(problem, start.u) and start_tts < best_tts:
-            best_plan, best_tts, best_name = start.u, start_tts, f"{start.name} (start plan)"
+    for start in cascade:
         sol = solver.solve(problem, start, limits)
         total_iter += sol.iterations
         total_s += sol.seconds
         sol_tts = window_tts_exact(problem, sol.u) if np.all(np.isfinite(sol.u)) else np.inf
-        feasible = np.isfinite(sol_tts) and not _violates(problem, sol.u)
-        success = sol.converged and feasible and sol_tts <= start_tts + TTS_TOLERANCE_VEH_H
+        feasible = bool(np.isfinite(sol_tts)) and not _violates(problem, sol.u)
+        success = sol.converged and feasible and sol_tts <= bar + TTS_TOLERANCE_VEH_H
         attempts.append({"start": start.name, "outcome": sol.outcome, "iterations": sol.iterations,
-                         "seconds": round(sol.seconds, 4), "window_tts_veh_h": sol_tts, "start_tts_veh_h": start_tts})
+                         "seconds": round(sol.seconds, 4), "window_tts_veh_h": sol_tts, "success": success})
         if feasible and sol_tts < best_tts:
             best_plan, best_tts, best_name, best_sol = sol.u, sol_tts, start.name, sol
         if success:
@@ -188,7 +194,7 @@ def _solve_window(
             break
     if best_plan is None:
         raise RuntimeError(f"window {index + 1}: no start plan satisfies the operational constraints")
-    last = best_sol if best_sol is not None else None
+    last = best_sol
     return best_plan, WindowRecord(
         index=index,
         t_start=problem.t_start,

@@ -1,0 +1,152 @@
+"""Plotly figures: time-space diagrams, the speed-limit field, the delay bars of a sweep, the
+sensitivity curves and the congestion-vs-controllability decision chart.
+
+Time on x, distance on y (direction of travel upward), speed as colour with red = slow on one fixed
+range across the panels being compared.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+
+from ccong.result import AnalysisResult
+from ccong.units import units as units_of
+
+#: red = slow, green = free flow
+SPEED_COLORSCALE = "RdYlGn"
+#: decision-chart thresholds (paper's decision framework): congested above, controllable above
+DELAY_THRESHOLD_MIN_PER_VEH = 1.0
+CC_THRESHOLD = 0.3
+NAMES = ("time-space", "speed-limits")
+
+
+def build(name: str, result: AnalysisResult, units: str = "metric") -> go.Figure:
+    if name == "time-space":
+        return time_space(result, units)
+    if name == "speed-limits":
+        return speed_limits(result, units)
+    raise ValueError(f"figure {name!r} is unknown; use one of {', '.join(NAMES)}")
+
+
+def _axes(result: AnalysisResult, units: str) -> tuple[np.ndarray, np.ndarray, Any]:
+    u = units_of(units)
+    g = result.geometry
+    pos = g.position_km + np.asarray(g.length_km) / 2
+    steps = result.fields["speed_uncontrolled"].shape[0]
+    minutes = np.arange(steps) * g.step_s / 60.0
+    return minutes, u.distance(pos), u
+
+
+def _markers(fig: go.Figure, result: AnalysisResult, u: Any, cols: int) -> None:
+    g = result.geometry
+    start = float(g.position_km[g.control_first])
+    marks = [(u.distance(start), "control zone starts", "blue")]
+    marks += [(u.distance(x), "lane drop", "black") for x in g.lane_drops_km]
+    for col in range(1, cols + 1):
+        for y, label, colour in marks:
+            fig.add_hline(y=y, line_dash="dash", line_color=colour, row=1, col=col,  # type: ignore[arg-type]
+                          annotation_text=label if col == 1 else None, annotation_position="top left")
+
+
+def time_space(result: AnalysisResult, units: str = "metric") -> go.Figure:
+    """Speed fields without and with control (and observed, when given) on one colour scale."""
+    minutes, dist, u = _axes(result, units)
+    panels = [("observed", (result.observed or {}).get("speed"))] if result.observed else []
+    panels += [("without control", result.fields["speed_uncontrolled"]),
+               ("with speed-limit control", result.fields["speed_controlled"])]
+    panels = [(t, f) for t, f in panels if f is not None]
+    vmax = u.speed(float(max(np.nanmax(f) for _, f in panels)))
+    fig = make_subplots(rows=1, cols=len(panels), shared_yaxes=True, subplot_titles=[t for t, _ in panels],
+                        horizontal_spacing=0.04)
+    for i, (_, field) in enumerate(panels, start=1):
+        t = minutes[: field.shape[0]]
+        fig.add_trace(
+            go.Heatmap(x=t, y=dist, z=u.speed(np.asarray(field)).T, zmin=0, zmax=vmax,
+                       colorscale=SPEED_COLORSCALE, showscale=i == len(panels),
+                       colorbar={"title": {"text": f"speed ({u.speed_label})"}},
+                       hovertemplate=f"t %{{x:.1f}} min<br>x %{{y:.2f}} {u.distance_label}"
+                                     f"<br>%{{z:.0f}} {u.speed_label}<extra></extra>"),
+            row=1, col=i,
+        )
+        fig.update_xaxes(title_text="time (min)", row=1, col=i)
+    fig.update_yaxes(title_text=f"distance ({u.distance_label}, direction of travel up)", row=1, col=1)
+    _markers(fig, result, u, len(panels))
+    s = result.summary
+    fig.update_layout(title=f"Speed, {s.get('scenario', '')}: controllable congestion "
+                            f"{100 * s.get('controllable_congestion', 0):.1f} %", height=480)
+    return fig
+
+
+def speed_limits(result: AnalysisResult, units: str = "metric") -> go.Figure:
+    """The applied speed-limit field over the control zone (limits at or above 150 km/h = none)."""
+    minutes, dist, u = _axes(result, units)
+    g = result.geometry
+    lim = np.asarray(result.fields["speed_limits"], dtype=float)
+    zone = dist[g.control_first : g.control_last + 1]
+    fig = go.Figure(go.Heatmap(
+        x=minutes[: lim.shape[0]], y=zone, z=u.speed(lim).T, zmin=0, zmax=u.speed(150.0),
+        colorscale=SPEED_COLORSCALE, colorbar={"title": {"text": f"limit ({u.speed_label})"}},
+        hovertemplate=f"t %{{x:.1f}} min<br>x %{{y:.2f}} {u.distance_label}<br>limit %{{z:.0f}} "
+                      f"{u.speed_label}<extra></extra>"))
+    fig.update_layout(title="Applied speed limits (control zone)", height=420,
+                      xaxis_title="time (min)", yaxis_title=f"distance ({u.distance_label})")
+    return fig
+
+
+def delay_bars(rows: list[dict[str, Any]], units: str = "metric", x_key: str = "peak_demand_veh_h",
+               x_label: str = "peak demand (veh/h)") -> go.Figure:
+    """Delay per vehicle without control, the part control removes highlighted, CC above each bar."""
+    rows = sorted(rows, key=lambda r: r[x_key])
+    x = [r[x_key] for r in rows]
+    delay = np.array([r["delay_per_vehicle_min"] for r in rows])
+    removed = np.array([r["tt_reduced_per_vehicle_min"] for r in rows])
+    cc = [r["controllable_congestion"] for r in rows]
+    fig = go.Figure()
+    fig.add_bar(x=x, y=delay - removed, name="delay left with control", marker_color="#9e9e9e")
+    fig.add_bar(x=x, y=removed, name="delay removed by speed limits", marker_color="#2e7d32",
+                text=[f"{100 * c:.0f}%" for c in cc], textposition="outside")
+    fig.update_layout(barmode="stack", title="Delay per vehicle and controllable congestion",
+                      xaxis_title=x_label, yaxis_title="delay per vehicle (min)", height=460)
+    return fig
+
+
+def sensitivity(rows: list[dict[str, Any]], constraint_label: str, unconstrained_cc: float | None) -> go.Figure:
+    """Controllable congestion against a constraint value; the unconstrained value dashed."""
+    rows = sorted(rows, key=lambda r: r["value"])
+    fig = go.Figure(go.Scatter(x=[r["value"] for r in rows],
+                               y=[100 * r["controllable_congestion"] for r in rows],
+                               mode="lines+markers", name="constrained"))
+    if unconstrained_cc is not None:
+        fig.add_hline(y=100 * unconstrained_cc, line_dash="dash", line_color="red",
+                      annotation_text=f"unconstrained {100 * unconstrained_cc:.1f} %")
+    fig.update_layout(title=f"Controllable congestion under {constraint_label}", xaxis_title=constraint_label,
+                      yaxis_title="controllable congestion (%)", yaxis_rangemode="tozero", height=420)
+    return fig
+
+
+def decision_chart(points: list[dict[str, Any]], units: str = "metric",
+                   delay_threshold: float = DELAY_THRESHOLD_MIN_PER_VEH, cc_threshold: float = CC_THRESHOLD
+                   ) -> go.Figure:
+    """Congestion (delay per vehicle) against controllability, quadrants labelled as in the paper."""
+    xs = [p["delay_per_vehicle_min"] for p in points]
+    ys = [100 * p["controllable_congestion"] for p in points]
+    x_max = max([delay_threshold * 2, *xs]) * 1.1
+    fig = go.Figure(go.Scatter(
+        x=xs, y=ys, mode="markers+text", text=[p.get("label", "") for p in points], textposition="top center",
+        customdata=[p.get("id") for p in points], marker={"size": 12, "color": "#1565c0"},
+        hovertemplate="%{text}<br>delay %{x:.2f} min/veh<br>CC %{y:.1f} %<extra></extra>", name="analyses"))
+    fig.add_vline(x=delay_threshold, line_dash="dot", line_color="gray")
+    fig.add_shape(type="line", x0=delay_threshold, x1=x_max, y0=100 * cc_threshold, y1=100 * cc_threshold,
+                  line={"dash": "dot", "color": "gray"})
+    for x, y, text in [(delay_threshold / 2, 50, "no action needed"),
+                       ((delay_threshold + x_max) / 2, 90, "deploy ATM (speed control)"),
+                       ((delay_threshold + x_max) / 2, 100 * cc_threshold / 2, "consider capacity")]:
+        fig.add_annotation(x=x, y=y, text=text, showarrow=False, font={"size": 14, "color": "#424242"})
+    fig.update_layout(title="Congestion vs controllability", xaxis_title="delay per vehicle (min)",
+                      yaxis_title="controllable congestion (%)", xaxis_range=[0, x_max], yaxis_range=[0, 100],
+                      height=480, showlegend=False)
+    return fig
