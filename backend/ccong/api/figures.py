@@ -48,7 +48,7 @@ def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> dict[str,
     stored = repo.get_result(a.id)
     if stored is None:
         raise ApiError(409, f"analysis '{a.id}' has no stored result; resubmit it", "analysis_id")
-    from ccong import figures
+    import ccong.figures as figures
 
     result = AnalysisResult.from_stored(stored.data, stored.fields_npz)
     out = _to_json(figures.build(name, result, units))
@@ -64,12 +64,14 @@ def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> dict[str, A
         raise ApiError(404, f"no figure '{name}' for a sweep; the figures of a sweep are {', '.join(SWEEP_FIGURES)}"
                        f"; per-analysis figures ({', '.join(ANALYSIS_FIGURES)}) are under /analyses/{{id}}/figures",
                        "name")
-    from ccong import figures
+    import ccong.figures as figures
     from ccong.api.services import sweep_out
 
     table = sweep_out(repo, sweep).table
     rows = [r.model_dump() | {"parameter": sweep.parameter} for r in table if r.status == SUCCEEDED]
-    return _to_json(figures.delay_bars(rows, units))
+    if sweep.parameter == "peak_demand_veh_h":
+        return _to_json(figures.delay_bars(rows, units))
+    return _to_json(figures.delay_bars(rows, units, x_key="value", x_label=sweep.parameter.replace("_", " ")))
 
 
 def decision_points(repo: Repo) -> list[dict[str, Any]]:
@@ -82,10 +84,11 @@ def decision_points(repo: Repo) -> list[dict[str, Any]]:
             "controllable_congestion": summary.get("controllable_congestion"),
         }
         for a, summary in repo.finished_with_summary()
+        if summary.get("delay_per_vehicle_min") is not None and summary.get("controllable_congestion") is not None
     ]
 
 
 def decision_chart(repo: Repo, units: str) -> dict[str, Any]:
-    from ccong import figures
+    import ccong.figures as figures
 
     return _to_json(figures.decision_chart(decision_points(repo), units))
