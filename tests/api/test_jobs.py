@@ -155,3 +155,15 @@ def test_figures_tables_and_the_decision_chart_come_from_stored_results(
     text = chart.text
     labels = [client.get(f"/api/v1/analyses/{i}").json()["label"] for i in sweep["analyses"]]
     assert all(label in text for label in labels)
+
+
+def test_a_constraint_sweep_has_its_table_and_delay_bars(client: TestClient, api_settings: Settings) -> None:
+    sweep = client.post("/api/v1/sweeps", json={"builtin": "synthetic-bottleneck", "steps": 40, "parameter":
+                                                "min_speed_limit_kmh", "values": [30, 60], "options": SHORT}).json()
+    for aid in sweep["analyses"]:
+        assert run_job(aid, api_settings.database_url, 1.0) == "succeeded"
+    table = client.get(f"/api/v1/sweeps/{sweep['id']}").json()
+    assert table["status"] == "succeeded" and [r["value"] for r in table["table"]] == [30, 60]
+    bars = client.get(f"/api/v1/sweeps/{sweep['id']}/figures/delay-bars?units=us")
+    assert bars.status_code == 200
+    assert "min speed limit kmh" in bars.text
