@@ -20,7 +20,7 @@ from ccong.optimize.mpc import run_mpc
 from ccong.optimize.window import SolverLimits, WindowSolver
 from ccong.options import AnalysisOptions
 from ccong.result import AnalysisResult, Geometry, Progress
-from ccong.scenario import Scenario
+from ccong.scenario import Scenario, ScenarioError
 
 
 def make_solver(backend: str, formulation: str = "cap-inequality") -> WindowSolver:
@@ -51,7 +51,14 @@ def geometry_of(scenario: Scenario) -> Geometry:
 def simulate_plan(scenario: Scenario, limits: np.ndarray | None) -> Trajectory:
     """The exact plant over the whole period, without limits or under a given plan (T x n_controlled)."""
     a = scenario.arrays
-    return simulate(scenario.params, a.rho0, a.v0, a.w0, limits, scenario.exogenous)
+    with np.errstate(invalid="ignore", over="ignore"):
+        traj = simulate(scenario.params, a.rho0, a.v0, a.w0, limits, scenario.exogenous)
+    if not (np.all(np.isfinite(traj.rho)) and np.all(np.isfinite(traj.v))) or traj.rho.min() < -1e-9:
+        bad = int(np.argmax(~np.isfinite(traj.rho).all(axis=1) | (traj.rho.min(axis=1) < -1e-9)))
+        hints = "; ".join(scenario.stability_warnings()) or (
+            "check the parameters (nu_km2_h, kappa_veh_km_lane, tau_s) and the step against the segment length")
+        raise ScenarioError(f"the METANET update diverged at step {bad} (density NaN or negative): {hints}")
+    return traj
 
 
 def metrics_of(scenario: Scenario, uncontrolled: Trajectory, controlled: Trajectory) -> CongestionMetrics:

@@ -205,7 +205,8 @@ class Scenario(BaseModel):
             )
         # speed reacts to the density gradient (anticipation) and density to the speed gradient, so the
         # pair acts like diffusion of density with number nu*delta^2/(tau*L^2) * rho/(rho+kappa); the
-        # explicit update oscillates when it is large (measured: 0.24 stable, 0.47 oscillates).
+        # explicit update oscillates when it is large (synthetic bottleneck at peak 5500: nu = 30 -> 0.24
+        # stable, nu = 45 -> 0.36 visibly oscillating, nu = 60 -> 0.47 diverges to NaN).
         number = (
             a.nu_km2_h * self.step_h**2 / (a.tau_s / 3600.0) / a.length_km**2
             * self.rho_max_veh_km_lane / (self.rho_max_veh_km_lane + a.kappa_veh_km_lane)

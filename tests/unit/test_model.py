@@ -1,0 +1,108 @@
+"""The exact METANET plant: conservation, the paper's uncontrolled delays, validation, stability."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from ccong.builtin import synthetic_bottleneck
+from ccong.engine import metrics_of, simulate_plan
+from ccong.model import EXACT, SMOOTH, simulate, smooth_min, vehicle_balance
+from ccong.model.ops import SMOOTH_EPS
+from ccong.scenario import Scenario, ScenarioError
+
+
+def _with(scenario: Scenario, **segment_fields: float) -> Scenario:
+    data = scenario.model_dump()
+    for seg in data["segments"]:
+        seg.update(segment_fields)
+    return Scenario.model_validate(data)
+
+
+def _corridor_with_ramps() -> Scenario:
+    s = synthetic_bottleneck(5000, steps=200)
+    data = s.model_dump()
+    data["on_ramps"] = [{"segment": 6, "inflow_veh_h": [300.0 + 2 * t for t in range(200)]}]
+    data["off_ramps"] = [{"segment": 12, "split_ratio": [0.1] * 200}, {"segment": 24, "split_ratio": [0.05] * 200}]
+    data["downstream"] = [20.0] * 200
+    data["initial_state"] = {"density_veh_km_lane": [15.0] * 25, "speed_kmh": [95.0] * 25, "queue_veh": 12.0}
+    return Scenario.model_validate(data)
+
+
+@pytest.mark.parametrize("scenario", [synthetic_bottleneck(6250), _corridor_with_ramps()], ids=["bottleneck", "ramps"])
+def test_vehicles_are_conserved(scenario: Scenario) -> None:
+    a = scenario.arrays
+    rng = np.random.default_rng(0)
+    limits = rng.uniform(30, 150, size=(scenario.steps, scenario.params.n_controlled))
+    for plan in (None, limits):
+        for ops in (EXACT, SMOOTH):
+            traj = simulate(scenario.params, a.rho0, a.v0, a.w0, plan, scenario.exogenous, ops=ops)
+            present = traj.vehicles_present(scenario.params)
+            assert abs(vehicle_balance(scenario.params, traj, scenario.exogenous)) < 1e-8 * present.max()
+
+
+def test_uncontrolled_delays_match_the_paper() -> None:
+    """Paper, Case Study I: 616 veh-h at peak 5500 and 1298 at 6250, without control."""
+    for peak, paper in ((5500, 616), (6250, 1298)):
+        s = synthetic_bottleneck(peak)
+        traj = simulate_plan(s, None)
+        delay = metrics_of(s, traj, traj).uncontrolled_delay_veh_h
+        assert abs(delay - paper) < 1.0, (peak, delay)
+
+
+def test_speed_limits_slow_the_plant_down() -> None:
+    s = synthetic_bottleneck(4000, steps=120)
+    free = simulate_plan(s, None)
+    slow = simulate_plan(s, np.full((120, 15), 60.0))
+    inner = slice(12, 24)  # the zone's first and last segments feel the free traffic next to them
+    assert slow.v[60:, inner].mean() < 62.0 < 80.0 < free.v[60:, inner].min()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4))
+def test_smooth_min_error_is_bounded(a: float, b: float) -> None:
+    err = min(a, b) - smooth_min(a, b)
+    assert -1e-9 <= err <= np.sqrt(SMOOTH_EPS) / 2 + 1e-9
+
+
+def test_cfl_violation_names_the_field_and_the_fix() -> None:
+    data = synthetic_bottleneck(5500, steps=10).model_dump()
+    data["segments"][3]["length_km"] = 0.2
+    with pytest.raises(ValidationError) as err:
+        Scenario.model_validate(data)
+    msg = str(err.value)
+    assert "segments[3]" in msg and "CFL" in msg and "shorter step" in msg
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "needle"),
+    [
+        (("segments", 0, "length_km"), -0.4, "length_km"),
+        (("segments", 2, "lanes"), 0.5, "lanes"),
+        (("demand_veh_h",), [4000.0] * 9, "steps = 10"),
+        (("control_zone", "last_segment"), 30, "outside the corridor"),
+        (("segments", 1, "alpha"), 0.0, "alpha"),
+        (("demand_veh_h",), [4000.0] * 9 + [float("nan")], "NaN"),
+        (("demand_veh_h",), [4000.0] * 9 + [-1.0], ">= 0"),
+    ],
+)
+def test_validation_errors_name_the_field(path: tuple, value: object, needle: str) -> None:
+    data = synthetic_bottleneck(5500, steps=10).model_dump()
+    target = data
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    with pytest.raises(ValidationError) as err:
+        Scenario.model_validate(data)
+    assert needle in str(err.value)
+
+
+def test_unstable_parameters_warn_and_diverging_runs_are_refused() -> None:
+    assert synthetic_bottleneck(5500).stability_warnings() == []
+    wobbly = _with(synthetic_bottleneck(5500), nu_km2_h=60.0)
+    assert any("anticipation" in w for w in wobbly.stability_warnings())
+    with pytest.raises(ScenarioError, match="diverged"):
+        simulate_plan(wobbly, None)

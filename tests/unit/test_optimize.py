@@ -1,0 +1,102 @@
+"""Window NLPs (both backends, both formulations), the receding-horizon driver and the metric."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ccong.builtin import synthetic_bottleneck
+from ccong.engine import run_analysis, simulate_plan
+from ccong.model import simulate
+from ccong.optimize.casadi_backend import CasadiWindowSolver
+from ccong.optimize.constraints import violations
+from ccong.optimize.mpc import run_mpc
+from ccong.optimize.pyomo_backend import PyomoWindowSolver
+from ccong.optimize.window import SolverLimits, WindowProblem, WindowStart, make_start, window_tts_exact
+from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.scenario import Scenario
+
+
+def _congested_window(steps: int = 12, t0: int = 120) -> WindowProblem:
+    """A window inside the jam of the peak-5500 bottleneck, from the uncontrolled state."""
+    s = synthetic_bottleneck(5500)
+    a, exo = s.arrays, s.exogenous
+    traj = simulate(s.params, a.rho0, a.v0, a.w0, None, exo)
+    return WindowProblem(s.params, traj.rho[t0], traj.v[t0], float(traj.w[t0]), exo.window(t0, steps), t0, None,
+                         ConstraintOptions())
+
+
+@pytest.mark.parametrize("formulation", ["cap-inequality", "smooth"])
+def test_both_backends_reach_the_same_window_optimum(formulation: str) -> None:
+    problem = _congested_window()
+    start = make_start(problem, "mean", np.full((problem.steps, 15), float(problem.v0.mean())))
+    sols = [solver.solve(problem, start, SolverLimits())
+            for solver in (CasadiWindowSolver(formulation), PyomoWindowSolver(formulation))]
+    for sol in sols:
+        assert sol.converged, sol.status
+    ca_obj, py_obj = (s.objective for s in sols)
+    assert abs(ca_obj - py_obj) <= 1e-4 * abs(ca_obj)
+    # and the optimum is a real improvement on the plan the solver started from
+    assert window_tts_exact(problem, sols[0].u) < window_tts_exact(problem, start.u)
+
+
+def test_cap_inequality_and_smooth_formulations_agree() -> None:
+    """The kink-free formulation reaches the same window optimum as the paper's sm equality."""
+    problem = _congested_window()
+    start = make_start(problem, "mean", np.full((problem.steps, 15), float(problem.v0.mean())))
+    objs = [CasadiWindowSolver(f).solve(problem, start, SolverLimits()) for f in ("cap-inequality", "smooth")]
+    assert all(s.converged for s in objs)
+    assert abs(objs[0].objective - objs[1].objective) <= 1e-4 * objs[1].objective
+    exact = [window_tts_exact(problem, s.u) for s in objs]
+    assert abs(exact[0] - exact[1]) <= 1e-4 * exact[1]
+
+
+def test_uncongested_demand_gives_zero() -> None:
+    s = synthetic_bottleneck(5500, steps=360)
+    data = s.model_dump()
+    data["demand_veh_h"] = [800.0] * 360
+    density = [800.0 / (4 * 118.0)] * 20 + [800.0 / (2 * 118.0)] * 5
+    data["initial_state"] = {"density_veh_km_lane": density, "speed_kmh": [118.0] * 25}
+    quiet = Scenario.model_validate(data)
+    summary = run_analysis(quiet, AnalysisOptions(np=10, nc=10)).summary
+    assert summary["delay_per_vehicle_min"] < 0.1
+    assert summary["controllable_congestion"] == 0.0
+
+
+@pytest.mark.slow
+def test_peak_5500_is_partly_controllable_and_resimulated() -> None:
+    """The jam of the first 50 minutes (the peak is steps 19..198) with a shorter prediction horizon."""
+    s = synthetic_bottleneck(5500, steps=300)
+    result = run_analysis(s, AnalysisOptions(np=20, nc=5))
+    summary = result.summary
+    assert 0.0 < summary["controllable_congestion"] < 1.0
+    assert summary["windows_failed"] == 0
+    replay = simulate_plan(s, result.fields["speed_limits"])
+    assert replay.tts_veh_h(s.params) == pytest.approx(summary["controlled_tts_veh_h"], rel=1e-12)
+    assert summary["controlled_tts_veh_h"] < summary["uncontrolled_tts_veh_h"]
+    assert np.array_equal(result.fields["speed_controlled"], replay.v)
+
+
+def test_fallback_cascade_runs_when_the_first_start_fails() -> None:
+    s = synthetic_bottleneck(5500, steps=150)
+    a = s.arrays
+
+    def poison(start: WindowStart) -> WindowStart:
+        assert start.traj is not None
+        start.traj.rho[:] = np.nan  # IPOPT cannot evaluate the dynamics at this point
+        return start
+
+    run = run_mpc(s.params, a.rho0, a.v0, a.w0, s.exogenous, CasadiWindowSolver(), ConstraintOptions(),
+                  n_p=10, n_c=5, first_start_hook=poison)
+    for w in run.windows:
+        assert w.attempts[0]["outcome"] != "optimal"
+        assert w.starts_tried >= 2
+        assert w.succeeded
+    assert run.windows_failed == 0
+
+
+def test_applied_limits_stay_in_bounds() -> None:
+    s = synthetic_bottleneck(5800, steps=80)
+    result = run_analysis(s, AnalysisOptions(np=10, nc=5))
+    assert not violations(ConstraintOptions(), result.fields["speed_limits"])
+    assert result.fields["speed_limits"].shape == (80, 15)
