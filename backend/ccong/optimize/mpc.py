@@ -34,8 +34,10 @@ from ccong.scenario import SPEED_LIMIT_MAX_KMH
 
 #: constant-limit starts after the measured mean speed (paper's cascade), km/h
 CONSTANT_STARTS_KMH = (SPEED_LIMIT_MAX_KMH, 130.0, 100.0, 70.0, 50.0)
-#: a solved plan must re-simulate within this many veh-h of its start to count as a success
-TTS_TOLERANCE_VEH_H = 1e-6
+#: a solved plan counts as a success when its exact window TTS is within this share of the best start
+#: plan's: the NLP optimizes the smoothed model, so a plan optimal there can re-simulate a hair worse
+#: than an equally good start plan (measured differences are ~1e-6 relative)
+TTS_RELATIVE_TOLERANCE = 1e-5
 
 
 @dataclass
@@ -181,7 +183,7 @@ def _solve_window(
         total_s += sol.seconds
         sol_tts = window_tts_exact(problem, sol.u) if np.all(np.isfinite(sol.u)) else np.inf
         feasible = bool(np.isfinite(sol_tts)) and not _violates(problem, sol.u)
-        success = sol.converged and feasible and sol_tts <= bar + TTS_TOLERANCE_VEH_H
+        success = sol.converged and feasible and sol_tts <= bar * (1 + TTS_RELATIVE_TOLERANCE)
         attempts.append({"start": start.name, "outcome": sol.outcome, "iterations": sol.iterations,
                          "seconds": round(sol.seconds, 4), "window_tts_veh_h": sol_tts, "success": success})
         if feasible and sol_tts < best_tts:
