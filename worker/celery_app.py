@@ -15,7 +15,7 @@ from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
 from celery.signals import worker_ready, worker_shutdown
 
-from ccong.jobs.queue import TASK_NAME, celery_config
+from ccong.jobs.queue import TASK_NAME, CeleryQueue, celery_config
 from ccong.jobs.reaper import ReaperThread
 from ccong.settings import Settings
 
@@ -37,7 +37,7 @@ def run_analysis_task(self: Any, analysis_id: str) -> str:
     from ccong.jobs.runner import run_job
 
     try:
-        return run_job(analysis_id, settings.database_url, settings.heartbeat_interval_s)
+        return run_job(analysis_id, settings.database_url, settings.heartbeat_interval_s, settings.db_retry_s)
     except SoftTimeLimitExceeded:
 
         # the attempt still owns the row; fail it with the reason (the token check is inside finish)
@@ -58,7 +58,7 @@ def _fail_timed_out(analysis_id: str) -> None:
             .values(
                 status=FAILED,
                 finished_at=utcnow(),
-                error=f"the analysis exceeded the worker's time limit ({settings.job_soft_time_limit_s} s); "
+                error=f"the analysis exceeded the worker's time limit ({settings.soft_time_limit_s} s); "
                 "use shorter horizons or a max_total_s budget, or raise CCONG_JOB_SOFT_TIME_LIMIT_S",
             )
         )
@@ -74,11 +74,14 @@ def _start_reaper(**_: Any) -> None:
     with _lock:
         if _reaper:
             return
+        queue = CeleryQueue(settings)
         t = ReaperThread(
             settings.database_url,
             settings.heartbeat_stale_s,
             settings.reaper_interval_s,
-            lambda i: app.send_task(TASK_NAME, args=[i], queue=settings.queue_name),
+            queue.enqueue,
+            pending=queue.pending_ids,
+            requeue_queued_s=settings.requeue_queued_s,
         )
         t.start()
         _reaper.append(t)

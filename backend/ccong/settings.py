@@ -6,9 +6,10 @@ local process pool), no API keys.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 #: the repository root when ccong is installed from a checkout (editable install or the Docker image)
@@ -49,8 +50,37 @@ class Settings(BaseSettings):
         ge=60,
         description="Redis visibility timeout: an unacknowledged job is redelivered after this; above the longest job",
     )
-    job_soft_time_limit_s: int = Field(
-        default=4 * 3600, ge=10, description="Celery soft limit of one analysis (below visibility_timeout_s)"
+    job_soft_time_limit_s: int | None = Field(
+        default=None,
+        ge=10,
+        description="Celery soft limit of one analysis; None = derived from max_analysis_s and max_window_cpu_s "
+        "(see min_job_soft_time_limit_s). Must stay above the solver's own budget and below visibility_timeout_s",
+    )
+    # ---- limits ----
+    max_analysis_s: float = Field(
+        default=3 * 3600.0,
+        gt=0,
+        description="the solver's wall budget of one analysis: the default and the ceiling of options.max_total_s",
+    )
+    max_window_cpu_s: float = Field(
+        default=600.0, gt=0, le=3600, description="ceiling of options.max_cpu_s (IPOPT CPU seconds per window)"
+    )
+    max_segments: int = Field(default=200, ge=1, le=400, description="most segments of a corridor")
+    max_steps: int = Field(default=8640, ge=1, le=100_000, description="most steps of a scenario (8640 = 24 h at 10 s)")
+    max_np: int = Field(default=200, ge=1, le=400, description="largest prediction horizon Np of an analysis, steps")
+    max_nc: int = Field(default=100, ge=1, le=400, description="largest control horizon Nc of an analysis, steps")
+    max_active_per_agency: int = Field(
+        default=100, ge=1, description="queued + running analyses one agency may have; above: 429 with Retry-After"
+    )
+    retry_after_s: int = Field(default=30, ge=1, description="the Retry-After of a 429 (too many active analyses)")
+    requeue_queued_s: float = Field(
+        default=120.0,
+        gt=0,
+        description="an analysis queued this long whose message the broker (or the embedded pool) no longer "
+        "holds is sent again (e.g. Redis restarted without persistence)",
+    )
+    db_retry_s: float = Field(
+        default=60.0, ge=0, description="a job retries a write this long while the database is unreachable"
     )
     local_workers: int = Field(default=1, ge=1, le=64, description="processes of the embedded job pool")
     queue_name: str = Field(default="ccong", description="Celery queue of the analyses")
@@ -65,6 +95,39 @@ class Settings(BaseSettings):
     @classmethod
     def _empty_is_none(cls, v: str | None) -> str | None:
         return v or None
+
+    @property
+    def min_job_soft_time_limit_s(self) -> int:
+        """The solver stops an analysis at ``max_total_s`` (<= max_analysis_s) at the end of its window; a window
+        runs at most one more start of ``max_cpu_s`` (<= max_window_cpu_s) after the budget passed. Twice that
+        (CPU seconds are not wall seconds on a loaded host) plus a minute for the final simulation and the
+        result's write is the least soft limit that never cuts a run the solver would end itself."""
+        return int(math.ceil(self.max_analysis_s + 2 * self.max_window_cpu_s + 60))
+
+    @property
+    def soft_time_limit_s(self) -> int:
+        """Celery's soft limit (SoftTimeLimitExceeded: the job is failed with the reason)."""
+        return self.job_soft_time_limit_s if self.job_soft_time_limit_s is not None else self.min_job_soft_time_limit_s
+
+    @property
+    def hard_time_limit_s(self) -> int:
+        """Celery's hard limit (the pool process is killed): a minute after the soft limit."""
+        return self.soft_time_limit_s + 60
+
+    @model_validator(mode="after")
+    def _time_limits(self) -> Settings:
+        if self.job_soft_time_limit_s is not None and self.job_soft_time_limit_s < self.min_job_soft_time_limit_s:
+            raise ValueError(
+                f"CCONG_JOB_SOFT_TIME_LIMIT_S = {self.job_soft_time_limit_s} is below the solver's own budget: it "
+                f"must be >= {self.min_job_soft_time_limit_s} (CCONG_MAX_ANALYSIS_S + 2 x CCONG_MAX_WINDOW_CPU_S "
+                "+ 60); lower those or unset it to derive it"
+            )
+        if self.visibility_timeout_s <= self.hard_time_limit_s:
+            raise ValueError(
+                f"CCONG_VISIBILITY_TIMEOUT_S = {self.visibility_timeout_s} must exceed the hard time limit of a job "
+                f"({self.hard_time_limit_s} s), or Redis redelivers running jobs; raise it or lower CCONG_MAX_ANALYSIS_S"
+            )
+        return self
 
     @property
     def embedded(self) -> bool:

@@ -20,6 +20,7 @@ from pydantic.json_schema import models_json_schema
 from sqlalchemy.orm import Session, sessionmaker
 
 from ccong.api import errors
+from ccong.api.limits import BodyLimit
 from ccong.api.routes import analyses, charts, corridors, health, sweeps
 from ccong.api.schemas import CorridorIn, ScenarioIn
 from ccong.db import migrate
@@ -55,7 +56,8 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     if settings.embedded:  # the pool is new: send it the jobs a previous run left queued
         for analysis_id in store.queued_ids(settings.database_url):
             queue.enqueue(analysis_id)
-    reaper = ReaperThread(settings.database_url, settings.heartbeat_stale_s, settings.reaper_interval_s, queue.enqueue)
+    reaper = ReaperThread(settings.database_url, settings.heartbeat_stale_s, settings.reaper_interval_s, queue.enqueue,
+                          pending=queue.pending_ids, requeue_queued_s=settings.requeue_queued_s)
     reaper.start()
     log.info(
         "ccong service: %s mode, database %s, %s",
@@ -87,6 +89,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessionmaker = get_sessionmaker(settings.database_url)
     app.state.local_agency_id = local_agency_id
     errors.install(app)
+    app.add_middleware(BodyLimit, settings=settings)
     for r in (corridors.router, analyses.router, sweeps.router, charts.router):
         app.include_router(r, prefix=API_PREFIX)
     app.include_router(health.router)

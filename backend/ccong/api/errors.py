@@ -82,9 +82,12 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        field = "body"
         if exc.status_code == 404 and message == "Not Found":
             message = "no such endpoint; the API is under /api/v1 (see /docs)"
+            field = "path"
         if exc.status_code == 405:
             message = f"method not allowed here: {message}"
-        return JSONResponse({"message": message, "errors": []}, status_code=exc.status_code,
-                            headers=getattr(exc, "headers", None))
+            field = "method"
+        return JSONResponse({"message": message, "errors": [{"field": field, "message": message}]},
+                            status_code=exc.status_code, headers=getattr(exc, "headers", None))

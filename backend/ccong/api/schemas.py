@@ -4,7 +4,7 @@ fields, so a misspelt field answers 422 naming it."""
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -172,7 +172,7 @@ class SweepCreate(Strict):
         description="peak_demand_veh_h (a stored scenario's demand is scaled so its maximum is the value) or a "
         "constraint of options.constraints",
     )
-    values: list[float] = Field(min_length=1, max_length=200)
+    values: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1, max_length=200)
     options: AnalysisOptions = Field(default_factory=AnalysisOptions)
 
     @model_validator(mode="after")

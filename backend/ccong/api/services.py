@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from typing import Any
 
 from pydantic import ValidationError
@@ -25,6 +26,7 @@ from ccong.api.schemas import (
 from ccong.builtin import BUILTINS
 from ccong.db.models import FAILED, QUEUED, RUNNING, SUCCEEDED, Analysis, Corridor, ScenarioRow, Sweep, utcnow
 from ccong.db.repo import Repo
+from ccong.jobs.numerics import demand_warnings
 from ccong.jobs.queue import JobQueue
 from ccong.options import AnalysisOptions
 from ccong.scenario import Scenario
@@ -44,9 +46,26 @@ def corridor_definition(body: CorridorIn) -> dict[str, Any]:
     return definition
 
 
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise NonFinite(text)
+    return value
+
+
+class NonFinite(ValueError):
+    pass
+
+
 def parse_json_bytes(data: bytes, what: str) -> Any:
+    """Strict JSON: NaN, Infinity and numbers that overflow a double are refused (422)."""
     try:
-        return json.loads(data)
+        return json.loads(data, parse_constant=_finite_float, parse_float=_finite_float)
+    except NonFinite as e:
+        raise ApiError(422, f"{what} contains the number {e}, which is not finite; every number must be a finite "
+                       "value (a series with gaps needs the gaps filled)", what) from e
+    except RecursionError as e:
+        raise ApiError(422, f"{what} is nested too deeply to be a corridor or a scenario", what) from e
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ApiError(422, f"{what} is not valid JSON ({e}); send a JSON object", what) from e
 
@@ -105,6 +124,10 @@ def corridor_out(c: Corridor, scenario_id: str | None = None) -> CorridorOut:
     )
 
 
+def scenario_warnings(scenario: Scenario) -> list[str]:
+    return scenario.stability_warnings() + demand_warnings(scenario)
+
+
 def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False) -> dict[str, Any]:
     body = row.body
     out = ScenarioOut(
@@ -116,7 +139,7 @@ def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False)
         step_s=float(body["step_s"]),
         n_segments=len(body["segments"]),
         created_at=row.created_at,
-        warnings=Scenario.model_validate(body).stability_warnings() if (detail or warnings) else [],
+        warnings=scenario_warnings(Scenario.model_validate(body)) if (detail or warnings) else [],
     ).model_dump(mode="json")
     if detail:
         out["scenario"] = body

@@ -110,7 +110,8 @@ class Analysis(Base):
     """One job. The database owns its state; workers change it only through ``ccong.jobs.store``."""
 
     __tablename__ = "analyses"
-    __table_args__ = (Index("ix_analyses_status_heartbeat", "status", "heartbeat_at"),)
+    __table_args__ = (Index("ix_analyses_status_heartbeat", "status", "heartbeat_at"),
+                      Index("ix_analyses_status_enqueued", "status", "enqueued_at"))
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
     agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"), index=True)
     scenario_id: Mapped[str] = mapped_column(ForeignKey("scenarios.id", ondelete="CASCADE"), index=True)
@@ -130,6 +131,8 @@ class Analysis(Base):
     eta_s: Mapped[float | None] = mapped_column(Float)
     error: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    #: when its job message was last sent; a queued analysis whose message the broker lost is resent
+    enqueued_at: Mapped[datetime | None] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None] = mapped_column(default=None)
     heartbeat_at: Mapped[datetime | None] = mapped_column(default=None)
     finished_at: Mapped[datetime | None] = mapped_column(default=None)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import threading
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -21,6 +22,8 @@ class LocalQueue:
         self.settings = settings
         self.pool = self._new_pool()
         self._closed = False
+        self._pending: set[str] = set()
+        self._lock = threading.Lock()
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # spawn: a fresh interpreter, never a fork of the server's threads and connections
@@ -29,7 +32,7 @@ class LocalQueue:
         )
 
     def enqueue(self, analysis_id: str) -> None:
-        args = (analysis_id, self.settings.database_url, self.settings.heartbeat_interval_s)
+        args = (analysis_id, self.settings.database_url, self.settings.heartbeat_interval_s, self.settings.db_retry_s)
         try:
             fut = self.pool.submit(run_job, *args)
         except BrokenProcessPool:  # a pool process died (killed, out of memory): start a new pool
@@ -37,7 +40,12 @@ class LocalQueue:
             self.pool = self._new_pool()
             fut = self.pool.submit(run_job, *args)
 
+        with self._lock:
+            self._pending.add(analysis_id)
+
         def done(f: Future[str]) -> None:
+            with self._lock:
+                self._pending.discard(analysis_id)
             self._done(analysis_id, f)
 
         fut.add_done_callback(done)
@@ -51,6 +59,10 @@ class LocalQueue:
             log.error("embedded job %s crashed: %r (the reaper will requeue it)", analysis_id, exc)
         else:
             log.info("embedded job %s: %s", analysis_id, fut.result())
+
+    def pending_ids(self) -> set[str] | None:
+        with self._lock:
+            return set(self._pending)
 
     def health(self) -> dict[str, Any]:
         return {"ok": not self._closed, "kind": "embedded", "workers": self.settings.local_workers}

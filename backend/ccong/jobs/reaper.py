@@ -1,6 +1,8 @@
 """Finds analyses left ``running`` by a worker that died (heartbeat older than ``heartbeat_stale_s``)
-and requeues them, or fails them with that reason once ``max_attempts`` runs were spent. Safe to run
-in several processes at once: each change is a compare-and-set on the attempt's run token."""
+and requeues them, or fails them with that reason once ``max_attempts`` runs were spent; and (the
+reconciler) resends analyses left ``queued`` whose message the broker no longer holds (Redis restarted
+without persistence, a message acknowledged by a task that crashed before its claim, the embedded pool
+broke). Safe to run in several processes at once: each change is a compare-and-set."""
 
 from __future__ import annotations
 
@@ -38,10 +40,39 @@ def reap(database_url: str, stale_s: float, requeue: Callable[[str], None]) -> l
     return changed
 
 
+def reconcile(
+    database_url: str, older_than_s: float, pending: Callable[[], set[str] | None], requeue: Callable[[str], None]
+) -> list[str]:
+    """One pass: resend every analysis queued for more than ``older_than_s`` whose message ``pending()``
+    (the ids the broker or the pool still holds; None = cannot tell, resend) does not hold. Returns the
+    resent ids. A resent duplicate is harmless: a job runs only from ``queued`` (compare-and-set claim)."""
+    candidates = store.queued_before(database_url, older_than_s)
+    if not candidates:
+        return []
+    held = pending()
+    resent: list[str] = []
+    for analysis_id in candidates:
+        if held is not None and analysis_id in held:
+            continue
+        if store.mark_resent(database_url, analysis_id, older_than_s):
+            try:
+                requeue(analysis_id)
+            except Exception:
+                log.exception("could not resend %s; the next pass will try again", analysis_id)
+                continue
+            log.warning("analysis %s was queued for over %g s but its message was lost; resent", analysis_id,
+                        older_than_s)
+            resent.append(analysis_id)
+    return resent
+
+
 class ReaperThread(threading.Thread):
-    def __init__(self, database_url: str, stale_s: float, interval_s: float, requeue: Callable[[str], None]) -> None:
+    def __init__(self, database_url: str, stale_s: float, interval_s: float, requeue: Callable[[str], None],
+                 pending: Callable[[], set[str] | None] | None = None, requeue_queued_s: float | None = None) -> None:
         super().__init__(daemon=True, name="ccong-reaper")
         self.args_ = (database_url, stale_s, requeue)
+        self.reconcile_args = (database_url, requeue_queued_s, pending, requeue) if pending and requeue_queued_s \
+            else None
         self.interval_s = interval_s
         self.stop_event = threading.Event()
 
@@ -51,6 +82,13 @@ class ReaperThread(threading.Thread):
                 reap(*self.args_)
             except Exception:
                 log.exception("reaper pass failed")
+            if self.reconcile_args is not None:
+                url, older, pending, requeue = self.reconcile_args
+                try:
+                    assert older is not None and pending is not None
+                    reconcile(url, older, pending, requeue)
+                except Exception:
+                    log.exception("reconciler pass failed")
             if self.stop_event.wait(self.interval_s):
                 return
 

@@ -16,6 +16,7 @@ from pydantic import ValidationError
 
 from ccong.db.models import CANCELLED, FAILED, SUCCEEDED
 from ccong.jobs import store
+from ccong.jobs.numerics import demand_warnings
 from ccong.options import AnalysisOptions
 from ccong.result import Cancelled, Progress
 from ccong.scenario import Scenario
@@ -46,8 +47,17 @@ class _Heartbeat(threading.Thread):
                 log.exception("heartbeat of %s failed", self.claim.analysis_id)
 
 
-def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 10.0) -> str:
-    """Run analysis ``analysis_id`` if it is queued; return its final status (or why nothing ran)."""
+class BudgetExceeded(Exception):
+    """The analysis ran past ``options.max_total_s``."""
+
+
+def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 10.0, db_retry_s: float = 60.0) -> str:
+    """Run analysis ``analysis_id`` if it is queued; return its final status (or why nothing ran).
+
+    Database writes are retried for ``db_retry_s`` while the database is unreachable (a restart); the
+    total budget ``options.max_total_s`` is enforced between windows (the engine's own deadline only
+    stops a window's further starts)."""
+    store.set_retry(db_retry_s)
     claim = store.claim(database_url, analysis_id, worker_name())
     if isinstance(claim, str):
         log.info("analysis %s not run: status %s", analysis_id, claim)
@@ -70,12 +80,22 @@ def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 1
             return FAILED
 
         windows_total: list[int] = []
+        windows_done: list[int] = [0]
+        budget = options.max_total_s
 
         def on_progress(p: Progress) -> None:
             windows_total[:] = [p.windows_total]
+            windows_done[0] = p.windows_done
             store.progress(url, claim, p.windows_done, p.windows_total, p.elapsed_s, p.eta_s)
 
         def should_cancel() -> bool:
+            if budget is not None and time.monotonic() - t0 > budget:
+                total = windows_total[0] if windows_total else "?"
+                raise BudgetExceeded(
+                    f"the analysis ran past its time budget (options.max_total_s = {budget:g} s) after "
+                    f"{windows_done[0]} of {total} windows; raise max_total_s (at most CCONG_MAX_ANALYSIS_S), "
+                    "or use shorter horizons (np, nc) or a shorter period"
+                )
             return store.cancel_requested(url, claim)
 
         try:
@@ -83,6 +103,9 @@ def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 1
         except Cancelled:
             store.finish(url, claim, CANCELLED, None, time.monotonic() - t0)
             return CANCELLED
+        except BudgetExceeded as e:
+            store.finish(url, claim, FAILED, str(e), time.monotonic() - t0)
+            return FAILED
         except store.LostClaim:
             log.warning("analysis %s: attempt %d lost its claim; stopping", analysis_id, claim.attempt)
             return "superseded"
@@ -94,6 +117,8 @@ def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 1
             store.finish(url, claim, FAILED, f"the analysis failed: {msg}", time.monotonic() - t0)
             return FAILED
         summary = dict(result.summary)
+        notes = list(summary.get("warnings") or [])
+        summary["warnings"] = notes + [w for w in demand_warnings(scenario) if w not in notes]
         ok = store.store_result(
             url, claim, summary, result.to_dict(), result.fields_npz(),
             windows_total[0] if windows_total else None, time.monotonic() - t0,

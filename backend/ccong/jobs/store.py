@@ -4,12 +4,17 @@ attempt that lost its claim (its worker was presumed dead and the job requeued) 
 
 from __future__ import annotations
 
+import functools
+import logging
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, ParamSpec, TypeVar
 
-from sqlalchemy import delete, select, update
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.engine import CursorResult
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 
 from ccong.db.models import (
     CANCELLED,
@@ -24,6 +29,45 @@ from ccong.db.models import (
     utcnow,
 )
 from ccong.db.session import session_scope
+
+log = logging.getLogger("ccong.jobs.store")
+P = ParamSpec("P")
+R = TypeVar("R")
+_retry = {"seconds": 60.0}
+
+
+def set_retry(seconds: float) -> None:
+    """How long the job's writes retry while the database is unreachable (per process)."""
+    _retry["seconds"] = max(0.0, float(seconds))
+
+
+def _transient(e: BaseException) -> bool:
+    if isinstance(e, OperationalError | InterfaceError):
+        return True
+    return isinstance(e, DBAPIError) and bool(e.connection_invalidated)
+
+
+def retrying(fn: Callable[P, R]) -> Callable[P, R]:
+    """Retry ``fn`` (one transaction) with backoff while the database is unreachable, for at most the
+    configured seconds; every operation here is a compare-and-set, so a retry after a commit whose
+    answer was lost changes nothing twice."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
+        deadline = time.monotonic() + _retry["seconds"]
+        delay = 0.2
+        while True:
+            try:
+                return fn(*args, **kwargs)
+            except Exception as e:
+                if not _transient(e) or time.monotonic() + delay > deadline:
+                    raise
+                log.warning("database unavailable in %s (%s: %s); retrying in %.1f s", fn.__name__,
+                            type(e).__name__, str(e).splitlines()[0][:200], delay)
+                time.sleep(delay)
+                delay = min(delay * 2, 5.0)
+
+    return wrapper
 
 
 class LostClaim(Exception):
@@ -45,6 +89,7 @@ def _rowcount(res: Any) -> int:
     return int(res.rowcount)
 
 
+@retrying
 def claim(url: str, analysis_id: str, worker: str) -> Claim | str:
     """Move a queued analysis to running for this attempt; else return its status (nothing to do)."""
     token = new_id()
@@ -84,6 +129,7 @@ def claim(url: str, analysis_id: str, worker: str) -> Claim | str:
         return a.status
 
 
+@retrying
 def progress(url: str, c: Claim, windows_done: int, windows_total: int, elapsed_s: float, eta_s: float | None) -> None:
     with session_scope(url) as s:
         res = s.execute(
@@ -101,6 +147,7 @@ def progress(url: str, c: Claim, windows_done: int, windows_total: int, elapsed_
             raise LostClaim(c.analysis_id)
 
 
+@retrying
 def heartbeat(url: str, c: Claim) -> bool:
     with session_scope(url) as s:
         res = s.execute(
@@ -111,6 +158,7 @@ def heartbeat(url: str, c: Claim) -> bool:
         return _rowcount(res) == 1
 
 
+@retrying
 def cancel_requested(url: str, c: Claim) -> bool:
     """True when a cancel was requested; raises :class:`LostClaim` when this attempt lost the job."""
     with session_scope(url) as s:
@@ -122,6 +170,7 @@ def cancel_requested(url: str, c: Claim) -> bool:
     return bool(row[0])
 
 
+@retrying
 def finish(url: str, c: Claim, status: str, error: str | None = None, elapsed_s: float | None = None) -> bool:
     """End this attempt as ``failed`` or ``cancelled`` (no result row)."""
     assert status in (FAILED, CANCELLED)
@@ -137,6 +186,7 @@ def finish(url: str, c: Claim, status: str, error: str | None = None, elapsed_s:
         return _rowcount(res) == 1
 
 
+@retrying
 def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, Any], npz: bytes,
                  windows_total: int | None, elapsed_s: float | None) -> bool:
     """Write the result and mark the analysis succeeded, in one transaction. A rerun replaces the row
@@ -157,7 +207,13 @@ def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, An
         )
         if _rowcount(res) != 1:
             s.rollback()
-            return False
+            # a retry after a commit whose answer was lost: the attempt's result is there already
+            done = s.execute(
+                select(func.count()).select_from(AnalysisResultRow)
+                .join(Analysis, Analysis.id == AnalysisResultRow.analysis_id)
+                .where(Analysis.id == c.analysis_id, Analysis.run_token == c.token, Analysis.status == SUCCEEDED)
+            ).scalar()
+            return bool(done)
         s.execute(delete(AnalysisResultRow).where(AnalysisResultRow.analysis_id == c.analysis_id))
         s.add(AnalysisResultRow(analysis_id=c.analysis_id, agency_id=c.agency_id, summary=summary, data=data,
                                 fields_npz=npz))
@@ -182,6 +238,8 @@ def release_stale(url: str, analysis_id: str, token: str | None, status: str, er
     values: dict[str, Any] = {"status": status, "error": error, "run_token": None, "eta_s": None}
     if status != QUEUED:
         values["finished_at"] = utcnow()
+    else:
+        values["enqueued_at"] = utcnow()
     with session_scope(url) as s:
         cond = [Analysis.id == analysis_id, Analysis.status == RUNNING]
         cond.append(Analysis.run_token == token if token is not None else Analysis.run_token.is_(None))
@@ -192,3 +250,30 @@ def release_stale(url: str, analysis_id: str, token: str | None, status: str, er
 def queued_ids(url: str) -> list[str]:
     with session_scope(url) as s:
         return list(s.scalars(select(Analysis.id).where(Analysis.status == QUEUED).order_by(Analysis.created_at)))
+
+
+# ---- reconciler queries: queued analyses whose message was lost ----
+
+def queued_before(url: str, older_than_s: float) -> list[str]:
+    """Queued analyses whose message was last sent more than ``older_than_s`` ago."""
+    cutoff = utcnow() - timedelta(seconds=older_than_s)
+    with session_scope(url) as s:
+        return list(s.scalars(
+            select(Analysis.id)
+            .where(Analysis.status == QUEUED, (Analysis.enqueued_at < cutoff) | Analysis.enqueued_at.is_(None))
+            .order_by(Analysis.created_at)
+            .limit(1000)
+        ))
+
+
+def mark_resent(url: str, analysis_id: str, older_than_s: float) -> bool:
+    """CAS: stamp a new send time unless another reconciler (or a send) did it first."""
+    cutoff = utcnow() - timedelta(seconds=older_than_s)
+    with session_scope(url) as s:
+        res = s.execute(
+            update(Analysis)
+            .where(Analysis.id == analysis_id, Analysis.status == QUEUED,
+                   (Analysis.enqueued_at < cutoff) | Analysis.enqueued_at.is_(None))
+            .values(enqueued_at=utcnow())
+        )
+        return _rowcount(res) == 1

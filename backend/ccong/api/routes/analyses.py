@@ -6,12 +6,13 @@ from typing import Any, Literal
 
 from fastapi import APIRouter, Query, Response
 
-from ccong.api import services
+from ccong.api import limits, services
 from ccong.api.deps import QueueDep, RepoDep, SettingsDep
 from ccong.api.errors import ApiError, not_found
 from ccong.api.figures import analysis_figure
 from ccong.api.schemas import AnalysisAccepted, AnalysisCreate, AnalysisList, AnalysisOut, ErrorOut, Units
 from ccong.db.models import TERMINAL
+from ccong.scenario import Scenario
 
 router = APIRouter(tags=["analyses"])
 Status = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -21,21 +22,30 @@ Status = Literal["queued", "running", "succeeded", "failed", "cancelled"]
     "/analyses",
     status_code=202,
     response_model=AnalysisAccepted,
-    responses={404: {"model": ErrorOut}, 422: {"model": ErrorOut}, 503: {"model": ErrorOut}},
+    responses={404: {"model": ErrorOut}, 413: {"model": ErrorOut}, 422: {"model": ErrorOut},
+               429: {"model": ErrorOut}, 503: {"model": ErrorOut}},
     summary="Submit an analysis of a stored scenario or of a built-in one",
+    description="422 when the scenario or the options exceed a limit (CCONG_MAX_STEPS, _SEGMENTS, _NP, _NC, "
+    "_WINDOW_CPU_S, _ANALYSIS_S); 429 with Retry-After when the agency has CCONG_MAX_ACTIVE_PER_AGENCY "
+    "analyses queued or running.",
 )
 def create_analysis(body: AnalysisCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep,
                     response: Response) -> AnalysisAccepted:
+    options = limits.check_options(settings, body.options)
     if body.builtin is not None:
         scenario = services.builtin_scenario(body.builtin, body.peak_demand_veh_h, body.steps)
+        limits.check_scenario(settings, scenario)
+        limits.check_active(repo, settings, 1)
         row = services.add_scenario(repo, scenario, f"builtin:{body.builtin}", None)
     else:
         assert body.scenario_id is not None
         found = repo.get_scenario(body.scenario_id)
         if found is None:
             raise not_found("scenario", body.scenario_id)
+        limits.check_scenario(settings, Scenario.model_validate(found.body), "scenario.")
+        limits.check_active(repo, settings, 1)
         row = found
-    a = services.new_analysis(repo, settings, row, body.options, body.label)
+    a = services.new_analysis(repo, settings, row, options, body.label)
     services.enqueue_committed(repo, queue, [a])
     url = f"/api/v1/analyses/{a.id}"
     response.headers["Location"] = url

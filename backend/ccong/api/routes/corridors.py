@@ -7,12 +7,13 @@ from typing import Any
 from fastapi import APIRouter, Query, Request
 from starlette.concurrency import run_in_threadpool
 
-from ccong.api import services
+from ccong.api import limits, services
 from ccong.api.deps import RepoDep, SettingsDep
 from ccong.api.errors import ApiError, not_found
 from ccong.api.schemas import CorridorOut, ScenarioDetail, ScenarioIn, ScenarioOut
 from ccong.db.repo import Repo
 from ccong.scenario import Scenario
+from ccong.settings import Settings
 
 router = APIRouter(tags=["corridors"])
 
@@ -76,10 +77,13 @@ async def create_corridor(request: Request, repo: RepoDep, settings: SettingsDep
         raise ApiError(415, f"'{name}': corridor files are JSON for now; send a .json corridor or scenario", "file")
     obj = services.parse_json_bytes(data, "file" if name else "body")
     corridor, scenario = services.corridor_from_upload(obj)
-    return await run_in_threadpool(_store_corridor, repo, corridor, scenario)
+    return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
 
 
-def _store_corridor(repo: Repo, corridor: Any, scenario: Scenario | None) -> CorridorOut:
+def _store_corridor(repo: Repo, settings: Settings, corridor: Any, scenario: Scenario | None) -> CorridorOut:
+    limits.check_segments(settings, len(corridor.segments))
+    if scenario is not None:
+        limits.check_scenario(settings, scenario)
     row = repo.add_corridor(corridor.name, services.corridor_definition(corridor))
     scenario_id = None
     if scenario is not None:
@@ -124,6 +128,7 @@ async def create_scenario(corridor_id: str, request: Request, repo: RepoDep, set
         body = ScenarioIn.model_validate(services.parse_json_bytes(data, "body"))
         scenario = services.scenario_on_corridor(corridor, body)
         source = "json"
+    limits.check_scenario(settings, scenario)
     return await run_in_threadpool(_store_scenario, repo, scenario, source, corridor.id)
 
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from fastapi import APIRouter, Query, Response
 
-from ccong.api import services
+from ccong.api import limits, services
 from ccong.api.deps import QueueDep, RepoDep, SettingsDep
 from ccong.api.errors import ApiError, not_found
 from ccong.api.figures import sweep_figure
@@ -14,13 +15,15 @@ from ccong.api.schemas import ErrorOut, SweepCreate, SweepList, SweepOut, Units
 from ccong.scenario import Scenario
 
 router = APIRouter(tags=["sweeps"])
+T = TypeVar("T")
 
 
 @router.post(
     "/sweeps",
     status_code=202,
     response_model=SweepOut,
-    responses={404: {"model": ErrorOut}, 422: {"model": ErrorOut}, 503: {"model": ErrorOut}},
+    responses={404: {"model": ErrorOut}, 413: {"model": ErrorOut}, 422: {"model": ErrorOut},
+               429: {"model": ErrorOut}, 503: {"model": ErrorOut}},
     summary="Submit one analysis per value (peak demand or a constraint); they run in parallel across workers",
 )
 def create_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep,
@@ -31,22 +34,27 @@ def create_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue:
         if base_row is None:
             raise not_found("scenario", body.scenario_id)
         base = Scenario.model_validate(base_row.body)
+        limits.check_scenario(settings, base, "scenario.")
+    base_options = limits.check_options(settings, body.options)
+    limits.check_active(repo, settings, len(body.values))
     sweep = repo.add_sweep(body.scenario_id, body.builtin, body.parameter, list(body.values),
                            body.options.model_dump(mode="json"))
     analyses = []
     for i, value in enumerate(body.values):
         if body.parameter == "peak_demand_veh_h":
-            options = body.options
+            options = base_options
             if body.builtin is not None:
                 scenario = services.builtin_scenario(body.builtin, value, body.steps)
                 source = f"builtin:{body.builtin}"
             else:
                 scenario = services.scaled_peak(base, value)
                 source = "sweep"
+            _at_value(i, value, limits.check_scenario, settings, scenario)
             row = services.add_scenario(repo, scenario, source, base_row.corridor_id if base_row else None)
             label = scenario.name
         else:
-            options = services.sweep_options(body.options, body.parameter, value, i)
+            options = _at_value(i, value, limits.check_options, settings,
+                                services.sweep_options(body.options, body.parameter, value, i))
             if base_row is None:
                 assert body.builtin is not None
                 base_row = services.add_scenario(
@@ -61,6 +69,14 @@ def create_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue:
     services.enqueue_committed(repo, queue, analyses)
     response.headers["Location"] = f"/api/v1/sweeps/{sweep.id}"
     return services.sweep_out(repo, sweep)
+
+
+def _at_value(i: int, value: float, check: Callable[..., T], *args: Any) -> T:
+    """A limit broken by one value of the sweep names that value."""
+    try:
+        return check(*args)
+    except ApiError as e:
+        raise ApiError(e.status, f"values[{i}] = {value:g}: {e.message}", f"values[{i}]", e.headers) from e
 
 
 @router.get("/sweeps", response_model=SweepList)

@@ -1,0 +1,161 @@
+"""Limits of one request and of one agency (settings in ``ccong.settings``: ``CCONG_MAX_*``).
+
+Every refusal names the field and the limit: 422 for a scenario or options above a limit, 413 for a
+body above ``max_upload_bytes`` (the ASGI middleware :class:`BodyLimit`), 429 with ``Retry-After`` when
+an agency already has ``max_active_per_agency`` analyses queued or running.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sqlalchemy import select
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from ccong.api.errors import ApiError
+from ccong.db.models import Agency
+from ccong.db.repo import Repo
+from ccong.jobs.numerics import implausible_demand
+from ccong.options import AnalysisOptions
+from ccong.scenario import Scenario
+from ccong.settings import Settings
+
+
+def too_large(settings: Settings, size: int | None) -> ApiError:
+    got = f"{size} bytes" if size is not None else "larger than that"
+    return ApiError(413, f"the request body is {got}; the limit is {settings.max_upload_bytes} bytes "
+                    "(CCONG_MAX_UPLOAD_BYTES): send a smaller file", "body")
+
+
+def check_segments(settings: Settings, n: int, field: str = "segments") -> None:
+    if n > settings.max_segments:
+        raise ApiError(422, f"{field}: the corridor has {n} segments; the limit is {settings.max_segments} "
+                       "(CCONG_MAX_SEGMENTS): merge segments or split the corridor", field)
+
+
+def check_scenario(settings: Settings, scenario: Scenario, prefix: str = "") -> None:
+    """Size limits and numerically impossible demand of a scenario (its own validation has run)."""
+    check_segments(settings, scenario.n_segments, f"{prefix}segments")
+    if scenario.steps > settings.max_steps:
+        field = f"{prefix}steps"
+        raise ApiError(422, f"{field}: the scenario has {scenario.steps} steps; the limit is {settings.max_steps} "
+                       "(CCONG_MAX_STEPS): analyse a shorter period or use a longer step_s", field)
+    msg = implausible_demand(scenario)
+    if msg is not None:
+        raise ApiError(422, msg, f"{prefix}demand_veh_h")
+
+
+def check_options(settings: Settings, options: AnalysisOptions, prefix: str = "options") -> AnalysisOptions:
+    """Horizons and solver budgets within the limits; the total budget defaults to ``max_analysis_s``."""
+    bad = _non_finite(options.model_dump(mode="python"), prefix)
+    if bad is not None:
+        raise ApiError(422, f"{bad} is not a finite number; give a number (or leave it out for no bound)", bad)
+    n_p, n_c = options.horizons
+    hold = options.constraints.hold_steps
+    np_field = f"{prefix}.np" if options.np is not None or hold is None else f"{prefix}.constraints.hold_steps"
+    nc_field = f"{prefix}.nc" if options.nc is not None or hold is None else f"{prefix}.constraints.hold_steps"
+    if n_p > settings.max_np:
+        raise ApiError(422, f"{np_field}: the prediction horizon is {n_p} steps; the limit is {settings.max_np} "
+                       "(CCONG_MAX_NP)", np_field)
+    if n_c > settings.max_nc:
+        raise ApiError(422, f"{nc_field}: the control horizon is {n_c} steps; the limit is {settings.max_nc} "
+                       "(CCONG_MAX_NC)", nc_field)
+    if options.max_cpu_s > settings.max_window_cpu_s:
+        field = f"{prefix}.max_cpu_s"
+        raise ApiError(422, f"{field} = {options.max_cpu_s:g} s per window is above the limit of "
+                       f"{settings.max_window_cpu_s:g} s (CCONG_MAX_WINDOW_CPU_S)", field)
+    if options.max_total_s is not None and options.max_total_s > settings.max_analysis_s:
+        field = f"{prefix}.max_total_s"
+        raise ApiError(422, f"{field} = {options.max_total_s:g} s is above the limit of {settings.max_analysis_s:g} s "
+                       "per analysis (CCONG_MAX_ANALYSIS_S)", field)
+    if options.max_total_s is None:
+        options = options.model_copy(update={"max_total_s": settings.max_analysis_s})
+    return options
+
+
+def _non_finite(obj: Any, path: str) -> str | None:
+    """The path of the first NaN or infinite number in a nested dict/list, or None."""
+    if isinstance(obj, float):
+        return None if math.isfinite(obj) else path
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            found = _non_finite(v, f"{path}.{k}")
+            if found:
+                return found
+    if isinstance(obj, list):
+        for i, v in enumerate(obj):
+            found = _non_finite(v, f"{path}[{i}]")
+            if found:
+                return found
+    return None
+
+
+def check_active(repo: Repo, settings: Settings, new: int) -> None:
+    """429 when the agency's queued + running analyses and ``new`` more exceed its cap. On PostgreSQL the
+    agency row is locked until the caller commits, so concurrent submissions cannot overshoot the cap."""
+    if repo.s.get_bind().dialect.name == "postgresql":
+        repo.s.execute(select(Agency.id).where(Agency.id == repo.agency_id).with_for_update())
+    active = repo.count_active()
+    cap = settings.max_active_per_agency
+    if active + new > cap:
+        extra = f" and this request adds {new}" if new > 1 else ""
+        raise ApiError(
+            429,
+            f"your agency has {active} analyses queued or running{extra}; the limit is {cap} "
+            f"(CCONG_MAX_ACTIVE_PER_AGENCY): retry after {settings.retry_after_s} s, or cancel some",
+            "analyses",
+            {"Retry-After": str(settings.retry_after_s)},
+        )
+
+
+class BodyLimit:
+    """ASGI middleware: a request body above ``max_bytes`` answers 413 before the app reads it, whether
+    it declares its length (Content-Length) or streams it (chunked)."""
+
+    def __init__(self, app: ASGIApp, settings: Settings) -> None:
+        self.app, self.settings = app, settings
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS", "DELETE"):
+            await self.app(scope, receive, send)
+            return
+        limit = self.settings.max_upload_bytes
+        headers = dict(scope.get("headers") or [])
+        length = headers.get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > limit:
+            await self._refuse(scope, receive, send, int(length))
+            return
+        # read the body (at most limit + 1 bytes) and replay it to the app
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > limit:
+                await self._refuse(scope, receive, send, None)
+                return
+            chunks.append(chunk)
+            if not message.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        sent = False
+
+        async def replay() -> Message:
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+    async def _refuse(self, scope: Scope, receive: Receive, send: Send, size: int | None) -> None:
+        from fastapi.responses import JSONResponse
+
+        err = too_large(self.settings, size)
+        body: dict[str, Any] = {"message": err.message, "errors": [{"field": err.field, "message": err.message}]}
+        await JSONResponse(body, status_code=413, headers={"Connection": "close"})(scope, receive, send)
