@@ -18,7 +18,8 @@ from ccong.builtin import synthetic_bottleneck
 
 pytestmark = pytest.mark.browser
 
-STEPS = 40
+STEPS = 40  # the uploaded corridor and the sweep: a few windows each
+RUN_STEPS = 240  # the watched analysis: enough windows (48 at Nc = 5) to see the progress bar move
 SHORT = {"np": "10", "nc": "5"}
 FIGURE_TIMEOUT_MS = 60_000
 RUN_TIMEOUT_MS = 150_000
@@ -88,19 +89,22 @@ def test_planner_session(page: Any, server: Server, tmp_path: Path) -> None:
 
     # ---- new analysis: the built-in synthetic bottleneck with a short horizon ----
     page.goto("/#/new")
-    page.wait_for_selector("h1:has-text('New analysis')")
+    page.wait_for_selector('[name="options.np"]')
     assert page.locator("text=default 40 steps").count() == 1  # defaults are shown
     page.check("#src-builtin")
     page.fill('[name="peak_demand_veh_h"]', "5500")
-    page.fill('[name="steps"]', str(STEPS))
+    page.fill('[name="steps"]', str(RUN_STEPS))
     fill_short_options(page)
     shot(page, "new-analysis")
     watch_progress(page)
     page.click("button:has-text('Start analysis')")
     page.wait_for_url(re.compile(r"#/analyses/[0-9a-f]+$"))
     analysis_id = page.url.rsplit("/", 1)[1]
-    page.wait_for_selector("[data-testid=windows]")
-    page.wait_for_function("() => (window.__seen || []).some(t => /windows [1-9]/.test(t))", timeout=RUN_TIMEOUT_MS)
+    page.wait_for_function(
+        "() => (window.__seen || []).some(t => /windows [1-9]/.test(t)) || document.querySelector('.cards, .msg.error')",
+        timeout=RUN_TIMEOUT_MS,
+    )
+    assert page.locator("#main .msg.error").count() == 0, f"{page.locator('#main').inner_text()}\n{server.log()}"
     shot(page, "analysis-progress")
 
     # ---- the result ----
@@ -183,3 +187,7 @@ def test_sweep_and_cancel(page: Any, server: Server) -> None:
     page.click("button:has-text('Cancel analysis')")
     page.wait_for_selector(".msg.warn:has-text('Cancelled')", timeout=RUN_TIMEOUT_MS)
     assert page.locator(".badge.cancelled").count() == 1
+
+    page.goto("/#/analyses")
+    page.wait_for_selector("table .badge.cancelled")
+    shot(page, "analyses")

@@ -273,7 +273,7 @@ export async function detail(root, ctx) {
 
   await update();
   if (!TERMINAL.has(a.status)) {
-    ctx.every(700, async () => {
+    ctx.every(500, async () => {
       try {
         a = await get(`analyses/${id}`, { signal: ctx.signal });
       } catch (e) {

@@ -81,7 +81,7 @@ export function fitRange(fig) {
 export async function render(root, ctx) {
   ctx.setTitle('Portfolio');
   root.append(h('h1', 'Portfolio: how congested, how controllable'));
-  const grid = h('div.grid.wide-left');
+  const grid = h('div.grid.stack');
   const chart = h('div.figure.tall', { dataset: { figure: 'decision-chart' } });
   const chartPanel = h('section.panel', { 'aria-labelledby': 'dc-h' }, h('h2#dc-h', 'Decision chart'),
     h('p.hint', 'x: delay per vehicle without control; y: controllable congestion (the share of that delay speed limits remove). Click a point to open its result.'),

@@ -136,8 +136,8 @@ function sensitivityFigure(sw) {
       xaxis: { title: { text: paramLabel(sw.parameter) }, zeroline: false, anchor: 'y2' },
       yaxis: { title: { text: 'controllable<br>congestion (%)' }, domain: [0.56, 1], zeroline: true, zerolinecolor: '#888' },
       yaxis2: { title: { text: 'minutes per<br>vehicle' }, domain: [0, 0.44], zeroline: true, zerolinecolor: '#888' },
-      legend: { orientation: 'h', y: -0.22 },
-      margin: { t: 50, r: 20, l: 80, b: 90 },
+      legend: { orientation: 'h', y: -0.3 },
+      margin: { t: 50, r: 20, l: 80, b: 110 },
       height: 420,
     },
   };
