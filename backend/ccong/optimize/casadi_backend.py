@@ -41,6 +41,7 @@ class _Layout:
         return self.k * (2 * self.n + 1)
 
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Split z into (K, n) densities and speeds, (K,) queues, (K, m) decisions (rows = steps)."""
         k, n, m = self.k, self.n, self.m
         rho = z[: k * n].reshape(k, n)
         v = z[k * n : 2 * k * n].reshape(k, n)
@@ -52,46 +53,57 @@ class _Layout:
         return np.concatenate([rho.ravel(), v.ravel(), w.ravel(), u.ravel()])
 
 
+def one_step_function(params: Params, constraints: ConstraintOptions, eps: float, formulation: str) -> ca.Function:
+    """METANET's ``step`` traced once into a CasADi function of (state, decision, exogenous inputs);
+    it returns the next state and the formulation's cap rows. Windows of any length call it per step,
+    so the Python-level expression building happens once per scenario, not once per step."""
+    n, m = params.n, params.n_controlled
+    rho, v, w = ca.SX.sym("rho", n), ca.SX.sym("v", n), ca.SX.sym("w")
+    u = ca.SX.sym("u", m)
+    d, down = ca.SX.sym("d"), ca.SX.sym("down")
+    ramp, beta = ca.SX.sym("ramp", n), ca.SX.sym("beta", n)
+    ops = casadi_ops(cap_as_constraint=uses_cap_rows(formulation))
+    ops.eps = eps
+
+    def obj(x: ca.SX) -> np.ndarray:
+        return as_objects(ca.vertsplit(x))
+
+    rho_n, v_n, w_n, _, _ = step(ops, params, obj(rho), obj(v), w, obj(u), d, down, obj(ramp), obj(beta))
+    caps = [r[0] for r in cap_rows(ops, constraints)]
+    return ca.Function(
+        "metanet_step", [rho, v, w, u, d, down, ramp, beta],
+        [ca.vertcat(*rho_n), ca.vertcat(*v_n), w_n, ca.vertcat(*caps) if caps else ca.SX(0, 1)],
+    )
+
+
 class _BuiltWindow:
-    def __init__(
-        self, params: Params, k: int, constraints: ConstraintOptions, eps: float, formulation: str
-    ) -> None:
-        self.formulation = formulation
+    def __init__(self, f_step: ca.Function, params: Params, k: int, constraints: ConstraintOptions,
+                 cap_bounds: tuple[np.ndarray, np.ndarray]) -> None:
         n, m = params.n, params.n_controlled
         self.layout = _Layout(k, n, m)
-        z_rho = ca.SX.sym("rho", k * n)
-        z_v = ca.SX.sym("v", k * n)
-        z_w = ca.SX.sym("w", k)
-        z_u = ca.SX.sym("u", k * m)
+        z_rho = ca.SX.sym("rho", n, k)  # column t = step t+1
+        z_v = ca.SX.sym("v", n, k)
+        z_w = ca.SX.sym("w", 1, k)
+        z_u = ca.SX.sym("u", m, k)  # column t = step t
         p_rho0, p_v0, p_w0 = ca.SX.sym("rho0", n), ca.SX.sym("v0", n), ca.SX.sym("w0")
-        p_d, p_down = ca.SX.sym("d", k), ca.SX.sym("down", k)
-        p_r, p_b = ca.SX.sym("ramp", k * n), ca.SX.sym("beta", k * n)
+        p_d, p_down = ca.SX.sym("d", 1, k), ca.SX.sym("down", 1, k)
+        p_r, p_b = ca.SX.sym("ramp", n, k), ca.SX.sym("beta", n, k)
         p_uprev = ca.SX.sym("uprev", m)
-        ops = casadi_ops(cap_as_constraint=uses_cap_rows(formulation))
-        ops.eps = eps
-
-        def vec(x: ca.SX, i: int, width: int) -> np.ndarray:
-            return as_objects(ca.vertsplit(x[i * width : (i + 1) * width]))
-
-        rho, v, w = as_objects(ca.vertsplit(p_rho0)), as_objects(ca.vertsplit(p_v0)), p_w0
-        dyn: list[ca.SX] = []
-        cost = 0
-        seg_veh = params.length_km * params.lanes
-        for t in range(k):
-            rho_n, v_n, w_n, _, _ = step(
-                ops, params, rho, v, w, vec(z_u, t, m), p_d[t], p_down[t], vec(p_r, t, n), vec(p_b, t, n)
-            )
-            rho_var, v_var, w_var = vec(z_rho, t, n), vec(z_v, t, n), z_w[t]
-            dyn += [ca.vertcat(*(rho_var - rho_n)), ca.vertcat(*(v_var - v_n)), w_var - w_n]
-            cost = cost + params.step_h * (ca.dot(ca.vertcat(*rho_var), ca.DM(seg_veh)) + w_var)
-            rho, v, w = rho_var, v_var, w_var
-        g = [ca.vertcat(*dyn)]
-        caps = cap_rows(ops, constraints)
-        self.cap_lb = np.array([r[1] for r in caps])
-        self.cap_ub = np.array([r[2] for r in caps])
-        if caps:
-            g.append(ca.vertcat(*[r[0] for r in caps]))
-        u_mat = ca.reshape(z_u, m, k).T  # rows = steps
+        rho_prev = ca.horzcat(p_rho0, z_rho[:, :-1])
+        v_prev = ca.horzcat(p_v0, z_v[:, :-1])
+        w_prev = ca.horzcat(p_w0, z_w[:, :-1])
+        rho_n, v_n, w_n, caps = f_step.map(k)(rho_prev, v_prev, w_prev, z_u, p_d, p_down, p_r, p_b)
+        dyn = ca.vertcat(z_rho - rho_n, z_v - v_n, z_w - w_n)  # column per step
+        seg_veh = ca.DM(params.length_km * params.lanes)
+        cost = params.step_h * (ca.sum1(ca.sum2(z_rho * ca.repmat(seg_veh, 1, k))) + ca.sum2(z_w))
+        g = [ca.vec(dyn)]
+        lbg_parts = [np.zeros(dyn.numel())]
+        ubg_parts = [np.zeros(dyn.numel())]
+        if caps.numel():
+            g.append(ca.vec(caps))
+            lbg_parts.append(np.tile(cap_bounds[0], k))
+            ubg_parts.append(np.tile(cap_bounds[1], k))
+        u_mat = z_u.T  # rows = steps
         self.temporal = has_temporal_rows(constraints)
         self.spatial = has_spatial_rows(constraints) and m > 1
         if self.temporal:
@@ -99,11 +111,11 @@ class _BuiltWindow:
             g.append(ca.reshape((u_mat - prev).T, -1, 1))
         if self.spatial:
             g.append(ca.reshape((u_mat[:, :-1] - u_mat[:, 1:]).T, -1, 1))
-        z = ca.vertcat(z_rho, z_v, z_w, z_u)
-        pvec = ca.vertcat(p_rho0, p_v0, p_w0, p_d, p_down, p_r, p_b, p_uprev)
-        self.n_dyn = int(dyn_size(k, n))
+        self.fixed_lbg = np.concatenate(lbg_parts)
+        self.fixed_ubg = np.concatenate(ubg_parts)
+        z = ca.vertcat(ca.vec(z_rho), ca.vec(z_v), ca.vec(z_w), ca.vec(z_u))
+        pvec = ca.vertcat(p_rho0, p_v0, p_w0, ca.vec(p_d), ca.vec(p_down), ca.vec(p_r), ca.vec(p_b), p_uprev)
         self.nlp = {"x": z, "p": pvec, "f": cost, "g": ca.vertcat(*g)}
-        self.constraints = constraints
         self.params = params
         self._solvers: dict[tuple[int, float], Any] = {}
 
@@ -115,10 +127,6 @@ class _BuiltWindow:
         return self._solvers[key]
 
 
-def dyn_size(k: int, n: int) -> int:
-    return k * (2 * n + 1)
-
-
 class CasadiWindowSolver:
     name = "casadi"
 
@@ -126,15 +134,9 @@ class CasadiWindowSolver:
         uses_cap_rows(formulation)  # validates the name
         self.formulation = formulation
         self.eps = eps
-        self._built: dict[int, _BuiltWindow] = {}
 
     def _window(self, problem: WindowProblem) -> _BuiltWindow:
-        """The NLP for this window length, built once per run (params and constraints are fixed)."""
-        bw = self._built.get(problem.steps)
-        if bw is None or bw.params is not problem.params or bw.constraints != problem.constraints:
-            bw = _BuiltWindow(problem.params, problem.steps, problem.constraints, self.eps, self.formulation)
-            self._built[problem.steps] = bw
-        return bw
+        return _cached_window(problem.params, problem.constraints, problem.steps, self.eps, self.formulation)
 
     def solve(self, problem: WindowProblem, start: WindowStart, limits: SolverLimits) -> WindowSolution:
         bw = self._window(problem)
@@ -146,14 +148,14 @@ class CasadiWindowSolver:
         pval = np.concatenate([
             problem.rho0, problem.v0, [problem.w0], exo.demand, exo.rho_downstream,
             exo.ramp_inflow.ravel(), exo.split_ratio.ravel(), u_prev,
-        ])
+        ])  # (K, n) row-major = the column-major vec of the (n, K) parameter matrices
         u_lo, u_hi = decision_bounds(self.formulation, problem.constraints)
         lbx = lay.pack(np.zeros((k, n)), np.zeros((k, n)), np.zeros(k), np.full((k, m), u_lo))
         ubx = lay.pack(np.full((k, n), p.rho_max), np.full((k, n), SPEED_UPPER_KMH), np.full(k, np.inf),
                        np.full((k, m), u_hi))
         db = difference_bounds(problem.constraints, k, m, problem.t_start, problem.u_prev is not None)
-        lbg = [np.zeros(bw.n_dyn), bw.cap_lb]
-        ubg = [np.zeros(bw.n_dyn), bw.cap_ub]
+        lbg = [bw.fixed_lbg]
+        ubg = [bw.fixed_ubg]
         if bw.temporal:
             assert db.temporal_lb is not None and db.temporal_ub is not None
             lbg.append(db.temporal_lb.ravel())
@@ -186,3 +188,40 @@ class CasadiWindowSolver:
             v=np.vstack([problem.v0, v]),
             w=np.concatenate([[problem.w0], w]),
         )
+
+
+#: built NLPs and their IPOPT instances, reused by every analysis of the same corridor in a process
+#: (sweeps, workers, tests); keyed by parameter values, not object identity
+_CACHE: dict[tuple[Any, ...], tuple[ca.Function, dict[int, _BuiltWindow]]] = {}
+_CACHE_SIZE = 8
+
+
+def _params_key(p: Params) -> tuple[Any, ...]:
+    return tuple(
+        np.asarray(v, dtype=float).tobytes() if isinstance(v, np.ndarray) else v for v in p.__dict__.values()
+    )
+
+
+def _cached_window(p: Params, c: ConstraintOptions, k: int, eps: float, formulation: str) -> _BuiltWindow:
+    key = (_params_key(p), c.model_dump_json(), eps, formulation)
+    entry = _CACHE.get(key)
+    if entry is None:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        entry = (one_step_function(p, c, eps, formulation), {})
+        _CACHE[key] = entry
+    f_step, windows = entry
+    if k not in windows:
+        probe = casadi_ops(cap_as_constraint=uses_cap_rows(formulation))
+        lb, ub = cap_bound_arrays(probe, p, c)
+        windows[k] = _BuiltWindow(f_step, p, k, c, (lb, ub))
+    return windows[k]
+
+
+def cap_bound_arrays(ops: Any, p: Params, c: ConstraintOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of one step's cap rows (same order as :func:`cap_rows` emits them)."""
+    if not ops.cap_as_constraint:
+        return np.zeros(0), np.zeros(0)
+    per_segment = [(0.0, np.inf)] + ([(0.0, np.inf)] if c.min_speed_limit_kmh > 0 else [])
+    rows = per_segment * p.n_controlled
+    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
