@@ -58,7 +58,7 @@ def list_analyses(
     status: Status | None = None,
     sweep_id: str | None = None,
     limit: int = Query(100, ge=1, le=1000),
-    offset: int = Query(0, ge=0),
+    offset: int = Query(0, ge=0, le=1_000_000),
 ) -> AnalysisList:
     rows = repo.list_analyses(status, sweep_id, limit, offset)
     summaries = repo.summaries([a.id for a in rows if a.status == "succeeded"])

@@ -94,7 +94,7 @@ def _store_corridor(repo: Repo, settings: Settings, corridor: Any, scenario: Sce
 
 @router.get("/corridors", response_model=list[CorridorOut])
 def list_corridors(
-    repo: RepoDep, limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0)
+    repo: RepoDep, limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=1_000_000)
 ) -> list[CorridorOut]:
     return [services.corridor_out(c) for c in repo.list_corridors(limit, offset)]
 

@@ -80,7 +80,7 @@ def _at_value(i: int, value: float, check: Callable[..., T], *args: Any) -> T:
 
 
 @router.get("/sweeps", response_model=SweepList)
-def list_sweeps(repo: RepoDep, limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0)) -> SweepList:
+def list_sweeps(repo: RepoDep, limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=1_000_000)) -> SweepList:
     return SweepList(items=[services.sweep_out(repo, s) for s in repo.list_sweeps(limit, offset)])
 
 
