@@ -31,7 +31,7 @@ export async function drawFigure(el, fig, { label, height } = {}) {
   }
   const layout = { ...(fig.layout || {}) };
   // plotly.py writes 'new text' for an hline annotation left without text: never show it
-  if (Array.isArray(layout.annotations)) layout.annotations = layout.annotations.filter((a) => a.text !== 'new text');
+  if (Array.isArray(layout.annotations)) layout.annotations = layout.annotations.filter((a) => typeof a.text === 'string' && a.text !== 'new text');
   delete layout.width;
   layout.autosize = true;
   if (height) layout.height = height;

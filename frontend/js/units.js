@@ -43,6 +43,7 @@ export function fmt(v, digits = 1) {
   if (v === null || v === undefined || v === '') return '–';
   const n = Number(v);
   if (!Number.isFinite(n)) return String(v);
+  if (Math.abs(n) < 0.5 * 10 ** -digits) return (0).toFixed(digits); // no '-0.0'
   return n.toLocaleString('en-US', { minimumFractionDigits: digits, maximumFractionDigits: digits });
 }
 /** a number in the current units, with its unit */

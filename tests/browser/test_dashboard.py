@@ -20,6 +20,7 @@ pytestmark = pytest.mark.browser
 
 STEPS = 40  # the uploaded corridor and the sweep: a few windows each
 RUN_STEPS = 240  # the watched analysis: enough windows (48 at Nc = 5) to see the progress bar move
+RUN_OPTIONS = {"np": "20", "nc": "5"}  # ~10 s; Np = 20 already finds some controllable congestion here
 SHORT = {"np": "10", "nc": "5"}
 FIGURE_TIMEOUT_MS = 60_000
 RUN_TIMEOUT_MS = 150_000
@@ -41,8 +42,8 @@ def wait_plot(page: Any, selector: str) -> None:
     assert page.locator(f"{selector} .msg.error").count() == 0, page.locator(selector).inner_text()
 
 
-def fill_short_options(page: Any) -> None:
-    for key, value in SHORT.items():
+def fill_short_options(page: Any, options: dict[str, str] = SHORT) -> None:
+    for key, value in options.items():
         page.fill(f'[name="options.{key}"]', value)
 
 
@@ -94,7 +95,7 @@ def test_planner_session(page: Any, server: Server, tmp_path: Path) -> None:
     page.check("#src-builtin")
     page.fill('[name="peak_demand_veh_h"]', "5500")
     page.fill('[name="steps"]', str(RUN_STEPS))
-    fill_short_options(page)
+    fill_short_options(page, RUN_OPTIONS)
     shot(page, "new-analysis")
     watch_progress(page)
     page.click("button:has-text('Start analysis')")
