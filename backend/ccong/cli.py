@@ -108,7 +108,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.observed:
         if not args.params:
             raise UsageError("--observed needs --params PARAMS.json (from `ccong calibrate`)")
-        from ccong.io.observed import scenario_from_observed  # type: ignore[import-not-found]
+        from ccong.calibrate import scenario_from_observed
 
         scenario, observed = scenario_from_observed(Path(args.observed), Path(args.params))
     elif args.scenario:

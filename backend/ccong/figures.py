@@ -35,7 +35,7 @@ def build(name: str, result: AnalysisResult, units: str = "metric") -> go.Figure
 def _axes(result: AnalysisResult, units: str) -> tuple[np.ndarray, np.ndarray, Any]:
     u = units_of(units)
     g = result.geometry
-    pos = g.position_km + np.asarray(g.length_km) / 2
+    pos: Any = g.position_km + np.asarray(g.length_km) / 2
     steps = result.fields["speed_uncontrolled"].shape[0]
     minutes = np.arange(steps) * g.step_s / 60.0
     return minutes, u.distance(pos), u
@@ -55,10 +55,10 @@ def _markers(fig: go.Figure, result: AnalysisResult, u: Any, cols: int) -> None:
 def time_space(result: AnalysisResult, units: str = "metric") -> go.Figure:
     """Speed fields without and with control (and observed, when given) on one colour scale."""
     minutes, dist, u = _axes(result, units)
-    panels = [("observed", (result.observed or {}).get("speed"))] if result.observed else []
-    panels += [("without control", result.fields["speed_uncontrolled"]),
-               ("with speed-limit control", result.fields["speed_controlled"])]
-    panels = [(t, f) for t, f in panels if f is not None]
+    candidates: list[tuple[str, Any]] = [("observed", (result.observed or {}).get("speed"))]
+    candidates += [("without control", result.fields["speed_uncontrolled"]),
+                   ("with speed-limit control", result.fields["speed_controlled"])]
+    panels: list[tuple[str, np.ndarray]] = [(t, np.asarray(f)) for t, f in candidates if f is not None]
     vmax = u.speed(float(max(np.nanmax(f) for _, f in panels)))
     fig = make_subplots(rows=1, cols=len(panels), shared_yaxes=True, subplot_titles=[t for t, _ in panels],
                         horizontal_spacing=0.04)

@@ -145,11 +145,11 @@ class Scenario(BaseModel):
             if ramp.segment >= n:
                 raise ValueError(f"on_ramps[{j}].segment = {ramp.segment} is outside the corridor (0..{n - 1})")
             need_len(f"on_ramps[{j}].inflow_veh_h", ramp.inflow_veh_h)
-        for j, ramp in enumerate(self.off_ramps):
-            if ramp.segment >= n:
-                raise ValueError(f"off_ramps[{j}].segment = {ramp.segment} is outside the corridor (0..{n - 1})")
-            need_len(f"off_ramps[{j}].split_ratio", ramp.split_ratio)
-            if max(ramp.split_ratio) >= 1.0:
+        for j, off in enumerate(self.off_ramps):
+            if off.segment >= n:
+                raise ValueError(f"off_ramps[{j}].segment = {off.segment} is outside the corridor (0..{n - 1})")
+            need_len(f"off_ramps[{j}].split_ratio", off.split_ratio)
+            if max(off.split_ratio) >= 1.0:
                 raise ValueError(f"off_ramps[{j}].split_ratio must be below 1 (a share of the outflow)")
         cz = self.control_zone
         if cz.last_segment >= n:
@@ -262,8 +262,8 @@ class ScenarioArrays:
         for r in s.on_ramps:
             ramps[:, r.segment] += np.asarray(r.inflow_veh_h, dtype=float)
         split = np.zeros((t, n))
-        for r in s.off_ramps:
-            split[:, r.segment] = np.asarray(r.split_ratio, dtype=float)
+        for off in s.off_ramps:
+            split[:, off.segment] = np.asarray(off.split_ratio, dtype=np.float64)
         demand = np.asarray(s.demand_veh_h, dtype=float)
         downstream = np.zeros(t) if s.downstream == "free" else np.asarray(s.downstream, dtype=float)
         lanes = col("lanes")

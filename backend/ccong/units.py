@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 KM_PER_MI = 1.609344
 UnitSystem = Literal["metric", "us"]
@@ -19,10 +19,10 @@ class Units:
     distance_factor: float
     density_factor: float
 
-    def speed(self, kmh: float) -> float:
+    def speed(self, kmh: Any) -> Any:
         return kmh * self.speed_factor
 
-    def distance(self, km: float) -> float:
+    def distance(self, km: Any) -> Any:
         return km * self.distance_factor
 
 
