@@ -42,6 +42,7 @@ class Server:
     """`ccong serve --port N` in its own process group, output in a log file."""
 
     def __init__(self, workdir: Path, env: dict[str, str]) -> None:
+        self.frontend_copy = False  # True when the dashboard is served from a copy that holds plotly.js
         self.port = _free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.log_path = workdir / f"serve-{self.port}.log"

@@ -40,6 +40,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         shutil.copy(plotly_js(), front / "vendor" / "plotly.min.js")
         env["CCONG_FRONTEND_DIR"] = str(front)
         srv = Server(work, env)
+        srv.frontend_copy = True
     try:
         yield srv
     finally:

@@ -192,3 +192,13 @@ def test_sweep_and_cancel(page: Any, server: Server) -> None:
     page.goto("/#/analyses")
     page.wait_for_selector("table .badge.cancelled")
     shot(page, "analyses")
+
+
+def test_the_service_serves_plotly_js(server: Server) -> None:
+    """From a fresh clone the dashboard's figures need plotly.js at /vendor/plotly.min.js (the copy inside
+    the installed plotly package); the other tests fall back to a copy of frontend/ that holds it."""
+    if server.frontend_copy:
+        pytest.fail("GET /vendor/plotly.min.js answers 404: the service must serve plotly.js "
+                    "(plotly/package_data/plotly.min.js) there, before the dashboard's static mount at /")
+    r = httpx.get(server.base + "/vendor/plotly.min.js", timeout=30)
+    assert r.status_code == 200 and "plotly" in r.text[:400].lower()
