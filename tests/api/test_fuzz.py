@@ -67,7 +67,8 @@ def test_generated_requests_never_break_the_service(app: Any, agency: tuple[str,
             @given(case=op.as_strategy(generation_mode=mode, path_parameters=path))
             @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck),
                       derandomize=True, database=None)
-            def run(case: Any, label: str = op.label, mode_name: str = mode.value) -> None:
+            def run(case: Any) -> None:
+                label, mode_name = case.operation.label, case.meta.generation.mode.value if case.meta else "?"
                 response = case.call(headers=headers)
                 statuses.setdefault(label, set()).add(response.status_code)
                 check_answer(response, f"{mode_name} {case.method} {case.formatted_path} body={case.body!r:.300}")

@@ -79,6 +79,14 @@ def install(app: FastAPI) -> None:
     async def _pydantic_validation(_: Request, exc: ValidationError) -> JSONResponse:
         return validation_response(validation_items(list(exc.errors()), drop_body=False))
 
+    @app.exception_handler(ArithmeticError)
+    async def _arithmetic(_: Request, exc: ArithmeticError) -> JSONResponse:
+        # a safety net: numbers that pass every bound yet overflow or divide by zero in a check
+        message = (f"the numbers of the request cannot be computed with ({type(exc).__name__}: {exc}); check "
+                   "step_s, the segment lengths and the series for extreme values")
+        return JSONResponse({"message": message, "errors": [{"field": "body", "message": message}]},
+                            status_code=422)
+
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)

@@ -48,7 +48,7 @@ class CorridorIn(Strict):
     segments: list[Segment] = Field(min_length=1, max_length=400)
     capacity_veh_h_lane: float = Field(default=2400.0, gt=0, le=4000)
     rho_max_veh_km_lane: float = Field(default=180.0, gt=0, le=400)
-    step_s: float = Field(default=10.0, gt=0, le=600)
+    step_s: float = Field(default=10.0, ge=0.1, le=600, description="time step, s (at least 0.1 s)")
     control_zone: ControlZone
     posted_speed_limit_kmh: float | None = Field(default=None, gt=0, le=200)
 

@@ -75,8 +75,9 @@ def corridor_from_upload(obj: Any) -> tuple[CorridorIn, Scenario | None]:
     if not isinstance(obj, dict):
         raise ApiError(422, "the corridor must be a JSON object with segments and control_zone", "body")
     if "demand_veh_h" in obj or "steps" in obj:
-        scenario = Scenario.model_validate(obj)
+        # the corridor's own bounds first (e.g. step_s >= 0.1 s), then the engine's validation
         corridor = CorridorIn.model_validate({k: v for k, v in obj.items() if k in CORRIDOR_FIELDS})
+        scenario = Scenario.model_validate(obj)
         return corridor, scenario
     return CorridorIn.model_validate(obj), None
 
