@@ -135,6 +135,7 @@ export async function detail(root, ctx) {
   root.append(h('p.crumbs', h('a', { href: '#/analyses' }, 'Analyses'), ' / '), head, body);
   let lastStatus = null;
   let lastDone = -1;
+  let lastAnnounced = 0;
   let scenario = null;
 
   function drawHead() {
@@ -174,11 +175,14 @@ export async function detail(root, ctx) {
     box.append(progressView(a));
     if (a.cancel_requested) box.append(h('div.msg.warn', 'Cancel requested: the analysis stops at its next window.'));
     const done = (a.progress || {}).windows_done || 0;
-    if (done !== lastDone) {
+    // announce progress to screen readers at most every 8 s (and at the start), not at every window
+    const now = Date.now();
+    if (done !== lastDone && (lastDone < 0 || now - lastAnnounced > 8000)) {
       const p = a.progress || {};
       announce(`${done} of ${p.windows_total || '?'} windows done${p.eta_s ? `, about ${fmtDuration(p.eta_s)} left` : ''}`);
-      lastDone = done;
+      lastAnnounced = now;
     }
+    lastDone = done;
   }
 
   async function drawResult() {
