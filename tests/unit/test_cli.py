@@ -1,0 +1,83 @@
+"""The ``ccong`` command line, run as other tools run it (a subprocess, JSON on stdout)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+RUN_KEYS = {
+    "uncontrolled_tts_veh_h", "controlled_tts_veh_h", "freeflow_tts_veh_h", "uncontrolled_delay_veh_h",
+    "controlled_delay_veh_h", "controllable_congestion", "tt_reduced_per_vehicle_min", "vehicles", "windows",
+    "windows_failed", "backend", "wall_s",
+}
+
+
+def ccong(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "ccong.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_run_json_and_outputs(tmp_path: Path) -> None:
+    proc = ccong("run", "synthetic-bottleneck", "--peak-demand", "5500", "--steps", "30", "--np", "10", "--nc", "5",
+                 "--json", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert RUN_KEYS <= summary.keys()
+    assert summary["windows"] == 6 and summary["backend"] == "casadi"
+    assert "windows" in proc.stderr  # the progress bar
+    assert json.loads((tmp_path / "result.json").read_text()) == summary
+    for name in ("time-space.html", "speed-limits.html", "speed_controlled.csv", "speed_limits.csv"):
+        assert (tmp_path / name).stat().st_size > 0
+    limits = np.loadtxt(tmp_path / "speed_limits.csv", delimiter=",")
+    assert limits.shape == (30, 15)
+
+
+def test_simulate_an_agencys_own_plan(tmp_path: Path) -> None:
+    free = json.loads(ccong("simulate", "synthetic-bottleneck", "--steps", "60", "--json").stdout)
+    plan = tmp_path / "plan.csv"
+    np.savetxt(plan, np.full((60, 15), 60.0), delimiter=",", header=",".join(f"seg{i}" for i in range(10, 25)))
+    proc = ccong("simulate", "synthetic-bottleneck", "--steps", "60", "--speed-limits", str(plan), "--json",
+                 "--out", str(tmp_path / "out"))
+    assert proc.returncode == 0, proc.stderr
+    slowed = json.loads(proc.stdout)
+    assert slowed["tts_veh_h"] > free["tts_veh_h"] == free["uncontrolled_tts_veh_h"]
+    assert (tmp_path / "out" / "time-space.html").exists()
+
+
+def test_a_bad_plan_names_the_row_and_the_fix(tmp_path: Path) -> None:
+    plan = tmp_path / "plan.csv"
+    rows = np.full((60, 15), 80.0)
+    rows[7, 3] = -5
+    np.savetxt(plan, rows, delimiter=",")
+    proc = ccong("simulate", "synthetic-bottleneck", "--steps", "60", "--speed-limits", str(plan))
+    assert proc.returncode == 2
+    assert "row 8, column 4" in proc.stderr and ">= 0" in proc.stderr and "Traceback" not in proc.stderr
+    short = tmp_path / "short.csv"
+    np.savetxt(short, rows[:10], delimiter=",")
+    proc = ccong("simulate", "synthetic-bottleneck", "--steps", "60", "--speed-limits", str(short))
+    assert proc.returncode == 2 and "60 rows" in proc.stderr
+
+
+def test_sweep_and_sensitivity_write_tables_and_figures(tmp_path: Path) -> None:
+    proc = ccong("sweep", "synthetic-bottleneck", "--peak-demand", "5500:5600:100", "--steps", "30", "--np", "10",
+                 "--workers", "2", "--out", str(tmp_path / "sweep"))
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((tmp_path / "sweep" / "sweep.json").read_text())
+    assert [r["peak_demand_veh_h"] for r in rows] == [5500.0, 5600.0]
+    assert (tmp_path / "sweep" / "delay-bars.html").exists() and (tmp_path / "sweep" / "sweep.csv").exists()
+    proc = ccong("sensitivity", "synthetic-bottleneck", "--steps", "30", "--np", "10", "--constraint", "min-speed",
+                 "--values", "0,60", "--workers", "2", "--units", "us", "--out", str(tmp_path / "sens"))
+    assert proc.returncode == 0, proc.stderr
+    table = json.loads((tmp_path / "sens" / "sensitivity-min-speed.json").read_text())
+    assert [r["value"] for r in table] == [0.0, 60.0]
+    assert table[1]["value_display"] == np.float64(60.0 / 1.609344)
+    assert "mph" in (tmp_path / "sens" / "sensitivity-min-speed.html").read_text()
+
+
+def test_unknown_scenario_is_a_clear_error() -> None:
+    proc = ccong("run", "no-such-corridor.json")
+    assert proc.returncode == 2
+    assert "no such built-in" in proc.stderr and "Traceback" not in proc.stderr
