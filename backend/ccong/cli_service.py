@@ -49,6 +49,8 @@ def _describe(settings: Settings, host: str, port: int) -> str:
     keys = ("API keys required (Authorization: Bearer KEY)" if settings.require_keys
             else f"no API keys: every request acts for the local agency '{settings.local_agency}'")
     mode = "embedded" if settings.embedded else "production"
+    if not settings.embedded and not settings.require_keys:
+        keys += " (WARNING: a production service without keys; set CCONG_REQUIRE_KEYS=true or --require-keys)"
     return (f"ccong serve: {mode} mode; database: {db}; {jobs}; {keys}\n"
             f"ccong serve: dashboard http://{host}:{port}/  API http://{host}:{port}/api/v1  docs http://{host}:{port}/docs")
 

@@ -1,0 +1,218 @@
+"""Load: 200 short analyses submitted by 20 concurrent clients while readers fetch results and figures.
+
+    python bench/bench_load.py                         # PostgreSQL + Redis + 2 Celery workers, loopback
+    python bench/bench_load.py --workers 1 --analyses 60 --clients 10
+
+Starts the production topology on this machine (a fresh database on --pg-admin's server, migrated with
+Alembic; a Redis queue of its own; `ccong serve --require-keys`; N `celery worker` processes), creates an
+agency and its key, then:
+
+- 20 client threads submit the analyses (built-in case, 20-40 steps, np 10, nc 5; a 429 is waited out
+  with its Retry-After and counted apart: it is the per-agency cap working, not an error) and poll them;
+- reader threads fetch analyses, their time-space and speed-limit figures and the decision chart
+  until every analysis ended.
+
+Prints p50/p99 latency of reads, the error count (any answer other than 2xx and the cap's 429, or a
+failed request; must be 0), analyses completed and the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_service_sweep import drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
+
+
+class Stats:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.read_ms: list[float] = []
+        self.errors: list[str] = []
+        self.throttled = 0
+
+    def read(self, http: httpx.Client, path: str) -> httpx.Response | None:
+        t0 = time.perf_counter()
+        try:
+            r = http.get(path)
+        except httpx.HTTPError as e:
+            self.error(f"GET {path}: {type(e).__name__}: {e}")
+            return None
+        ms = (time.perf_counter() - t0) * 1000
+        with self.lock:
+            self.read_ms.append(ms)
+        if r.status_code != 200:
+            self.error(f"GET {path}: {r.status_code} {r.text[:200]}")
+            return None
+        return r
+
+    def error(self, what: str) -> None:
+        with self.lock:
+            self.errors.append(what)
+
+
+def client_thread(base: str, key: str, n: int, seed: int, stats: Stats, ids: list[str], lock: threading.Lock) -> None:
+    rng = random.Random(seed)
+    with httpx.Client(base_url=base, timeout=60, headers={"Authorization": f"Bearer {key}"}) as http:
+        mine: list[str] = []
+        for _ in range(n):
+            body = {"builtin": "synthetic-bottleneck", "steps": rng.randint(20, 40),
+                    "peak_demand_veh_h": rng.choice(range(4800, 6600, 100)), "options": {"np": 10, "nc": 5}}
+            while True:
+                try:
+                    r = http.post("/api/v1/analyses", json=body)
+                except httpx.HTTPError as e:
+                    stats.error(f"POST: {type(e).__name__}: {e}")
+                    break
+                if r.status_code == 429:
+                    with stats.lock:
+                        stats.throttled += 1
+                    time.sleep(float(r.headers.get("retry-after", "5")))
+                    continue
+                if r.status_code != 202:
+                    stats.error(f"POST: {r.status_code} {r.text[:200]}")
+                else:
+                    mine.append(r.json()["id"])
+                    with lock:
+                        ids.append(r.json()["id"])
+                break
+        # read my own analyses until they end, with their figures
+        pending = list(mine)
+        while pending:
+            aid = pending.pop(0)
+            r = stats.read(http, f"/api/v1/analyses/{aid}")
+            if r is None:
+                continue
+            a = r.json()
+            if a["status"] in ("queued", "running"):
+                pending.append(aid)
+                time.sleep(0.2)
+            elif a["status"] == "succeeded":
+                stats.read(http, f"/api/v1/analyses/{aid}/figures/time-space")
+            else:
+                stats.error(f"analysis {aid} ended {a['status']}: {a['error']}")
+
+
+def reader_thread(base: str, key: str, stats: Stats, ids: list[str], lock: threading.Lock,
+                  done: threading.Event, seed: int) -> None:
+    rng = random.Random(seed)
+    with httpx.Client(base_url=base, timeout=60, headers={"Authorization": f"Bearer {key}"}) as http:
+        while not done.is_set():
+            with lock:
+                aid = rng.choice(ids) if ids else None
+            choice = rng.random()
+            if aid is None or choice < 0.1:
+                stats.read(http, "/api/v1/decision-chart")
+            elif choice < 0.2:
+                stats.read(http, "/api/v1/analyses?status=succeeded&limit=50")
+            else:
+                r = stats.read(http, f"/api/v1/analyses/{aid}")
+                if r is not None and r.json()["status"] == "succeeded":
+                    stats.read(http, f"/api/v1/analyses/{aid}/figures/{rng.choice(['time-space', 'speed-limits'])}")
+            time.sleep(0.02)
+
+
+def count_status(base: str, key: str) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    with httpx.Client(base_url=base, timeout=60, headers={"Authorization": f"Bearer {key}"}) as http:
+        for status in ("queued", "running", "succeeded", "failed", "cancelled"):
+            counts[status] = len(http.get(f"/api/v1/analyses?status={status}&limit=1000").json()["items"])
+    return counts
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--analyses", type=int, default=200)
+    ap.add_argument("--clients", type=int, default=20)
+    ap.add_argument("--readers", type=int, default=4)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--pg-admin", default=os.environ.get("CCONG_TEST_PG_ADMIN",
+                                                          "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
+    ap.add_argument("--redis", default=os.environ.get("CCONG_BENCH_REDIS", "redis://127.0.0.1:6379/12"))
+    ap.add_argument("--timeout", type=float, default=1800)
+    args = ap.parse_args()
+
+    url = fresh_database(args.pg_admin)
+    logs = Path(tempfile.mkdtemp(prefix="ccong-load-"))
+    queue = f"ccong-load-{uuid.uuid4().hex[:8]}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CCONG_")}
+    env.update(CCONG_DATABASE_URL=url, CCONG_BROKER_URL=args.redis, CCONG_QUEUE_NAME=queue, PYTHONUNBUFFERED="1",
+               CCONG_RETRY_AFTER_S="3")
+    procs = []
+    try:
+        from ccong.db.repo import Agencies
+        from ccong.db.session import session_scope
+
+        with session_scope(url) as s:
+            _, key = Agencies(s).create("load-bench")
+        port = free_port()
+        base = f"http://127.0.0.1:{port}"
+        procs.append(spawn([sys.executable, "-m", "ccong.cli_service", "serve", "--port", str(port),
+                            "--require-keys", "--log-level", "warning"], env, logs / "serve.log"))
+        for i in range(args.workers):
+            procs.append(spawn([sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "--concurrency",
+                                "1", "-Q", queue, "-n", f"load{i}@%h", "--without-gossip", "--without-mingle",
+                                "-l", "warning"], env, logs / f"worker{i}.log"))
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(base + "/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise SystemExit(f"the service did not start; see {logs}")
+            time.sleep(0.3)
+
+        stats = Stats()
+        ids: list[str] = []
+        lock = threading.Lock()
+        done = threading.Event()
+        per = [args.analyses // args.clients + (1 if i < args.analyses % args.clients else 0)
+               for i in range(args.clients)]
+        t0 = time.perf_counter()
+        clients = [threading.Thread(target=client_thread, args=(base, key, n, i, stats, ids, lock))
+                   for i, n in enumerate(per)]
+        readers = [threading.Thread(target=reader_thread, args=(base, key, stats, ids, lock, done, 1000 + i))
+                   for i in range(args.readers)]
+        for t in clients + readers:
+            t.start()
+        for t in clients:
+            t.join(timeout=max(1.0, args.timeout - (time.perf_counter() - t0)))
+        done.set()
+        for t in readers:
+            t.join(timeout=60)
+        wall = time.perf_counter() - t0
+        counts = count_status(base, key)
+        lat = np.asarray(stats.read_ms)
+        print(f"topology: ccong serve (PostgreSQL + Redis) with {args.workers} celery worker(s), "
+              f"{args.clients} clients + {args.readers} readers, loopback; logs in {logs}")
+        print(f"analyses submitted {len(ids)}, completed (succeeded) {counts['succeeded']}, failed {counts['failed']}, "
+              f"left queued/running {counts['queued'] + counts['running']}")
+        print(f"reads {lat.size}: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
+              f"max {lat.max():.1f} ms")
+        print(f"errors {len(stats.errors)}; 429 (per-agency cap, retried after Retry-After) {stats.throttled}")
+        print(f"wall {wall:.1f} s; {counts['succeeded'] / wall * 3600:.0f} analyses per hour")
+        for e in stats.errors[:10]:
+            print("  error:", e)
+        ok = not stats.errors and counts["succeeded"] == args.analyses
+        return 0 if ok else 1
+    finally:
+        for p in procs:
+            stop(p)
+        drop_database(args.pg_admin, url)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
