@@ -14,6 +14,8 @@ export function items(err) {
 /** Where an item points: {row, column, path}. Rows count from 0 for segments[i], from 1 for CSV rows. */
 export function locate(item) {
   const text = `${item.field || ''} ${item.message || ''}`;
+  const cz = /control_zone(?:\.\w+)?/.exec(text);
+  if (cz) return { table: null, path: cz[0] };
   let m = /segments\[(\d+)\](?:\.(\w+))?/.exec(item.field || '') || /segments\[(\d+)\](?:\.(\w+))?/.exec(text);
   if (m) return { table: 'segments', row: Number(m[1]), column: m[2] || null };
   m = /(on_ramps|off_ramps)\[(\d+)\](?:\.(\w+))?/.exec(text);

@@ -26,11 +26,13 @@ FIGURE_TIMEOUT_MS = 60_000
 RUN_TIMEOUT_MS = 150_000
 
 
-def scenario_file(tmp_path: Path, name: str, broken: bool = False) -> Path:
+def scenario_file(tmp_path: Path, name: str, broken: bool = False, zone_outside: bool = False) -> Path:
     body: dict[str, Any] = json.loads(synthetic_bottleneck(5500, steps=STEPS).model_dump_json())
     body["name"] = name
     if broken:
         body["segments"][3]["tau_s"] = -1.0
+    if zone_outside:
+        body["control_zone"]["last_segment"] = 99
     path = tmp_path / f"{name}.json"
     path.write_text(json.dumps(body))
     return path
@@ -71,6 +73,11 @@ def test_planner_session(page: Any, server: Server, tmp_path: Path) -> None:
     assert page.locator("td.bad").count() >= 1
     assert "segments[3].tau_s" in page.locator("[role=alert]").first.inner_text()
     shot(page, "corridors-upload-error")
+    # ... and an error of the control zone next to the control zone
+    page.set_input_files("#main form input[type=file]", str(scenario_file(tmp_path, "zone", zone_outside=True)))
+    page.click("button:has-text('Upload corridor')")
+    zone_error = page.wait_for_selector("[data-field=control_zone] .field-error")
+    assert "outside the corridor" in zone_error.inner_text()
 
     page.set_input_files("#main form input[type=file]", str(scenario_file(tmp_path, "I-bottleneck test corridor")))
     page.wait_for_selector("#main svg[role=img]")  # the preview's schematic
