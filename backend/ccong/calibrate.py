@@ -46,7 +46,7 @@ class CalibrationBounds:
     nu_km2_h: tuple[float, float] = (5.0, 60.0)
     kappa_veh_km_lane: tuple[float, float] = (5.0, 60.0)
     rho_cr_veh_km_lane: tuple[float, float] = (15.0, 60.0)
-    v_free_kmh: tuple[float, float] = (60.0, 140.0)
+    v_free_kmh: tuple[float, float] = (100.0, 140.0)
     alpha: tuple[float, float] = (1.0, 5.0)
     on_ramp_veh_h: tuple[float, float] = (0.0, 2500.0)
     split_ratio: tuple[float, float] = (0.0, 0.7)
@@ -59,6 +59,9 @@ class CalibrationOptions:
     weight_density: float = 1.0
     #: penalty on step-to-step changes of the ramp series (per 1000 veh/h, per unit split), keeps them smooth
     weight_ramp_smoothness: float = 1e-3
+    #: penalty on the size of the ramp series (mean of (r / 1000 veh/h)^2 and of split^2): of the many
+    #: in/out pairs with the same net flow (mainline data see only the net), prefer the smallest
+    weight_ramp_size: float = 0.0
     #: weight of ((TTS_model - TTS_obs) / TTS_obs)^2, the aggregate controllable congestion is defined on
     weight_tts: float = 1.0
     #: keep nu*delta^2/(tau*L^2)*rho_max/(rho_max+kappa) below this (stability of the explicit update)
@@ -274,6 +277,12 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         if n_off:
             obj += opt.weight_ramp_smoothness * ca.sumsqr(B_off[:, 1:] - B_off[:, :-1]) / max(n_off * K, 1)
 
+    if opt.weight_ramp_size > 0:
+        if n_on:
+            obj += opt.weight_ramp_size * ca.sumsqr(R_on) / (n_on * K)
+        if n_off:
+            obj += opt.weight_ramp_size * ca.sumsqr(B_off) / (n_off * K)
+
     # the model's TTS as one auxiliary variable tied by a linear constraint (keeps the Hessian sparse)
     tts_obs = obs.tts_veh_h(first_step=1)
     S = ca.MX.sym("TTS")
@@ -299,7 +308,7 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
     cfl_kmh = 0.98 * obs.cell_km / (obs.step_s / 3600.0)
     vf = PARAM_NAMES.index("v_free_kmh")
     ub_theta[vf * n : (vf + 1) * n] = np.minimum(ub_theta[vf * n : (vf + 1) * n], cfl_kmh)
-    lb_theta[vf * n : (vf + 1) * n] = np.minimum(lb_theta[vf * n : (vf + 1) * n], 0.5 * cfl_kmh)
+    lb_theta[vf * n : (vf + 1) * n] = np.minimum(lb_theta[vf * n : (vf + 1) * n], 0.9 * ub_theta[vf * n : (vf + 1) * n])
     init_theta = np.concatenate([
         np.full(n, v) for v in (
             max(b.tau_s[0], min(b.tau_s[1], 20.0)),
