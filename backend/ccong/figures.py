@@ -48,8 +48,8 @@ def _markers(fig: go.Figure, result: AnalysisResult, u: Any, cols: int) -> None:
     marks += [(u.distance(x), "lane drop", "black") for x in g.lane_drops_km]
     for col in range(1, cols + 1):
         for y, label, colour in marks:
-            fig.add_hline(y=y, line_dash="dash", line_color=colour, row=1, col=col,  # type: ignore[arg-type]
-                          annotation_text=label if col == 1 else None, annotation_position="top left")
+            text = {"annotation_text": label, "annotation_position": "top left"} if col == 1 else {}
+            fig.add_hline(y=y, line_dash="dash", line_color=colour, row=1, col=col, **text)  # type: ignore[arg-type]
 
 
 def time_space(result: AnalysisResult, units: str = "metric") -> go.Figure:
@@ -97,11 +97,32 @@ def speed_limits(result: AnalysisResult, units: str = "metric") -> go.Figure:
     return fig
 
 
+#: operational-constraint options: axis label (metric) and whether the value is a speed
+CONSTRAINT_AXES = {
+    "hold_steps": ("hold length H (steps)", False),
+    "min_speed_limit_kmh": ("minimum speed limit ({speed})", True),
+    "max_spatial_step_kmh": ("spatial smoothness bound ({speed} per segment)", True),
+    "max_temporal_step_kmh": ("temporal smoothness bound ({speed} per step)", True),
+}
+
+
+def constraint_axis(parameter: str, units: str = "metric") -> tuple[str, float]:
+    """(axis label, factor from stored km/h to display) for a constraint option name."""
+    u = units_of(units)
+    label, is_speed = CONSTRAINT_AXES.get(parameter, (parameter.replace("_", " "), False))
+    return label.format(speed=u.speed_label), (u.speed_factor if is_speed else 1.0)
+
+
 def delay_bars(rows: list[dict[str, Any]], units: str = "metric", x_key: str = "peak_demand_veh_h",
-               x_label: str = "peak demand (veh/h)") -> go.Figure:
-    """Delay per vehicle without control, the part control removes highlighted, CC above each bar."""
+               x_label: str = "peak demand (veh/h)", parameter: str | None = None) -> go.Figure:
+    """Delay per vehicle without control, the part control removes highlighted, CC above each bar.
+
+    With ``parameter`` (a constraint option name) the x axis is that constraint in display units."""
     rows = sorted(rows, key=lambda r: r[x_key])
-    x = [r[x_key] for r in rows]
+    factor = 1.0
+    if parameter is not None:
+        x_label, factor = constraint_axis(parameter, units)
+    x = [r[x_key] * factor for r in rows]
     delay = np.array([r["delay_per_vehicle_min"] for r in rows])
     removed = np.array([r["tt_reduced_per_vehicle_min"] for r in rows])
     cc = [r["controllable_congestion"] for r in rows]
@@ -134,7 +155,8 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
     """Congestion (delay per vehicle) against controllability, quadrants labelled as in the paper."""
     xs = [p["delay_per_vehicle_min"] for p in points]
     ys = [100 * p["controllable_congestion"] for p in points]
-    x_max = max([delay_threshold * 2, *xs]) * 1.1
+    x_max = max([delay_threshold * 2, *xs]) * 1.15
+    y_min = min([0.0, *ys]) - (5.0 if any(y < 0 for y in ys) else 0.0)
     fig = go.Figure(go.Scatter(
         x=xs, y=ys, mode="markers+text", text=[p.get("label", "") for p in points], textposition="top center",
         customdata=[p.get("id") for p in points], marker={"size": 12, "color": "#1565c0"},
@@ -147,6 +169,6 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
                        ((delay_threshold + x_max) / 2, 100 * cc_threshold / 2, "consider capacity")]:
         fig.add_annotation(x=x, y=y, text=text, showarrow=False, font={"size": 14, "color": "#424242"})
     fig.update_layout(title="Congestion vs controllability", xaxis_title="delay per vehicle (min)",
-                      yaxis_title="controllable congestion (%)", xaxis_range=[0, x_max], yaxis_range=[0, 100],
-                      height=480, showlegend=False)
+                      yaxis_title="controllable congestion (%)", xaxis_range=[0, x_max],
+                      yaxis_range=[y_min, 105], height=480, showlegend=False, margin={"r": 80})
     return fig

@@ -18,12 +18,12 @@ from typing import Any
 
 from ccong.options import AnalysisOptions
 
-#: the four constraints of the paper's section "Operational Constraints", CLI name -> (option, label)
+#: the four constraints of the paper's section "Operational Constraints": CLI name -> option
 CONSTRAINTS = {
-    "hold": ("hold_steps", "hold length H (steps)"),
-    "min-speed": ("min_speed_limit_kmh", "minimum speed limit (km/h)"),
-    "spatial": ("max_spatial_step_kmh", "spatial smoothness bound (km/h per segment)"),
-    "temporal": ("max_temporal_step_kmh", "temporal smoothness bound (km/h per step)"),
+    "hold": "hold_steps",
+    "min-speed": "min_speed_limit_kmh",
+    "spatial": "max_spatial_step_kmh",
+    "temporal": "max_temporal_step_kmh",
 }
 ROW_KEYS = ("uncontrolled_tts_veh_h", "controlled_tts_veh_h", "uncontrolled_delay_veh_h", "controlled_delay_veh_h",
             "controllable_congestion", "delay_per_vehicle_min", "tt_reduced_per_vehicle_min", "vehicles",
@@ -84,7 +84,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def sensitivity_jobs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     from ccong.cli import options_from_args, parse_range
 
-    field, _ = CONSTRAINTS[args.constraint]
+    field = CONSTRAINTS[args.constraint]
     base = options_from_args(args).model_dump()
     values = parse_range(args.values, "--values")
     jobs = []
@@ -109,18 +109,15 @@ def sensitivity_jobs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], di
 
 def cmd_sensitivity(args: argparse.Namespace) -> int:
     from ccong import figures
-    from ccong.units import units as units_of
 
     jobs, baseline = sensitivity_jobs(args)
     rows = run_jobs([*jobs, baseline], args.workers, f"ccong sensitivity {args.constraint}")
     base_row = next(r for r in rows if r.get("value") is None)
     rows = sorted((r for r in rows if r.get("value") is not None), key=lambda r: r["value"])
-    u = units_of(args.units)
-    field, label = CONSTRAINTS[args.constraint]
-    if field != "hold_steps":
+    label, factor = figures.constraint_axis(CONSTRAINTS[args.constraint], args.units)
+    if factor != 1.0:
         for r in rows:
-            r["value_display"] = u.speed(r["value"])
-        label = label.replace("km/h", u.speed_label)
+            r["value_display"] = r["value"] * factor
     out = Path(args.out)
     write_table(rows, out, f"sensitivity-{args.constraint}")
     display = [{**r, "value": r.get("value_display", r["value"])} for r in rows]

@@ -10,11 +10,12 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import JSONResponse
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic.json_schema import models_json_schema
 from sqlalchemy.orm import Session, sessionmaker
@@ -94,6 +95,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(r, prefix=API_PREFIX)
     app.include_router(health.router)
     _install_openapi(app)
+    _install_vendor(app)
     static = settings.static_dir
     if static is not None and (static / "index.html").is_file():
         app.mount("/", StaticFiles(directory=static, html=True), name="dashboard")
@@ -103,6 +105,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return JSONResponse({"message": "ccong service; the dashboard is not installed (frontend/index.html). "
                                  "API under /api/v1, docs at /docs"})
     return app
+
+
+def _install_vendor(app: FastAPI) -> None:
+    """plotly.js for the dashboard, from the installed plotly package (no separate download or build);
+    registered before the static mount at / so that the mount does not shadow it."""
+    import plotly
+
+    bundle = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+
+    @app.get("/vendor/plotly.min.js", include_in_schema=False)
+    def plotly_js() -> FileResponse:
+        return FileResponse(bundle, media_type="text/javascript",
+                            headers={"Cache-Control": "public, max-age=86400"})
 
 
 def _install_openapi(app: FastAPI) -> None:

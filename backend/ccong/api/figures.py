@@ -71,7 +71,7 @@ def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> dict[str, A
     rows = [r.model_dump() | {"parameter": sweep.parameter} for r in table if r.status == SUCCEEDED]
     if sweep.parameter == "peak_demand_veh_h":
         return _to_json(figures.delay_bars(rows, units))
-    return _to_json(figures.delay_bars(rows, units, x_key="value", x_label=sweep.parameter.replace("_", " ")))
+    return _to_json(figures.delay_bars(rows, units, x_key="value", parameter=sweep.parameter))
 
 
 def decision_points(repo: Repo) -> list[dict[str, Any]]:
