@@ -91,10 +91,10 @@ def client_thread(base: str, key: str, n: int, seed: int, stats: Stats, ids: lis
         pending = list(mine)
         while pending:
             aid = pending.pop(0)
-            r = stats.read(http, f"/api/v1/analyses/{aid}")
-            if r is None:
+            got = stats.read(http, f"/api/v1/analyses/{aid}")
+            if got is None:
                 continue
-            a = r.json()
+            a = got.json()
             if a["status"] in ("queued", "running"):
                 pending.append(aid)
                 time.sleep(0.2)

@@ -51,7 +51,7 @@ def test_generated_requests_never_break_the_service(app: Any, agency: tuple[str,
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     headers = {"Authorization": f"Bearer {agency[1]}"}
     ids = existing_ids(client, api_settings)
-    operations = [r.ok() for r in schema.get_all_operations()]
+    operations = [r.ok() for r in schema.get_all_operations()]  # type: ignore[union-attr]
     assert len(operations) >= 15, [op.label for op in operations]
     statuses: dict[str, set[int]] = {}
     unsatisfiable: list[str] = []
