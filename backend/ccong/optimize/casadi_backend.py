@@ -16,6 +16,8 @@ from ccong.optimize.constraints import difference_bounds, has_spatial_rows, has_
 from ccong.optimize.formulation import (
     cap_rows,
     decision_bounds,
+    decision_steps,
+    expand_decisions,
     plan_from_decision,
     start_decision,
     uses_cap_rows,
@@ -37,6 +39,10 @@ class _Layout:
     m: int
 
     @property
+    def kd(self) -> int:
+        return decision_steps(self.k)
+
+    @property
     def n_state(self) -> int:
         return self.k * (2 * self.n + 1)
 
@@ -46,7 +52,7 @@ class _Layout:
         rho = z[: k * n].reshape(k, n)
         v = z[k * n : 2 * k * n].reshape(k, n)
         w = z[2 * k * n : 2 * k * n + k]
-        u = z[2 * k * n + k :].reshape(k, m)
+        u = z[2 * k * n + k :].reshape(self.kd, m)
         return rho, v, w, u
 
     def pack(self, rho: np.ndarray, v: np.ndarray, w: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -84,7 +90,9 @@ class _BuiltWindow:
         z_rho = ca.SX.sym("rho", n, k)  # column t = step t+1
         z_v = ca.SX.sym("v", n, k)
         z_w = ca.SX.sym("w", 1, k)
-        z_u = ca.SX.sym("u", m, k)  # column t = step t
+        kd = self.layout.kd
+        z_u = ca.SX.sym("u", m, kd)  # column t = step t; the last step repeats the one before
+        u_all = ca.horzcat(z_u, z_u[:, kd - 1]) if kd < k else z_u
         p_rho0, p_v0, p_w0 = ca.SX.sym("rho0", n), ca.SX.sym("v0", n), ca.SX.sym("w0")
         p_d, p_down = ca.SX.sym("d", 1, k), ca.SX.sym("down", 1, k)
         p_r, p_b = ca.SX.sym("ramp", n, k), ca.SX.sym("beta", n, k)
@@ -92,7 +100,8 @@ class _BuiltWindow:
         rho_prev = ca.horzcat(p_rho0, z_rho[:, :-1])
         v_prev = ca.horzcat(p_v0, z_v[:, :-1])
         w_prev = ca.horzcat(p_w0, z_w[:, :-1])
-        rho_n, v_n, w_n, caps = f_step.map(k)(rho_prev, v_prev, w_prev, z_u, p_d, p_down, p_r, p_b)
+        rho_n, v_n, w_n, caps = f_step.map(k)(rho_prev, v_prev, w_prev, u_all, p_d, p_down, p_r, p_b)
+        caps = caps[:, :kd]
         dyn = ca.vertcat(z_rho - rho_n, z_v - v_n, z_w - w_n)  # column per step
         seg_veh = ca.DM(params.length_km * params.lanes)
         cost = params.step_h * (ca.sum1(ca.sum2(z_rho * ca.repmat(seg_veh, 1, k))) + ca.sum2(z_w))
@@ -101,8 +110,8 @@ class _BuiltWindow:
         ubg_parts = [np.zeros(dyn.numel())]
         if caps.numel():
             g.append(ca.vec(caps))
-            lbg_parts.append(np.tile(cap_bounds[0], k))
-            ubg_parts.append(np.tile(cap_bounds[1], k))
+            lbg_parts.append(np.tile(cap_bounds[0], kd))
+            ubg_parts.append(np.tile(cap_bounds[1], kd))
         u_mat = z_u.T  # rows = steps
         self.temporal = has_temporal_rows(constraints)
         self.spatial = has_spatial_rows(constraints) and m > 1
@@ -150,10 +159,11 @@ class CasadiWindowSolver:
             exo.ramp_inflow.ravel(), exo.split_ratio.ravel(), u_prev,
         ])  # (K, n) row-major = the column-major vec of the (n, K) parameter matrices
         u_lo, u_hi = decision_bounds(self.formulation, problem.constraints)
-        lbx = lay.pack(np.zeros((k, n)), np.zeros((k, n)), np.zeros(k), np.full((k, m), u_lo))
+        kd = lay.kd
+        lbx = lay.pack(np.zeros((k, n)), np.zeros((k, n)), np.zeros(k), np.full((kd, m), u_lo))
         ubx = lay.pack(np.full((k, n), p.rho_max), np.full((k, n), SPEED_UPPER_KMH), np.full(k, np.inf),
-                       np.full((k, m), u_hi))
-        db = difference_bounds(problem.constraints, k, m, problem.t_start, problem.u_prev is not None)
+                       np.full((kd, m), u_hi))
+        db = difference_bounds(problem.constraints, kd, m, problem.t_start, problem.u_prev is not None)
         lbg = [bw.fixed_lbg]
         ubg = [bw.fixed_ubg]
         if bw.temporal:
@@ -168,7 +178,7 @@ class CasadiWindowSolver:
         if start.traj is not None:
             tr = start.traj
             decided = start_decision(self.formulation, p, tr.rho[:-1], start.u)
-            args["x0"] = np.clip(lay.pack(tr.rho[1:], tr.v[1:], tr.w[1:], decided), lbx, ubx)
+            args["x0"] = np.clip(lay.pack(tr.rho[1:], tr.v[1:], tr.w[1:], decided[:kd]), lbx, ubx)
         solver = bw.solver(limits)
         t0 = time.perf_counter()
         out = solver(**args)
@@ -183,7 +193,7 @@ class CasadiWindowSolver:
             iterations=int(stats.get("iter_count", 0)),
             seconds=seconds,
             objective=float(out["f"]),
-            u=plan_from_decision(problem.constraints, u),
+            u=plan_from_decision(problem.constraints, expand_decisions(u, k)),
             rho=np.vstack([problem.rho0, rho]),
             v=np.vstack([problem.v0, v]),
             w=np.concatenate([[problem.w0], w]),

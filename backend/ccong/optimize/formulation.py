@@ -28,6 +28,22 @@ FORMULATIONS: tuple[str, ...] = ("cap-inequality", "smooth")
 INF = float("inf")
 
 
+def decision_steps(k_steps: int) -> int:
+    """Steps of a K-step window that carry their own decision: all but the last.
+
+    The last step's decision only sets the speed at step K, which enters no term of the window's TTS
+    (densities and queue at steps 1..K); left free it is a flat direction in which IPOPT, once the barrier
+    is small, takes huge steps and bounces for hundreds of iterations (measured: 600+ on the recovery
+    windows of the peak-5100 bottleneck). The last step repeats the one before instead."""
+    return max(k_steps - 1, 1)
+
+
+def expand_decisions(decided: np.ndarray, k_steps: int) -> np.ndarray:
+    """(decision_steps, m) -> (K, m), the last row repeated."""
+    missing = k_steps - len(decided)
+    return np.vstack([decided, np.repeat(decided[-1:], missing, axis=0)]) if missing > 0 else decided
+
+
 def uses_cap_rows(formulation: str) -> bool:
     if formulation not in FORMULATIONS:
         raise ValueError(f"formulation = {formulation!r} is unknown; use one of {', '.join(FORMULATIONS)}")

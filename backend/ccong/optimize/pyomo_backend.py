@@ -25,6 +25,8 @@ from ccong.optimize.constraints import difference_bounds
 from ccong.optimize.formulation import (
     cap_rows,
     decision_bounds,
+    decision_steps,
+    expand_decisions,
     plan_from_decision,
     start_decision,
     uses_cap_rows,
@@ -42,7 +44,8 @@ def build_window_model(
     u_lo, u_hi = decision_bounds(formulation, problem.constraints)
     m = pyo.ConcreteModel(name=f"window_t{problem.t_start}")
     m.T = pyo.RangeSet(1, k)
-    m.T0 = pyo.RangeSet(0, k - 1)
+    kd = decision_steps(k)
+    m.T0 = pyo.RangeSet(0, kd - 1)
     m.L = pyo.RangeSet(0, n - 1)
     m.C = pyo.RangeSet(0, mc - 1)
     m.rho = pyo.Var(m.T, m.L, bounds=(0.0, p.rho_max))
@@ -57,7 +60,7 @@ def build_window_model(
                 m.rho[t, i] = float(np.clip(tr.rho[t, i], 0.0, p.rho_max))
                 m.v[t, i] = float(np.clip(tr.v[t, i], 0.0, SPEED_UPPER_KMH))
         decided = start_decision(formulation, p, tr.rho[:-1], start.u)
-        for t in range(k):
+        for t in range(kd):
             for j in range(mc):
                 m.u[t, j] = float(np.clip(decided[t, j], u_lo, u_hi))
 
@@ -67,7 +70,7 @@ def build_window_model(
     v: Any = problem.v0
     w: Any = problem.w0
     for t in range(k):
-        u_t = as_objects(m.u[t, j] for j in range(mc))
+        u_t = as_objects(m.u[min(t, kd - 1), j] for j in range(mc))  # the last step repeats the one before
         rho_n, v_n, w_n, _, _ = step(ops, p, rho, v, w, u_t, exo.demand[t], exo.rho_downstream[t],
                                      exo.ramp_inflow[t], exo.split_ratio[t])
         rho_var = as_objects(m.rho[t + 1, i] for i in range(n))
@@ -80,13 +83,14 @@ def build_window_model(
         rho, v, w = rho_var, v_var, m.w[t + 1]
 
     m.cap_rows = pyo.ConstraintList()
+    ops.cap_pairs = ops.cap_pairs[: kd * mc]
     for expr, lo, _ in cap_rows(ops, problem.constraints):
         m.cap_rows.add(expr >= lo)
 
-    db = difference_bounds(problem.constraints, k, mc, problem.t_start, problem.u_prev is not None)
+    db = difference_bounds(problem.constraints, kd, mc, problem.t_start, problem.u_prev is not None)
     m.limits_rows = pyo.ConstraintList()
     if db.temporal_lb is not None and db.temporal_ub is not None:
-        for t in range(k):
+        for t in range(kd):
             for j in range(mc):
                 lo, hi = db.temporal_lb[t, j], db.temporal_ub[t, j]
                 if not (np.isfinite(lo) or np.isfinite(hi)):
@@ -94,7 +98,7 @@ def build_window_model(
                 before = m.u[t - 1, j] if t > 0 else float(problem.u_prev[j])  # type: ignore[index]
                 m.limits_rows.add(pyo.inequality(lo, m.u[t, j] - before, hi))
     if db.spatial_lb is not None and db.spatial_ub is not None:
-        for t in range(k):
+        for t in range(kd):
             for j in range(mc - 1):
                 m.limits_rows.add(pyo.inequality(db.spatial_lb[t, j], m.u[t, j] - m.u[t, j + 1],
                                                  db.spatial_ub[t, j]))
@@ -142,7 +146,8 @@ class PyomoWindowSolver:
         rho = np.array([[pyo.value(model.rho[t, i]) for i in range(n)] for t in range(1, k + 1)])
         v = np.array([[pyo.value(model.v[t, i]) for i in range(n)] for t in range(1, k + 1)])
         w = np.array([pyo.value(model.w[t]) for t in range(1, k + 1)])
-        u = np.array([[pyo.value(model.u[t, j]) for j in range(mc)] for t in range(k)])
+        kd = decision_steps(k)
+        u = expand_decisions(np.array([[pyo.value(model.u[t, j]) for j in range(mc)] for t in range(kd)]), k)
         status = str(stats.get("return_status", "unknown"))
         return WindowSolution(
             outcome=outcome_of(status),
