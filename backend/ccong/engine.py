@@ -19,6 +19,7 @@ from ccong.optimize.constraints import violations
 from ccong.optimize.mpc import run_mpc
 from ccong.optimize.window import SolverLimits, WindowSolver
 from ccong.options import AnalysisOptions
+from ccong.planner_metrics import planner_metrics
 from ccong.result import AnalysisResult, Geometry, Progress
 from ccong.scenario import Scenario, ScenarioError
 
@@ -110,6 +111,10 @@ def run_analysis(
         notes.append("the controlled run is slower than the uncontrolled one: the MPC found no useful control")
     if run.windows_failed:
         notes.append(f"{run.windows_failed} window(s) found no converged plan; the best feasible start was applied")
+    planner = {tag: planner_metrics(scenario, t.rho, t.v, t.q, t.w)
+               for tag, t in (("uncontrolled", uncontrolled), ("controlled", controlled))}
+    if observed and {"density", "speed", "flow"} <= observed.keys():
+        planner["observed"] = planner_metrics(scenario, observed["density"], observed["speed"], observed["flow"])
     windows = [w.as_dict() for w in run.windows]
     iters = [w["iterations"] for w in windows]
     summary: dict[str, Any] = {
@@ -131,6 +136,7 @@ def run_analysis(
         "constraints": options.constraints.model_dump(),
         "steps": scenario.steps,
         "step_s": scenario.step_s,
+        "planner_metrics": planner,
         "warnings": notes,
         "wall_s": time.perf_counter() - started,
     }

@@ -19,8 +19,20 @@ def vehicles_served(p: Params, exo: Exogenous) -> float:
 
 
 def freeflow_tts_veh_h(p: Params, exo: Exogenous) -> float:
-    """T_FF as the paper's code defines it: N times the free-flow travel time sum(L / v_free), veh-h."""
-    return vehicles_served(p, exo) * float(np.sum(p.length_km / p.v_free_kmh))
+    """T_FF: every vehicle that enters crosses the segments it would drive at v_free, veh-h.
+
+    Without ramps this is the paper's code exactly: N = sum(demand x delta) times sum(L / v_free). With
+    ramps, a vehicle counts only the segments it drives: on-ramp vehicles join at their segment and
+    off-ramps take their split of the flow (the flow through segment l is F_l = (1 - beta_{l-1}) F_{l-1}
+    + r_l, F_0 = d + r_0). Counting every vehicle over the whole corridor instead put T_FF for the I-24
+    day above the controlled TTS the paper reports.
+    """
+    through = np.empty_like(exo.ramp_inflow)
+    carried = exo.demand.astype(float)
+    for seg in range(p.n):
+        through[:, seg] = carried + exo.ramp_inflow[:, seg]
+        carried = through[:, seg] * (1.0 - exo.split_ratio[:, seg])
+    return float(p.step_h * np.sum(through @ (p.length_km / p.v_free_kmh)))
 
 
 @dataclass(frozen=True)

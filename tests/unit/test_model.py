@@ -106,3 +106,19 @@ def test_unstable_parameters_warn_and_diverging_runs_are_refused() -> None:
     assert any("anticipation" in w for w in wobbly.stability_warnings())
     with pytest.raises(ScenarioError, match="diverged"):
         simulate_plan(wobbly, None)
+
+
+def test_freeflow_time_counts_the_segments_each_vehicle_drives() -> None:
+    from ccong.metrics import freeflow_tts_veh_h, vehicles_served
+
+    plain = synthetic_bottleneck(5500)
+    p, exo = plain.params, plain.exogenous
+    assert freeflow_tts_veh_h(p, exo) == pytest.approx(vehicles_served(p, exo) * float(np.sum(p.length_km / p.v_free_kmh)))
+    ramps = _corridor_with_ramps()  # on-ramp at 6, off-ramps at 12 (10 %) and 24
+    p, exo = ramps.params, ramps.exogenous
+    per_seg = p.length_km / p.v_free_kmh
+    d, r = exo.demand, exo.ramp_inflow[:, 6]
+    expected = p.step_h * np.sum(
+        d * per_seg[:6].sum() + (d + r) * per_seg[6:13].sum() + 0.9 * (d + r) * per_seg[13:].sum()
+    )
+    assert freeflow_tts_veh_h(p, exo) == pytest.approx(float(expected), rel=1e-12)
