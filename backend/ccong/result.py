@@ -27,6 +27,10 @@ class Cancelled(Exception):
     """The analysis was cancelled between two windows."""
 
 
+class BudgetExceeded(RuntimeError):
+    """The analysis ran past its wall-time budget (options.max_total_s) and stopped between windows."""
+
+
 @dataclass
 class Progress:
     windows_done: int

@@ -90,7 +90,7 @@ class Scenario(BaseModel):
     segments: list[Segment] = Field(min_length=1, max_length=400)
     capacity_veh_h_lane: float = Field(default=2400.0, gt=0, le=4000, description="Q, veh/h/lane")
     rho_max_veh_km_lane: float = Field(default=180.0, gt=0, le=400, description="jam density, veh/km/lane")
-    step_s: float = Field(default=10.0, gt=0, le=600, description="time step delta, s")
+    step_s: float = Field(default=10.0, ge=0.1, le=600, description="time step delta, s")
     steps: int = Field(ge=1, le=100_000, description="number of steps T")
     demand_veh_h: list[float] = Field(description="upstream demand per step, veh/h (length T)")
     downstream: Literal["free"] | list[float] = Field(
@@ -160,6 +160,9 @@ class Scenario(BaseModel):
             s = self.initial_state
             if len(s.density_veh_km_lane) != n or len(s.speed_kmh) != n:
                 raise ValueError(f"initial_state needs one density and one speed per segment ({n})")
+            values = np.asarray(s.density_veh_km_lane + s.speed_kmh + [s.queue_veh], dtype=float)
+            if not np.all(np.isfinite(values)):
+                raise ValueError("initial_state contains NaN or infinite values; give a number for every segment")
             if min(s.density_veh_km_lane) < 0 or min(s.speed_kmh) < 0:
                 raise ValueError("initial_state densities and speeds must be >= 0")
             if max(s.density_veh_km_lane) > self.rho_max_veh_km_lane:

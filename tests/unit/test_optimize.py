@@ -100,3 +100,11 @@ def test_applied_limits_stay_in_bounds() -> None:
     result = run_analysis(s, AnalysisOptions(np=10, nc=5))
     assert not violations(ConstraintOptions(), result.fields["speed_limits"])
     assert result.fields["speed_limits"].shape == (80, 15)
+
+
+def test_the_time_budget_stops_the_run_between_windows() -> None:
+    from ccong.result import BudgetExceeded
+
+    s = synthetic_bottleneck(5500, steps=200)
+    with pytest.raises(BudgetExceeded, match="max_total_s"):
+        run_analysis(s, AnalysisOptions(np=10, nc=5, max_total_s=0.5))

@@ -29,7 +29,7 @@ from ccong.optimize.window import (
     window_tts_exact,
 )
 from ccong.options import ConstraintOptions
-from ccong.result import Cancelled, Progress
+from ccong.result import BudgetExceeded, Cancelled, Progress
 from ccong.scenario import SPEED_LIMIT_MAX_KMH
 
 #: constant-limit starts after the measured mean speed (paper's cascade), km/h
@@ -132,6 +132,10 @@ def run_mpc(
     for index, (t_k, k) in enumerate(schedule):
         if should_cancel is not None and should_cancel():
             raise Cancelled(f"cancelled before window {index + 1} of {len(schedule)}")
+        if deadline is not None and time.monotonic() > deadline:
+            raise BudgetExceeded(
+                f"stopped after {index} of {len(schedule)} windows: the time budget (max_total_s) is spent; "
+                "raise max_total_s, or shorten the period or the prediction horizon")
         problem = WindowProblem(p, rho, v, w, exo.window(t_k, k), t_k, u_prev, constraints)
         plan, record = _solve_window(problem, solver, previous, n_c, starts, limits, index, first_start_hook,
                                      deadline)
