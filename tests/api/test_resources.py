@@ -83,6 +83,28 @@ def test_corridor_file_upload_of_a_full_scenario(client: TestClient) -> None:
     assert stored["corridor_id"] == out["id"]
 
 
+def test_corridor_upload_as_csv_tables(client: TestClient) -> None:
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    segs = (examples / "corridor-segments.csv").read_bytes()
+    series = (examples / "corridor-series.csv").read_bytes()
+    r = client.post("/api/v1/corridors", files={"file": ("corridor-segments.csv", segs, "text/csv"),
+                                                "series": ("corridor-series.csv", series, "text/csv")})
+    assert r.status_code == 201, r.text
+    out = r.json()
+    stored = client.get(f"/api/v1/scenarios/{out['scenario_id']}").json()["scenario"]
+    assert len(stored["segments"]) == len(segs.decode().strip().splitlines()) - 2  # comment + header
+    assert stored["segments"][0]["v_free_kmh"] == pytest.approx(68.35 * 1.609344)
+    only_geometry = client.post("/api/v1/corridors", files={"file": ("corridor-segments.csv", segs, "text/csv")})
+    assert only_geometry.status_code == 201 and only_geometry.json()["scenario_id"] is None
+    bad = segs.decode().replace("0,400,3,68.35", "0,400,3,fast", 1).encode()
+    r = client.post("/api/v1/corridors", files={"file": ("corridor-segments.csv", bad, "text/csv")})
+    assert r.status_code == 422
+    msg = r.json()["message"]
+    assert "corridor-segments.csv" in msg and "row 1" in msg and "v_free_mph" in msg
+
+
 def test_invalid_corridor_names_the_field_and_the_fix(client: TestClient) -> None:
     body = corridor_body()
     body["segments"][3]["length_km"] = 0.1  # 0.1 km per 10 s step = 36 km/h < v_free

@@ -82,6 +82,39 @@ def corridor_from_upload(obj: Any) -> tuple[CorridorIn, Scenario | None]:
     return CorridorIn.model_validate(obj), None
 
 
+def corridor_from_csv(
+    segments_name: str, segments: bytes, series_name: str | None, series: bytes | None
+) -> tuple[CorridorIn, Scenario | None]:
+    """A corridor from the segment-table CSV of ``ccong.io`` (units in the header) and, when the
+    time-series CSV comes with it, its scenario. Errors name the file, the row or column and the fix."""
+    import tempfile
+    from pathlib import Path
+
+    from ccong.io.corridor import load_corridor_csv, load_segment_table
+    from ccong.io.errors import DataFormatError
+
+    with tempfile.TemporaryDirectory() as tmp:
+        seg_path = Path(tmp) / Path(segments_name or "segments.csv").name
+        seg_path.write_bytes(segments)
+        try:
+            if series is None:
+                segs, zone = load_segment_table(seg_path)
+                if zone is None:
+                    raise ApiError(422, f"{segments_name}: no segment is marked as controlled; add a column "
+                                   "'controlled' (1 for the control zone) or upload the series CSV too", "file")
+                corridor = CorridorIn(name=Path(segments_name).stem or "corridor", segments=segs, control_zone=zone)
+                return corridor, None
+            ser_path = Path(tmp) / Path(series_name or "series.csv").name
+            ser_path.write_bytes(series)
+            scenario = load_corridor_csv(seg_path, ser_path, name=Path(segments_name).stem or None)
+        except DataFormatError as e:
+            field = "series" if series_name and series_name in e.file else "file"
+            raise ApiError(422, str(e).replace(str(tmp) + "/", ""), field) from e
+    corridor = CorridorIn.model_validate(
+        {k: v for k, v in scenario.model_dump().items() if k in CORRIDOR_FIELDS})
+    return corridor, scenario
+
+
 def scenario_on_corridor(corridor: Corridor, body: ScenarioIn) -> Scenario:
     series = body.model_dump(mode="json", exclude={"name"})
     name = body.name or f"{corridor.name} scenario"

@@ -65,16 +65,22 @@ async def _read_body(request: Request, max_bytes: int) -> tuple[str, bytes]:
     "/corridors",
     status_code=201,
     response_model=CorridorOut,
-    summary="Create a corridor (JSON body, or a JSON file as multipart field 'file')",
+    summary="Create a corridor (JSON body, a JSON file as multipart field 'file', or CSV tables)",
     description="The body is a corridor (CorridorIn: segments, control_zone, parameters) or a full scenario "
     "(then its series are stored as a scenario too and scenario_id is returned).",
     openapi_extra=_upload_body("CorridorIn", "a corridor or scenario JSON file"),
 )
 async def create_corridor(request: Request, repo: RepoDep, settings: SettingsDep) -> CorridorOut:
     name, data = await _read_body(request, settings.max_upload_bytes)
+    if name and name.lower().endswith(".csv"):
+        form = await request.form()  # cached by Starlette: the same parsed form _read_body read
+        extra = form.get("series")
+        series = (extra.filename, await extra.read()) if extra is not None and not isinstance(extra, str) else None
+        corridor, scenario = services.corridor_from_csv(name, data, *(series or (None, None)))
+        return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
     if name and not name.lower().endswith(".json"):
-        # hook: the corridor formats of ccong.io (issue 4) are parsed here once they exist
-        raise ApiError(415, f"'{name}': corridor files are JSON for now; send a .json corridor or scenario", "file")
+        raise ApiError(415, f"'{name}': corridor files are JSON (the scenario schema) or CSV (a segment table as "
+                       "field 'file', with the time-series table as field 'series'); see docs/formats.md", "file")
     obj = services.parse_json_bytes(data, "file" if name else "body")
     corridor, scenario = services.corridor_from_upload(obj)
     return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
