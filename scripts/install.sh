@@ -12,7 +12,8 @@ if [ "${1:-}" = "--dev" ]; then
   command -v chromium >/dev/null 2>&1 || missing="$missing chromium"
   { docker compose version >/dev/null 2>&1 || command -v docker-compose >/dev/null 2>&1; } || missing="$missing docker-compose"
   if [ -n "$missing" ]; then
-    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing) >/dev/null
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $missing) >/dev/null \
+      || echo "warning: could not install$missing with apt-get; the tests that need it will say so" >&2
   fi
 else
   .venv/bin/python -m pip install -q -e .
