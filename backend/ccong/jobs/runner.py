@@ -18,7 +18,7 @@ from ccong.db.models import CANCELLED, FAILED, SUCCEEDED
 from ccong.jobs import store
 from ccong.jobs.numerics import demand_warnings
 from ccong.options import AnalysisOptions
-from ccong.result import Cancelled, Progress
+from ccong.result import BudgetExceeded, Cancelled, Progress
 from ccong.scenario import Scenario
 
 log = logging.getLogger("ccong.jobs")
@@ -47,16 +47,12 @@ class _Heartbeat(threading.Thread):
                 log.exception("heartbeat of %s failed", self.claim.analysis_id)
 
 
-class BudgetExceeded(Exception):
-    """The analysis ran past ``options.max_total_s``."""
-
-
 def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 10.0, db_retry_s: float = 60.0) -> str:
     """Run analysis ``analysis_id`` if it is queued; return its final status (or why nothing ran).
 
     Database writes are retried for ``db_retry_s`` while the database is unreachable (a restart); the
-    total budget ``options.max_total_s`` is enforced between windows (the engine's own deadline only
-    stops a window's further starts)."""
+    total budget ``options.max_total_s`` counts from the claim (the engine's own deadline starts with the
+    engine) and is checked between windows."""
     store.set_retry(db_retry_s)
     claim = store.claim(database_url, analysis_id, worker_name())
     if isinstance(claim, str):
