@@ -166,4 +166,6 @@ def test_a_constraint_sweep_has_its_table_and_delay_bars(client: TestClient, api
     assert table["status"] == "succeeded" and [r["value"] for r in table["table"]] == [30, 60]
     bars = client.get(f"/api/v1/sweeps/{sweep['id']}/figures/delay-bars?units=us")
     assert bars.status_code == 200
-    assert "min speed limit kmh" in bars.text
+    fig = bars.json()
+    assert fig["layout"]["xaxis"]["title"]["text"] == "minimum speed limit (mph)"
+    assert fig["data"][0]["x"] == pytest.approx([30 / 1.609344, 60 / 1.609344])
