@@ -59,10 +59,12 @@ class _Layout:
         return np.concatenate([rho.ravel(), v.ravel(), w.ravel(), u.ravel()])
 
 
-def one_step_function(params: Params, constraints: ConstraintOptions, eps: float, formulation: str) -> ca.Function:
+def one_step_function(
+    params: Params, constraints: ConstraintOptions, eps: float, formulation: str
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
     """METANET's ``step`` traced once into a CasADi function of (state, decision, exogenous inputs);
-    it returns the next state and the formulation's cap rows. Windows of any length call it per step,
-    so the Python-level expression building happens once per scenario, not once per step."""
+    it returns the next state and the formulation's cap rows (with their bounds). Windows of any length
+    call it per step, so the Python-level expression building happens once per scenario."""
     n, m = params.n, params.n_controlled
     rho, v, w = ca.SX.sym("rho", n), ca.SX.sym("v", n), ca.SX.sym("w")
     u = ca.SX.sym("u", m)
@@ -75,11 +77,12 @@ def one_step_function(params: Params, constraints: ConstraintOptions, eps: float
         return as_objects(ca.vertsplit(x))
 
     rho_n, v_n, w_n, _, _ = step(ops, params, obj(rho), obj(v), w, obj(u), d, down, obj(ramp), obj(beta))
-    caps = [r[0] for r in cap_rows(ops, constraints)]
-    return ca.Function(
+    rows = cap_rows(ops, constraints)
+    f = ca.Function(
         "metanet_step", [rho, v, w, u, d, down, ramp, beta],
-        [ca.vertcat(*rho_n), ca.vertcat(*v_n), w_n, ca.vertcat(*caps) if caps else ca.SX(0, 1)],
+        [ca.vertcat(*rho_n), ca.vertcat(*v_n), w_n, ca.vertcat(*[r[0] for r in rows]) if rows else ca.SX(0, 1)],
     )
+    return f, np.array([r[1] for r in rows]), np.array([r[2] for r in rows])
 
 
 class _BuiltWindow:
@@ -202,7 +205,7 @@ class CasadiWindowSolver:
 
 #: built NLPs and their IPOPT instances, reused by every analysis of the same corridor in a process
 #: (sweeps, workers, tests); keyed by parameter values, not object identity
-_CACHE: dict[tuple[Any, ...], tuple[ca.Function, dict[int, _BuiltWindow]]] = {}
+_CACHE: dict[tuple[Any, ...], tuple[tuple[ca.Function, np.ndarray, np.ndarray], dict[int, _BuiltWindow]]] = {}
 _CACHE_SIZE = 8
 
 
@@ -220,18 +223,7 @@ def _cached_window(p: Params, c: ConstraintOptions, k: int, eps: float, formulat
             _CACHE.pop(next(iter(_CACHE)))
         entry = (one_step_function(p, c, eps, formulation), {})
         _CACHE[key] = entry
-    f_step, windows = entry
+    (f_step, lb, ub), windows = entry
     if k not in windows:
-        probe = casadi_ops(cap_as_constraint=uses_cap_rows(formulation))
-        lb, ub = cap_bound_arrays(probe, p, c)
         windows[k] = _BuiltWindow(f_step, p, k, c, (lb, ub))
     return windows[k]
-
-
-def cap_bound_arrays(ops: Any, p: Params, c: ConstraintOptions) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of one step's cap rows (same order as :func:`cap_rows` emits them)."""
-    if not ops.cap_as_constraint:
-        return np.zeros(0), np.zeros(0)
-    per_segment = [(0.0, np.inf)] + ([(0.0, np.inf)] if c.min_speed_limit_kmh > 0 else [])
-    rows = per_segment * p.n_controlled
-    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from ccong.model.metanet import Params
+from ccong.model.metanet import Params, equilibrium_speed
+from ccong.model.ops import EXACT
 from ccong.model.simulate import Exogenous, simulate
 from ccong.optimize.constraints import project_start, violations
 from ccong.optimize.window import (
@@ -70,11 +71,6 @@ class MpcRun:
         return sum(not w.succeeded for w in self.windows)
 
 
-def window_starts(t_start: int, steps: int, nc: int) -> list[tuple[int, int]]:
-    """(t_k, length) of every window over a horizon of ``steps``."""
-    return [(t, steps - t) for t in range(0, steps, nc)]
-
-
 def _cascade(
     problem: WindowProblem, previous: np.ndarray | None, nc: int
 ) -> Iterator[WindowStart]:
@@ -94,9 +90,6 @@ def _cascade(
 
 def _active_share(p: Params, rho: np.ndarray, u: np.ndarray, tol_kmh: float = 1.0) -> float:
     """Share of segment-steps whose limit is below the uncapped desired speed (the limit binds)."""
-    from ccong.model.metanet import equilibrium_speed
-    from ccong.model.ops import EXACT
-
     a, b = p.control_first, p.control_last + 1
     fd = equilibrium_speed(EXACT, p, rho)[:, a:b]
     return float(np.mean(u < fd - tol_kmh)) if u.size else 0.0
