@@ -190,8 +190,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def add_run_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("MPC")
     g.add_argument("--backend", choices=["casadi", "pyomo"], default="casadi")
-    g.add_argument("--formulation", choices=["cap-inequality", "smooth"], default="cap-inequality",
-                   help="speed cap as inequality rows (fast, default) or the paper's sm equality")
+    g.add_argument("--formulation", choices=["auto", "cap-inequality", "smooth"], default="auto",
+                   help="speed cap as inequality rows (fast), the paper's sm equality, or auto (default): "
+                        "smooth when a hold, spatial or temporal constraint is set")
     g.add_argument("--np", type=int, default=None, help="prediction horizon, steps (default 40, or 2H)")
     g.add_argument("--nc", type=int, default=None, help="control horizon, steps (default 5, or H)")
     g.add_argument("--starts", type=int, default=1, help="solve each window from N cascade starts, keep the best")

@@ -95,7 +95,7 @@ def run_analysis(
     deadline = time.monotonic() + options.max_total_s if options.max_total_s else None
     run = run_mpc(
         scenario.params, a.rho0, a.v0, a.w0, scenario.exogenous,
-        solver=make_solver(options.backend, options.formulation),
+        solver=make_solver(options.backend, options.resolved_formulation),
         constraints=options.constraints,
         n_p=n_p, n_c=n_c, starts=options.starts,
         limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
@@ -129,7 +129,7 @@ def run_analysis(
         "window_seconds_max": float(max(w["seconds"] for w in windows)) if windows else 0.0,
         "active_limit_share": float(np.mean([w["active_share"] for w in windows])) if windows else 0.0,
         "backend": options.backend,
-        "formulation": options.formulation,
+        "formulation": options.resolved_formulation,
         "np": n_p,
         "nc": n_c,
         "starts": options.starts,

@@ -39,9 +39,10 @@ class AnalysisOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     backend: Literal["casadi", "pyomo"] = "casadi"
-    formulation: Literal["cap-inequality", "smooth"] = Field(
-        default="cap-inequality",
-        description="speed cap as inequality rows on the decided speed (fast) or the paper's sm equality",
+    formulation: Literal["auto", "cap-inequality", "smooth"] = Field(
+        default="auto",
+        description="speed cap as inequality rows on the decided speed (fast), the paper's sm equality, or "
+        "auto: cap-inequality unless a hold, spatial or temporal constraint is set, then smooth",
     )
     np: int | None = Field(default=None, ge=1, le=400, description="prediction horizon Np, steps (default 40, or 2H)")
     nc: int | None = Field(default=None, ge=1, le=400, description="control horizon Nc, steps (default 5, or H)")
@@ -50,6 +51,18 @@ class AnalysisOptions(BaseModel):
     max_cpu_s: float = Field(default=180.0, gt=0, le=3600, description="IPOPT CPU seconds per window")
     max_total_s: float | None = Field(default=None, gt=0, description="wall budget of the whole analysis, s")
     constraints: ConstraintOptions = Field(default_factory=ConstraintOptions)
+
+    @property
+    def resolved_formulation(self) -> str:
+        """Difference constraints (hold, spatial, temporal) bound the *posted* limits. The cap-inequality
+        formulation posts the decided desired speed, which cannot exceed V(rho); bounding its differences
+        would force limits onto free-flowing segments next to a jam (measured: CC 0 and infeasible windows
+        at S_spat = 5 km/h). With such constraints the limits themselves must be the variables: smooth."""
+        if self.formulation != "auto":
+            return self.formulation
+        c = self.constraints
+        differences = (c.hold_steps, c.max_spatial_step_kmh, c.max_temporal_step_kmh)
+        return "smooth" if any(x is not None for x in differences) else "cap-inequality"
 
     @property
     def horizons(self) -> tuple[int, int]:
