@@ -18,12 +18,12 @@ from ccong.optimize.formulation import (
     decision_bounds,
     decision_steps,
     expand_decisions,
-    plan_from_decision,
+    ipopt_solution,
     start_decision,
     uses_cap_rows,
 )
 from ccong.optimize.ipopt import ipopt_options, objective_scale
-from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolution, WindowStart, outcome_of
+from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolution, WindowStart
 from ccong.options import ConstraintOptions
 
 #: states stay inside these bounds (speeds in km/h); never active at a sensible optimum
@@ -189,18 +189,7 @@ class CasadiWindowSolver:
         stats = solver.stats()
         z = np.asarray(out["x"]).ravel()
         rho, v, w, u = lay.unpack(z)
-        status = str(stats.get("return_status", "unknown"))
-        return WindowSolution(
-            outcome=outcome_of(status),
-            status=status,
-            iterations=int(stats.get("iter_count", 0)),
-            seconds=seconds,
-            objective=float(out["f"]),
-            u=plan_from_decision(problem.constraints, expand_decisions(u, k)),
-            rho=np.vstack([problem.rho0, rho]),
-            v=np.vstack([problem.v0, v]),
-            w=np.concatenate([[problem.w0], w]),
-        )
+        return ipopt_solution(problem, stats, float(out["f"]), seconds, rho, v, w, expand_decisions(u, k))
 
 
 #: built NLPs and their IPOPT instances, reused by every analysis of the same corridor in a process

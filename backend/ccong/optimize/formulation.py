@@ -80,3 +80,20 @@ def plan_from_decision(c: ConstraintOptions, decided: np.ndarray) -> np.ndarray:
     which the limit U_min reproduces exactly."""
     lo, hi = limit_bounds(c)
     return np.clip(decided, lo, hi)
+
+
+def ipopt_solution(
+    problem: Any, stats: dict[str, Any], objective: float, seconds: float,
+    rho: np.ndarray, v: np.ndarray, w: np.ndarray, decided: np.ndarray,
+) -> Any:
+    """A WindowSolution from IPOPT's stats and the (K, .) states and (K, m) decisions, either backend."""
+    from ccong.optimize.window import WindowSolution, outcome_of
+
+    status = str(stats.get("return_status", "unknown"))
+    return WindowSolution(
+        outcome=outcome_of(status), status=status, iterations=int(stats.get("iter_count", 0)),
+        seconds=seconds, objective=float(objective),
+        u=plan_from_decision(problem.constraints, decided),
+        rho=np.vstack([problem.rho0, rho]), v=np.vstack([problem.v0, v]),
+        w=np.concatenate([[problem.w0], w]),
+    )

@@ -27,12 +27,12 @@ from ccong.optimize.formulation import (
     decision_bounds,
     decision_steps,
     expand_decisions,
-    plan_from_decision,
+    ipopt_solution,
     start_decision,
     uses_cap_rows,
 )
 from ccong.optimize.ipopt import ipopt_options, objective_scale
-from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolution, WindowStart, outcome_of
+from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolution, WindowStart
 
 
 def build_window_model(
@@ -148,15 +148,4 @@ class PyomoWindowSolver:
         w = np.array([pyo.value(model.w[t]) for t in range(1, k + 1)])
         kd = decision_steps(k)
         u = expand_decisions(np.array([[pyo.value(model.u[t, j]) for j in range(mc)] for t in range(kd)]), k)
-        status = str(stats.get("return_status", "unknown"))
-        return WindowSolution(
-            outcome=outcome_of(status),
-            status=status,
-            iterations=int(stats.get("iter_count", 0)),
-            seconds=seconds,
-            objective=float(out["f"]),
-            u=plan_from_decision(problem.constraints, u),
-            rho=np.vstack([problem.rho0, rho]),
-            v=np.vstack([problem.v0, v]),
-            w=np.concatenate([[problem.w0], w]),
-        )
+        return ipopt_solution(problem, stats, float(out["f"]), seconds, rho, v, w, u)
