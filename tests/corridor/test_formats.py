@@ -180,6 +180,28 @@ def test_observed_errors(tmp_path: Path) -> None:
     assert "cells.csv" in str(e.value)
 
 
+@pytest.mark.parametrize("content", ["empty", "text", "truncated", "npz", "strings", "complex", "pickle"])
+def test_a_damaged_npy_matrix_names_its_file(tmp_path: Path, content: str) -> None:
+    import io
+
+    d = tmp_path / "obs"
+    shutil.copytree(I24, d)
+    good = (d / "rho_hat.npy").read_bytes()
+    buf = io.BytesIO()
+    if content == "npz":
+        np.savez(buf, rho=np.load(d / "rho_hat.npy"))
+    elif content in ("strings", "complex", "pickle"):
+        arr = {"strings": np.array([["a", "b"]]), "complex": np.ones((360, 16)) * (1 + 1j),
+               "pickle": np.array([{"a": 1}], dtype=object)}[content]
+        np.save(buf, arr, allow_pickle=True)
+    else:
+        buf.write({"empty": b"", "text": b"time,cell\n0,1\n", "truncated": good[:300]}[content])
+    (d / "rho_hat.npy").write_bytes(buf.getvalue())
+    with pytest.raises(DataFormatError) as e:
+        load_observed(d)
+    assert e.value.file.endswith("rho_hat.npy") and "numpy.save" in e.value.fix
+
+
 def test_params_errors(tmp_path: Path) -> None:
     p = load_params(EXAMPLES / "params-i24-handwritten.json")
     assert len(p.segment_list(14)) == 14 and p.on_ramps[0].inflow_veh_h == 400

@@ -115,10 +115,15 @@ class ObservedFields:
 
 def _load_vector_or_matrix(path: Path) -> np.ndarray:
     if path.suffix == ".npy":
-        try:
-            return np.load(path, allow_pickle=False)
-        except ValueError as e:
+        try:  # the .npy format only: no pickles, and no .npz archive behind a .npy name
+            with path.open("rb") as fh:
+                arr = np.lib.format.read_array(fh, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:
             raise DataFormatError(path, f"not a numeric .npy array ({e})", "save it with numpy.save") from e
+        if arr.dtype.kind not in "biuf":
+            raise DataFormatError(path, f"holds {arr.dtype} values, not real numbers",
+                                  "save an array of numbers (float64) with numpy.save")
+        return arr
     import pyarrow.parquet as pq
 
     try:
