@@ -154,6 +154,7 @@ def test_observed_errors(tmp_path: Path) -> None:
     with pytest.raises(DataFormatError) as e:
         load_observed(d)
     assert e.value.row == 18 and e.value.column == "5" and "interpolate" in e.value.fix
+    assert e.value.file.endswith("v_hat.npy")  # the file, not only the directory
 
     np.save(d / "v_hat.npy", v[:, :12])
     with pytest.raises(DataFormatError) as e:

@@ -47,6 +47,10 @@ class ObservedFields:
     step_s: float = DEFAULT_STEP_S
     meta: dict[str, Any] = field(default_factory=dict)
     source: str = ""
+    #: the file each field came from (q_hat, rho_hat, v_hat, lane_mapping, ...), for the errors
+    files: dict[str, str] = field(default_factory=dict)
+    #: whether rows and columns of the files are steps and cells (matrices; not the CSV long format)
+    matrix_files: bool = True
 
     @property
     def steps(self) -> int:
@@ -72,44 +76,56 @@ class ObservedFields:
 
     def validate(self) -> ObservedFields:
         src = self.source or "observed fields"
+
+        def where(name: str) -> str:
+            return self.files.get(name, src)
+
+        def at(r: int, col: int) -> dict[str, Any]:
+            return {"row": r + 1, "column": str(col)} if self.matrix_files else {}
+
         t, c = self.speed_kmh.shape
         for name, arr in (("q_hat", self.flow_veh_h), ("rho_hat", self.density_veh_km)):
             if arr.shape != (t, c):
                 raise DataFormatError(
-                    src, f"{name} has shape {arr.shape} but v_hat has {(t, c)}",
+                    where(name), f"{name} has shape {arr.shape} but v_hat has {(t, c)}",
                     "give the three fields on the same grid (rows = steps, columns = cells)",
                 )
         for name, vec in (("lane_mapping", self.lanes), ("on_ramp_mapping", self.on_ramp),
                           ("off_ramp_mapping", self.off_ramp)):
             if vec.shape != (c,):
                 raise DataFormatError(
-                    src, f"{name} has {vec.size} entries but the fields have {c} cells",
+                    where(name), f"{name} has {vec.size} entries but the fields have {c} cells",
                     f"give one value per cell ({c})",
                 )
         if c < 3:
             raise DataFormatError(src, f"only {c} cells", "give at least 3 cells (2 boundary cells + 1 modelled)")
         if t < 2:
             raise DataFormatError(src, f"only {t} time steps", "give at least 2 time steps")
-        for name, arr in (("q_hat (flow)", self.flow_veh_h), ("rho_hat (density)", self.density_veh_km),
-                          ("v_hat (speed)", self.speed_kmh)):
+        for key, name, arr in (("q_hat", "q_hat (flow)", self.flow_veh_h),
+                               ("rho_hat", "rho_hat (density)", self.density_veh_km),
+                               ("v_hat", "v_hat (speed)", self.speed_kmh)):
             bad = np.argwhere(~np.isfinite(arr) | (arr < 0))
             if bad.size:
                 r, col = (int(x) for x in bad[0])
                 raise DataFormatError(
-                    src, f"{name} is missing, negative or not finite at step {r}, cell {col} "
+                    where(key), f"{name} is missing, negative or not finite at step {r}, cell {col} "
                     f"({len(bad)} such entries)",
                     "fill gaps (e.g. interpolate in time) so every cell has a value >= 0 at every step",
-                    row=r + 1, column=str(col),
+                    **at(r, col),
                 )
         if np.any(self.lanes < 1):
             col = int(np.argmax(self.lanes < 1))
-            raise DataFormatError(src, f"lane_mapping[{col}] = {self.lanes[col]} is below 1",
+            raise DataFormatError(where("lane_mapping"), f"lane_mapping[{col}] = {self.lanes[col]} is below 1",
                                   "give the number of lanes (>= 1) of every cell", column=str(col))
-        if np.any(self.density_veh_km[:, 1:-1] <= 0) or np.any(self.speed_kmh[:, 1:-1] <= 0):
-            raise DataFormatError(
-                src, "zero density or speed inside the modelled cells",
-                "give fields with traffic in every modelled cell (speed and density > 0)",
-            )
+        for key, name, arr in (("rho_hat", "density", self.density_veh_km), ("v_hat", "speed", self.speed_kmh)):
+            zero = np.argwhere(arr[:, 1:-1] <= 0)
+            if zero.size:
+                r, col = int(zero[0][0]), int(zero[0][1]) + 1
+                raise DataFormatError(
+                    where(key), f"zero {name} inside the modelled cells, first at step {r}, cell {col} "
+                    f"({len(zero)} such entries)",
+                    "give fields with traffic in every modelled cell (speed and density > 0)", **at(r, col),
+                )
         return self
 
 
@@ -174,6 +190,7 @@ def load_observed(path: str | Path) -> ObservedFields:
         obs = _load_long_csv(directory / "observed.csv", directory / "cells.csv", meta)
     else:
         arrays: dict[str, np.ndarray] = {}
+        files: dict[str, str] = {}
         for name in MATRICES + VECTORS:
             p = _find(directory, name)
             if p is None:
@@ -192,10 +209,11 @@ def load_observed(path: str | Path) -> ObservedFields:
                     raise DataFormatError(p, f"expected one value per cell, got shape {arr.shape}",
                                           "save a 1-D array with one entry per cell")
             arrays[name] = np.asarray(arr, dtype=float)
+            files[name] = str(p)
         obs = ObservedFields(
             flow_veh_h=arrays["q_hat"], density_veh_km=arrays["rho_hat"], speed_kmh=arrays["v_hat"],
             lanes=arrays["lane_mapping"], on_ramp=arrays["on_ramp_mapping"] > 0.5,
-            off_ramp=arrays["off_ramp_mapping"] > 0.5,
+            off_ramp=arrays["off_ramp_mapping"] > 0.5, files=files,
         )
     obs.cell_km = float(meta.get("cell_km", obs.cell_km))
     obs.step_s = float(meta.get("step_s", obs.step_s))
@@ -256,7 +274,9 @@ def _load_long_csv(path: Path, cells_path: Path, meta: dict[str, Any]) -> Observ
                                   "resample to a fixed step (e.g. every 10 s)", column=t_col.name)
         meta.setdefault("step_s", float(steps[0]))
     lanes, on, off = _load_cells_csv(cells_path, n_cells)
-    return ObservedFields(flow_veh_h=q, density_veh_km=k, speed_kmh=v, lanes=lanes, on_ramp=on, off_ramp=off)
+    files = {name: str(path) for name in MATRICES} | {name: str(cells_path) for name in VECTORS}
+    return ObservedFields(flow_veh_h=q, density_veh_km=k, speed_kmh=v, lanes=lanes, on_ramp=on, off_ramp=off,
+                          files=files, matrix_files=False)
 
 
 def _load_cells_csv(path: Path, n_cells: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
