@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -186,11 +187,24 @@ def finish(url: str, c: Claim, status: str, error: str | None = None, elapsed_s:
         return _rowcount(res) == 1
 
 
+def finite_json(obj: Any) -> Any:
+    """``obj`` with every non-finite float (a window attempt whose plan diverged has TTS inf) as None:
+    PostgreSQL's JSON refuses NaN and Infinity, and so does a strict JSON reader of the API's answers."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_json(v) for v in obj]
+    return obj
+
+
 @retrying
 def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, Any], npz: bytes,
                  windows_total: int | None, elapsed_s: float | None) -> bool:
     """Write the result and mark the analysis succeeded, in one transaction. A rerun replaces the row
     (unique ``analysis_id``), so the database ends in the same state; a stale attempt writes nothing."""
+    summary, data = finite_json(summary), finite_json(data)
     with session_scope(url) as s:
         res = s.execute(
             update(Analysis)
