@@ -23,6 +23,18 @@ FIELD_NAMES = (
 )
 
 
+def arrays_npz(arrays: dict[str, np.ndarray]) -> bytes:
+    """Named arrays as compressed npz bytes (how the database stores fields)."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+def arrays_from_npz(data: bytes) -> dict[str, np.ndarray]:
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
 class Cancelled(Exception):
     """The analysis was cancelled between two windows."""
 
@@ -76,12 +88,10 @@ class AnalysisResult:
     observed: dict[str, np.ndarray] | None = None  # speed/density fields the scenario came from, if any
 
     def fields_npz(self) -> bytes:
-        buf = io.BytesIO()
         arrays = dict(self.fields)
         for k, v in (self.observed or {}).items():
             arrays[f"observed_{k}"] = v
-        np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
-        return buf.getvalue()
+        return arrays_npz(arrays)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe description without the arrays (see :meth:`fields_npz`)."""
@@ -89,8 +99,7 @@ class AnalysisResult:
 
     @classmethod
     def from_stored(cls, data: dict[str, Any], npz: bytes) -> AnalysisResult:
-        with np.load(io.BytesIO(npz)) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = arrays_from_npz(npz)
         observed = {k[len("observed_"):]: v for k, v in arrays.items() if k.startswith("observed_")}
         fields = {k: v for k, v in arrays.items() if not k.startswith("observed_")}
         return cls(

@@ -94,6 +94,26 @@ class ScenarioRow(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
+
+class ScenarioObserved(Base):
+    """The observed fields an observed scenario was built from (``source = "observed"``): speed km/h,
+    density veh/km/lane and flow veh/h over the modelled segments, each (steps, n_segments), as a
+    compressed npz (``ccong.result.arrays_npz``); at most one row per scenario. A table of its own, not a
+    column of ``scenarios``: the fields are (steps x segments x 3) numbers, which listing or claiming a
+    scenario need not read."""
+
+    __tablename__ = "scenario_observed"
+    __table_args__ = (UniqueConstraint("scenario_id", name="uq_scenario_observed_scenario_id"),)
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    scenario_id: Mapped[str] = mapped_column(ForeignKey("scenarios.id", ondelete="CASCADE"))
+    agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"), index=True)
+    steps: Mapped[int] = mapped_column(Integer)
+    n_segments: Mapped[int] = mapped_column(Integer)
+    fields_npz: Mapped[bytes] = mapped_column(LargeBinary)
+    #: what the upload held (file names, cell_km, step_s, meta.json), for the record
+    meta: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
 class Sweep(Base):
     __tablename__ = "sweeps"
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)

@@ -25,6 +25,7 @@ from ccong.db.models import (
     ApiKey,
     Base,
     Corridor,
+    ScenarioObserved,
     ScenarioRow,
     Sweep,
     utcnow,
@@ -113,6 +114,19 @@ class Repo:
 
     def get_scenario(self, id_: str) -> ScenarioRow | None:
         return self._get(ScenarioRow, id_)
+
+    def add_observed(self, scenario_id: str, steps: int, n_segments: int, npz: bytes,
+                     meta: dict[str, Any]) -> ScenarioObserved:
+        return self._add(ScenarioObserved(scenario_id=scenario_id, steps=steps, n_segments=n_segments,
+                                          fields_npz=npz, meta=meta))
+
+    def observed_meta(self, scenario_id: str) -> dict[str, Any] | None:
+        """What an observed scenario's fields are (steps, segments, upload), without the arrays."""
+        row = self.s.execute(
+            select(ScenarioObserved.steps, ScenarioObserved.n_segments, ScenarioObserved.meta).where(
+                ScenarioObserved.scenario_id == scenario_id, ScenarioObserved.agency_id == self.agency_id)
+        ).one_or_none()
+        return None if row is None else {"steps": row[0], "n_segments": row[1], **(row[2] or {})}
 
     def list_scenarios(self, corridor_id: str) -> Sequence[ScenarioRow]:
         return self.s.scalars(

@@ -18,7 +18,7 @@ from ccong.db.models import CANCELLED, FAILED, SUCCEEDED
 from ccong.jobs import store
 from ccong.jobs.numerics import demand_warnings
 from ccong.options import AnalysisOptions
-from ccong.result import BudgetExceeded, Cancelled, Progress
+from ccong.result import BudgetExceeded, Cancelled, Progress, arrays_from_npz
 from ccong.scenario import Scenario
 
 log = logging.getLogger("ccong.jobs")
@@ -74,6 +74,13 @@ def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 1
         except ValidationError as e:
             store.finish(url, claim, FAILED, f"the stored scenario or options are invalid: {e}")
             return FAILED
+        # an observed scenario: its fields go into the result (observed panel, observed planner metrics)
+        try:
+            observed = arrays_from_npz(claim.observed_npz) if claim.observed_npz else None
+        except Exception as e:
+            store.finish(url, claim, FAILED, f"the stored observed fields of the scenario cannot be read ({e}); "
+                         "upload the observed day again")
+            return FAILED
 
         windows_total: list[int] = []
         windows_done: list[int] = [0]
@@ -95,7 +102,8 @@ def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 1
             return store.cancel_requested(url, claim)
 
         try:
-            result = run_analysis(scenario, options, progress=on_progress, should_cancel=should_cancel)
+            result = run_analysis(scenario, options, progress=on_progress, should_cancel=should_cancel,
+                                  observed=observed)
         except Cancelled:
             store.finish(url, claim, CANCELLED, None, time.monotonic() - t0)
             return CANCELLED

@@ -25,6 +25,7 @@ from ccong.db.models import (
     SUCCEEDED,
     Analysis,
     AnalysisResultRow,
+    ScenarioObserved,
     ScenarioRow,
     new_id,
     utcnow,
@@ -83,6 +84,8 @@ class Claim:
     attempt: int
     scenario: dict[str, Any]
     options: dict[str, Any]
+    #: the observed fields of an observed scenario (``ccong.result.arrays_npz``), else None
+    observed_npz: bytes | None = None
 
 
 def _rowcount(res: Any) -> int:
@@ -114,11 +117,13 @@ def claim(url: str, analysis_id: str, worker: str) -> Claim | str:
         )
         if _rowcount(res) == 1:
             row = s.execute(
-                select(Analysis.agency_id, Analysis.attempts, ScenarioRow.body, Analysis.options)
+                select(Analysis.agency_id, Analysis.attempts, ScenarioRow.body, Analysis.options,
+                       ScenarioObserved.fields_npz)
                 .join(ScenarioRow, ScenarioRow.id == Analysis.scenario_id)
+                .outerjoin(ScenarioObserved, ScenarioObserved.scenario_id == ScenarioRow.id)
                 .where(Analysis.id == analysis_id)
             ).one()
-            return Claim(analysis_id, row[0], token, int(row[1]), row[2], row[3])
+            return Claim(analysis_id, row[0], token, int(row[1]), row[2], row[3], row[4])
         a = s.get(Analysis, analysis_id)
         if a is None:
             return "missing"
