@@ -92,6 +92,8 @@ class ScenarioOut(Out):
 
 class ScenarioDetail(ScenarioOut):
     scenario: dict[str, Any]
+    observed: dict[str, Any] | None = Field(
+        default=None, description="an observed scenario: steps, segments and the files its observed fields came from")
 
 
 # ---- analyses ----

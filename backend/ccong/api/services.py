@@ -11,6 +11,10 @@ from typing import Any
 from pydantic import ValidationError
 
 from ccong.api.errors import ApiError, not_found
+from ccong.api.observed_upload import ObservedDay, ObservedUpload
+from ccong.api.observed_upload import build as build_observed_day
+from ccong.api.observed_upload import check_corridor as check_observed_corridor
+from ccong.api.observed_upload import fields_npz as observed_fields_npz
 from ccong.api.schemas import (
     CONSTRAINT_PARAMETERS,
     CORRIDOR_FIELDS,
@@ -121,24 +125,37 @@ def scenario_on_corridor(corridor: Corridor, body: ScenarioIn) -> Scenario:
     return Scenario.model_validate({**corridor.definition, **series, "name": name})
 
 
-def scenario_from_observed_upload(corridor: Corridor, filename: str, data: bytes) -> Scenario:
-    """Hook for observed fields (issue 4, ``ccong.io``): a file upload to POST /corridors/{id}/scenarios.
-
-    Today a JSON file holding the series (the ScenarioIn body) is accepted; the observed-field formats
-    of ``ccong.io`` (CSV long, .npy/Parquet matrices) plug in here once their scenario builder exists.
-    """
+def scenario_from_file(corridor: Corridor, filename: str, data: bytes) -> Scenario:
+    """A JSON file holding the series (the ScenarioIn body), uploaded as multipart field ``file``."""
     if filename.lower().endswith(".json") or not filename:
         return scenario_on_corridor(corridor, ScenarioIn.model_validate(parse_json_bytes(data, "file")))
     raise ApiError(
         415,
-        f"'{filename}': only JSON series files are accepted here for now (the ScenarioIn fields: steps, "
-        "demand_veh_h, downstream, ...); send the series as a JSON body or a .json file",
+        f"'{filename}': a scenario file is a JSON series (the ScenarioIn fields: steps, demand_veh_h, downstream, "
+        "...); an observed day goes as the form fields 'observed' (the field files, or one .zip) and 'params' "
+        "(the calibrated parameters JSON); see docs/formats.md",
         "file",
     )
 
 
-def add_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str | None) -> ScenarioRow:
-    return repo.add_scenario(scenario.name, source, scenario.model_dump(mode="json"), corridor_id)
+def scenario_from_observed_upload(
+    corridor: Corridor, upload: ObservedUpload, settings: Settings
+) -> tuple[ObservedDay, list[str]]:
+    """An observed day (the field files of ``ccong.io.observed`` and the calibrated parameters) as a
+    scenario on ``corridor``: built as ``ccong run --observed`` builds it, refused (422) where its
+    geometry is not the corridor's; returns the day and warnings where only parameters differ."""
+    day = build_observed_day(upload, settings)
+    notes = check_observed_corridor(corridor.definition, corridor.name, day)
+    return day, notes
+
+
+def add_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str | None,
+                 observed: ObservedDay | None = None) -> ScenarioRow:
+    """The scenario row and, for an observed day, its observed fields (in the caller's transaction)."""
+    row = repo.add_scenario(scenario.name, source, scenario.model_dump(mode="json"), corridor_id)
+    if observed is not None:
+        repo.add_observed(row.id, scenario.steps, scenario.n_segments, observed_fields_npz(observed), observed.meta)
+    return row
 
 
 def builtin_scenario(name: str, peak: float | None, steps: int | None) -> Scenario:
@@ -162,7 +179,8 @@ def scenario_warnings(scenario: Scenario) -> list[str]:
     return scenario.stability_warnings() + demand_warnings(scenario)
 
 
-def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False) -> dict[str, Any]:
+def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False,
+                 extra_warnings: list[str] | None = None, observed: dict[str, Any] | None = None) -> dict[str, Any]:
     body = row.body
     out = ScenarioOut(
         id=row.id,
@@ -173,10 +191,12 @@ def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False)
         step_s=float(body["step_s"]),
         n_segments=len(body["segments"]),
         created_at=row.created_at,
-        warnings=scenario_warnings(Scenario.model_validate(body)) if (detail or warnings) else [],
+        warnings=(scenario_warnings(Scenario.model_validate(body)) if (detail or warnings) else [])
+        + list(extra_warnings or []),
     ).model_dump(mode="json")
     if detail:
         out["scenario"] = body
+        out["observed"] = observed
     return out
 
 

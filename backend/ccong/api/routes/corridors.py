@@ -6,11 +6,20 @@ from typing import Any
 
 from fastapi import APIRouter, Query, Request
 from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile as StarletteUpload
 
-from ccong.api import limits, services
+from ccong.api import limits, observed_upload, services
 from ccong.api.deps import RepoDep, SettingsDep
 from ccong.api.errors import ApiError, not_found
-from ccong.api.schemas import CorridorOut, ScenarioDetail, ScenarioIn, ScenarioOut
+from ccong.api.observed_upload import ObservedDay, ObservedUpload
+from ccong.api.schemas import (
+    CORRIDOR_FIELDS,
+    CorridorIn,
+    CorridorOut,
+    ScenarioDetail,
+    ScenarioIn,
+    ScenarioOut,
+)
 from ccong.db.repo import Repo
 from ccong.scenario import Scenario
 from ccong.settings import Settings
@@ -19,6 +28,7 @@ router = APIRouter(tags=["corridors"])
 
 
 def _upload_body(ref: str, what: str) -> dict[str, Any]:
+    binary = {"type": "string", "format": "binary"}
     return {
         "requestBody": {
             "required": True,
@@ -27,8 +37,19 @@ def _upload_body(ref: str, what: str) -> dict[str, Any]:
                 "multipart/form-data": {
                     "schema": {
                         "type": "object",
-                        "required": ["file"],
-                        "properties": {"file": {"type": "string", "format": "binary", "description": what}},
+                        "description": f"either 'file' ({what}) or an observed day: 'observed' and 'params'",
+                        "properties": {
+                            "file": {**binary, "description": what},
+                            "observed": {"type": "array", "items": binary,
+                                         "description": "observed day: the field files of ccong.io.observed (q_hat, "
+                                         "rho_hat, v_hat, lane_mapping, on_ramp_mapping, off_ramp_mapping as .npy "
+                                         "or .parquet, or observed.csv + cells.csv; optional meta.json), one part "
+                                         "each, or one .zip holding them"},
+                            "params": {**binary, "description": "observed day: the calibrated parameters "
+                                       "(ccong-params/1 JSON, written by `ccong calibrate`)"},
+                            "name": {"type": "string", "maxLength": 200,
+                                     "description": "observed day: the scenario's name (optional)"},
+                        },
                     }
                 },
             },
@@ -36,18 +57,61 @@ def _upload_body(ref: str, what: str) -> dict[str, Any]:
     }
 
 
+def _too_big(size: int, max_bytes: int) -> ApiError:
+    return ApiError(413, f"the upload is {size} bytes; the limit is {max_bytes} bytes (CCONG_MAX_UPLOAD_BYTES)", "body")
+
+
+async def _observed_upload(request: Request, max_bytes: int) -> ObservedUpload | None:
+    """The parts of an observed-day upload (multipart fields 'observed' + 'params', or a .zip as 'file');
+    None when the request is not one."""
+    if not request.headers.get("content-type", "").startswith("multipart/form-data"):
+        return None
+    length = request.headers.get("content-length")
+    if length and length.isdigit() and int(length) > max_bytes:
+        raise _too_big(int(length), max_bytes)
+    form = await request.form()
+    file = form.get("file")
+    zip_as_file = isinstance(file, StarletteUpload) and (file.filename or "").lower().endswith(".zip")
+    if not ({"observed", "params"} & set(form.keys())) and not zip_as_file:
+        return None
+    if "series" in form or (file is not None and not zip_as_file):
+        raise ApiError(422, "send either a corridor or series file (field 'file') or an observed day (fields "
+                       "'observed' and 'params'), not both", "file")
+    parts: list[observed_upload.Part] = []
+    for value in [*form.getlist("observed"), *([file] if zip_as_file else [])]:
+        if value is None or isinstance(value, str):
+            raise ApiError(422, "form field 'observed' must be a file, not text: curl -F observed=@q_hat.npy (one "
+                           "part per file) or -F observed=@day.zip", "observed")
+        parts.append(observed_upload.Part(value.filename or "", await value.read()))
+    params_value = form.get("params")
+    params = None
+    if isinstance(params_value, str):
+        params = observed_upload.Part("params.json", params_value.encode())  # curl -F 'params=<p.json'
+    elif params_value is not None:
+        params = observed_upload.Part(params_value.filename or "params.json", await params_value.read())
+    name = form.get("name")
+    if name is not None and not isinstance(name, str):
+        raise ApiError(422, "form field 'name' is the scenario's name, a text; not a file", "name")
+    name = (name or "").strip() or None
+    if name is not None and len(name) > 200:
+        raise ApiError(422, f"name is {len(name)} characters long; give at most 200", "name")
+    if sum(len(p.data) for p in parts) + (len(params.data) if params else 0) > max_bytes:
+        raise _too_big(sum(len(p.data) for p in parts), max_bytes)
+    return ObservedUpload(observed=parts, params=params, name=name)
+
+
 async def _read_body(request: Request, max_bytes: int) -> tuple[str, bytes]:
     """(filename, bytes) of a JSON body or of the multipart field ``file``."""
     ctype = request.headers.get("content-type", "")
     length = request.headers.get("content-length")
     if length and length.isdigit() and int(length) > max_bytes:
-        raise ApiError(413, f"the upload is {int(length)} bytes; the limit is {max_bytes} bytes "
-                       "(CCONG_MAX_UPLOAD_BYTES)", "body")
+        raise _too_big(int(length), max_bytes)
     if ctype.startswith("multipart/form-data"):
         form = await request.form()
         file = form.get("file")
         if file is None or isinstance(file, str):
-            raise ApiError(422, "multipart upload without a file: send the JSON as the form field 'file'", "file")
+            raise ApiError(422, "multipart upload without a file: send the JSON (or CSV) as the form field 'file', "
+                           "or an observed day as the fields 'observed' and 'params'", "file")
         data = await file.read()
         name = file.filename or ""
     elif ctype.startswith("application/json") or not ctype:
@@ -56,8 +120,7 @@ async def _read_body(request: Request, max_bytes: int) -> tuple[str, bytes]:
         raise ApiError(415, f"unsupported content type '{ctype}': send application/json or multipart/form-data "
                        "with a field 'file'", "content-type")
     if len(data) > max_bytes:
-        raise ApiError(413, f"the upload is {len(data)} bytes; the limit is {max_bytes} bytes "
-                       "(CCONG_MAX_UPLOAD_BYTES)", "body")
+        raise _too_big(len(data), max_bytes)
     return name, data
 
 
@@ -65,12 +128,20 @@ async def _read_body(request: Request, max_bytes: int) -> tuple[str, bytes]:
     "/corridors",
     status_code=201,
     response_model=CorridorOut,
-    summary="Create a corridor (JSON body, a JSON file as multipart field 'file', or CSV tables)",
+    summary="Create a corridor (JSON body, a JSON file as multipart field 'file', CSV tables, or an observed day)",
     description="The body is a corridor (CorridorIn: segments, control_zone, parameters) or a full scenario "
-    "(then its series are stored as a scenario too and scenario_id is returned).",
-    openapi_extra=_upload_body("CorridorIn", "a corridor or scenario JSON file"),
+    "(then its series are stored as a scenario too and scenario_id is returned). An observed day (multipart "
+    "'observed': the field files or one .zip, and 'params': the calibrated parameters) creates the corridor "
+    "from the fields and parameters and its observed scenario (scenario_id).",
+    openapi_extra=_upload_body("CorridorIn", "a corridor or scenario JSON file, or a segment-table CSV"),
 )
 async def create_corridor(request: Request, repo: RepoDep, settings: SettingsDep) -> CorridorOut:
+    upload = await _observed_upload(request, settings.max_upload_bytes)
+    if upload is not None:
+        day = await run_in_threadpool(services.build_observed_day, upload, settings)
+        corridor = CorridorIn.model_validate(
+            {k: v for k, v in day.scenario.model_dump(mode="json").items() if k in CORRIDOR_FIELDS})
+        return await run_in_threadpool(_store_corridor, repo, settings, corridor, day.scenario, "observed", day)
     name, data = await _read_body(request, settings.max_upload_bytes)
     if name and name.lower().endswith(".csv"):
         form = await request.form()  # cached by Starlette: the same parsed form _read_body read
@@ -80,20 +151,23 @@ async def create_corridor(request: Request, repo: RepoDep, settings: SettingsDep
         return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
     if name and not name.lower().endswith(".json"):
         raise ApiError(415, f"'{name}': corridor files are JSON (the scenario schema) or CSV (a segment table as "
-                       "field 'file', with the time-series table as field 'series'); see docs/formats.md", "file")
+                       "field 'file', with the time-series table as field 'series'); an observed day goes as the "
+                       "fields 'observed' (the field files, or one .zip) and 'params'; see docs/formats.md", "file")
     obj = services.parse_json_bytes(data, "file" if name else "body")
     corridor, scenario = services.corridor_from_upload(obj)
     return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
 
 
-def _store_corridor(repo: Repo, settings: Settings, corridor: Any, scenario: Scenario | None) -> CorridorOut:
+def _store_corridor(repo: Repo, settings: Settings, corridor: Any, scenario: Scenario | None,
+                    source: str = "json", observed: ObservedDay | None = None) -> CorridorOut:
+    """The corridor, its scenario and an observed day's fields in one transaction: all or nothing."""
     limits.check_segments(settings, len(corridor.segments))
     if scenario is not None:
         limits.check_scenario(settings, scenario)
     row = repo.add_corridor(corridor.name, services.corridor_definition(corridor))
     scenario_id = None
     if scenario is not None:
-        scenario_id = services.add_scenario(repo, scenario, "json", row.id).id
+        scenario_id = services.add_scenario(repo, scenario, source, row.id, observed).id
     repo.s.commit()
     return services.corridor_out(row, scenario_id)
 
@@ -117,31 +191,36 @@ def get_corridor(corridor_id: str, repo: RepoDep) -> CorridorOut:
     "/corridors/{corridor_id}/scenarios",
     status_code=201,
     response_model=ScenarioOut,
-    summary="Add a scenario (demand and boundary series) to a corridor",
-    description="JSON body (ScenarioIn) or a JSON file as multipart field 'file'. Observed-field files "
-    "(ccong.io formats) will be accepted here too.",
+    summary="Add a scenario (demand and boundary series, or an observed day) to a corridor",
+    description="JSON body (ScenarioIn) or a JSON file as multipart field 'file'; or an observed day: multipart "
+    "'observed' (the field files of ccong.io.observed, or one .zip) and 'params' (the calibrated parameters), "
+    "whose geometry must be the corridor's (segments, lengths, lanes, step).",
     openapi_extra=_upload_body("ScenarioIn", "a JSON series file"),
 )
 async def create_scenario(corridor_id: str, request: Request, repo: RepoDep, settings: SettingsDep) -> dict[str, Any]:
     corridor = await run_in_threadpool(repo.get_corridor, corridor_id)
     if corridor is None:
         raise not_found("corridor", corridor_id)
+    upload = await _observed_upload(request, settings.max_upload_bytes)
+    if upload is not None:
+        day, notes = await run_in_threadpool(services.scenario_from_observed_upload, corridor, upload, settings)
+        limits.check_scenario(settings, day.scenario)
+        return await run_in_threadpool(_store_scenario, repo, day.scenario, "observed", corridor.id, day, notes)
     name, data = await _read_body(request, settings.max_upload_bytes)
     if name:
-        scenario = services.scenario_from_observed_upload(corridor, name, data)
-        source = "json"
+        scenario = services.scenario_from_file(corridor, name, data)
     else:
         body = ScenarioIn.model_validate(services.parse_json_bytes(data, "body"))
         scenario = services.scenario_on_corridor(corridor, body)
-        source = "json"
     limits.check_scenario(settings, scenario)
-    return await run_in_threadpool(_store_scenario, repo, scenario, source, corridor.id)
+    return await run_in_threadpool(_store_scenario, repo, scenario, "json", corridor.id)
 
 
-def _store_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str) -> dict[str, Any]:
-    row = services.add_scenario(repo, scenario, source, corridor_id)
+def _store_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str,
+                    observed: ObservedDay | None = None, notes: list[str] | None = None) -> dict[str, Any]:
+    row = services.add_scenario(repo, scenario, source, corridor_id, observed)
     repo.s.commit()
-    return services.scenario_out(row, warnings=True)
+    return services.scenario_out(row, warnings=True, extra_warnings=notes)
 
 
 @router.get("/corridors/{corridor_id}/scenarios", response_model=list[ScenarioOut])
@@ -156,4 +235,5 @@ def get_scenario(scenario_id: str, repo: RepoDep) -> dict[str, Any]:
     row = repo.get_scenario(scenario_id)
     if row is None:
         raise not_found("scenario", scenario_id)
-    return services.scenario_out(row, detail=True)
+    observed = repo.observed_meta(row.id) if row.source == "observed" else None
+    return services.scenario_out(row, detail=True, observed=observed)
