@@ -66,7 +66,7 @@ def test_planner_session(page: Any, server: Server, tmp_path: Path) -> None:
     # ---- corridors: a refused upload shows the error on the segment row it names ----
     page.goto("/#/corridors")
     page.wait_for_selector("h1:has-text('Corridors')")
-    page.set_input_files("#main form input[type=file]", str(scenario_file(tmp_path, "broken", broken=True)))
+    page.set_input_files("#main form input[name=file]", str(scenario_file(tmp_path, "broken", broken=True)))
     page.click("button:has-text('Upload corridor')")
     row_error = page.wait_for_selector("tr.bad .row-error")
     assert "segment 3" in row_error.inner_text() and "tau_s" in row_error.inner_text()
@@ -74,12 +74,12 @@ def test_planner_session(page: Any, server: Server, tmp_path: Path) -> None:
     assert "segments[3].tau_s" in page.locator("[role=alert]").first.inner_text()
     shot(page, "corridors-upload-error")
     # ... and an error of the control zone next to the control zone
-    page.set_input_files("#main form input[type=file]", str(scenario_file(tmp_path, "zone", zone_outside=True)))
+    page.set_input_files("#main form input[name=file]", str(scenario_file(tmp_path, "zone", zone_outside=True)))
     page.click("button:has-text('Upload corridor')")
     zone_error = page.wait_for_selector("[data-field=control_zone] .field-error")
     assert "outside the corridor" in zone_error.inner_text()
 
-    page.set_input_files("#main form input[type=file]", str(scenario_file(tmp_path, "I-bottleneck test corridor")))
+    page.set_input_files("#main form input[name=file]", str(scenario_file(tmp_path, "I-bottleneck test corridor")))
     page.wait_for_selector("#main svg[role=img]")  # the preview's schematic
     page.click("button:has-text('Upload corridor')")
     ok = page.wait_for_selector(".msg.ok")

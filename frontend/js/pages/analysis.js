@@ -79,6 +79,11 @@ const LABELS = {
   'constraints.max_spatial_step_kmh': 'largest change between adjacent segments', 'constraints.max_temporal_step_kmh': 'largest change per step',
 };
 
+/** an analysis of an observed day: its result carries the observed fields' planner metrics */
+export function isObserved(summary) {
+  return Boolean(summary && summary.planner_metrics && summary.planner_metrics.observed);
+}
+
 function fmtValue(v) {
   if (v === null || v === undefined || v === 'null') return 'none';
   if (typeof v === 'boolean') return v ? 'yes' : 'no';
@@ -103,6 +108,38 @@ export function resultCsv(a) {
     for (const w of windows) lines.push(cols.map((c) => csvCell(w[c])).join(','));
   }
   return `${lines.join('\n')}\n`;
+}
+
+// ---- planner metrics: observed (an analysis of an observed day), without and with control ----
+
+const PLANNER_TAGS = [['observed', 'observed'], ['uncontrolled', 'no control'], ['controlled', 'with speed limits']];
+const PLANNER_LABELS = {
+  vht_veh_h: 'vehicle hours travelled (VHT)', vkt_veh_km: 'vehicle distance travelled', free_flow_time_veh_h: 'time at free flow',
+  delay_veh_h: 'delay', travel_time_index: 'travel time index', mean_speed_kmh: 'mean speed', phed_threshold_kmh: 'excessive-delay speed threshold',
+  posted_speed_limit_kmh: 'posted speed limit', excessive_delay_veh_h: 'excessive delay', phed_person_h: 'person hours of excessive delay (PHED)',
+  vehicle_occupancy: 'vehicle occupancy', period_h: 'period',
+};
+
+/** A table: one row per planner metric, one column per field (observed, no control, with limits). */
+export function plannerTable(pm) {
+  const tags = PLANNER_TAGS.filter(([t]) => pm && pm[t] && typeof pm[t] === 'object');
+  if (!tags.length) return null;
+  // a US twin (vmt_veh_mi, phed_threshold_mph) is left out: its metric key converts with the units switch
+  const keys = [...new Set(tags.flatMap(([t]) => Object.keys(pm[t])))].filter((k) => !/_(mi|mph)$/.test(k));
+  const rows = [];
+  for (const key of keys) {
+    const cells = tags.map(([t]) => describeKey(key, pm[t][key]));
+    if (cells.some((d) => d === null)) continue;
+    const shown = cells.find((d) => d.numeric) || cells[0];
+    rows.push(h('tr', { dataset: { key: `planner_metrics.${key}` } },
+      h('th', { scope: 'row' }, PLANNER_LABELS[key] || shown.label),
+      cells.map((d, i) => h('td.num', { dataset: { tag: tags[i][0] } }, d.numeric ? fmtValue(d.value) : '–')),
+      h('td', shown.unit || (key.endsWith('_h') ? 'h' : ''))));
+  }
+  return h('div.table-wrap', h('table.compact', { dataset: { testid: 'planner-metrics' } },
+    h('caption', tags[0][0] === 'observed' ? 'Planner metrics: the observed day and the model without and with speed limits' : 'Planner metrics without and with speed limits'),
+    h('thead', h('tr', h('th', { scope: 'col' }, 'metric'), tags.map(([, label]) => h('th.num', { scope: 'col' }, label)), h('th', { scope: 'col' }, 'unit'))),
+    h('tbody', rows)));
 }
 
 // ---- progress ----
@@ -192,10 +229,12 @@ export async function detail(root, ctx) {
     if (Array.isArray(s.warnings) && s.warnings.length) {
       body.append(h('div.msg.warn', { role: 'note' }, h('strong', 'Notes on this result'), h('ul', s.warnings.map((w) => h('li', w)))));
     }
+    const observed = isObserved(s);
     const tsPanel = h('section.panel', { 'aria-labelledby': 'ts-h' },
-      h('h2#ts-h', 'Time-space diagrams: speed without and with control'),
-      h('p.hint', `Time on the horizontal axis, distance (${unit('length')}, direction of travel upward) on the vertical; speed as colour on one scale, red = slow.`),
-      h('div.figure.tall', { dataset: { figure: 'time-space' } }));
+      h('h2#ts-h', observed ? 'Time-space diagrams: speed observed, without and with control' : 'Time-space diagrams: speed without and with control'),
+      h('p.hint', `Time on the horizontal axis, distance (${unit('length')}, direction of travel upward) on the vertical; speed as colour on one scale, red = slow.`,
+        observed ? ' The first panel is the observed day the scenario was built from.' : ''),
+      h('div.figure.tall', { dataset: { figure: 'time-space', observed: observed ? 'true' : 'false' } }));
     const slPanel = h('section.panel', { 'aria-labelledby': 'sl-h' },
       h('h2#sl-h', 'Speed limits applied'), h('div.figure', { dataset: { figure: 'speed-limits' } }));
     body.append(tsPanel, slPanel);
@@ -205,7 +244,7 @@ export async function detail(root, ctx) {
       h('button.secondary', { type: 'button', onclick: () => download(`ccong-${a.id}-${units()}.csv`, resultCsv(a), 'text/csv') }, `Download CSV (${units() === 'us' ? 'US units' : 'metric'})`));
     const rows = summaryRows(s).filter(([, v, , key]) => key !== 'scenario' && !key.startsWith('warnings'));
     const groups = [
-      ['Congestion', rows.filter(([, , , k]) => !MPC_KEYS.has(k) && !k.startsWith('constraints.'))],
+      ['Congestion', rows.filter(([, , , k]) => !MPC_KEYS.has(k) && !k.startsWith('constraints.') && !k.startsWith('planner_metrics.'))],
       ['MPC run', rows.filter(([, , , k]) => MPC_KEYS.has(k))],
       ['Operational constraints', rows.filter(([, , , k]) => k.startsWith('constraints.'))],
     ];
@@ -220,6 +259,8 @@ export async function detail(root, ctx) {
           h('td.num', fmtValue(value)),
           h('td', u)))))));
     }
+    const planner = plannerTable(s.planner_metrics);
+    if (planner) allPanel.append(planner);
     grid.append(allPanel);
     const corridorPanel = h('section.panel', { 'aria-labelledby': 'cor-h' }, h('h2#cor-h', 'Corridor'));
     grid.append(corridorPanel);
@@ -240,7 +281,8 @@ export async function detail(root, ctx) {
     const ts = body.querySelector('[data-figure="time-space"]');
     const sl = body.querySelector('[data-figure="speed-limits"]');
     await Promise.all([
-      ts && loadFigure(ts, () => figure(`analyses/${id}/figures/time-space`, { signal: ctx.signal }), { label: 'Time-space diagrams of speed without and with control' }),
+      ts && loadFigure(ts, () => figure(`analyses/${id}/figures/time-space`, { signal: ctx.signal }),
+        { label: ts.dataset.observed === 'true' ? 'Time-space diagrams of speed: observed, without and with control' : 'Time-space diagrams of speed without and with control' }),
       sl && loadFigure(sl, () => figure(`analyses/${id}/figures/speed-limits`, { signal: ctx.signal }), { label: 'Speed limits applied in the control zone' }),
     ]);
   }

@@ -7,6 +7,7 @@ import { conv, unit, fmt, show } from '../units.js';
 import { sortableTable, kv } from '../table.js';
 import { schematic, describe } from '../schematic.js';
 import { items, locate, errorBox } from '../errors.js';
+import { observedForm } from '../observed.js';
 
 // ---- segment table (preview and corridor page) ----
 
@@ -93,7 +94,8 @@ export async function list(root, ctx) {
   const grid = h('div.grid.wide-left');
   const listPanel = h('section.panel', { 'aria-labelledby': 'corr-list-h' }, h('h2#corr-list-h', 'Stored corridors'));
   const uploadPanel = h('section.panel', { 'aria-labelledby': 'corr-up-h' });
-  grid.append(listPanel, uploadPanel);
+  const side = h('div', uploadPanel); // the two uploads, one above the other
+  grid.append(listPanel, side);
   root.append(grid);
   const previewPanel = h('section.panel', { 'aria-labelledby': 'corr-prev-h', hidden: true });
   root.append(previewPanel);
@@ -132,6 +134,23 @@ export async function list(root, ctx) {
         'Units inside are metric; CSV columns may be US.')),
     h('div.row', submit), status);
   uploadPanel.append(h('h2#corr-up-h', 'Upload a corridor'), form);
+
+  // an observed day: the corridor is built from the fields and the calibrated parameters, with its scenario
+  const obsPanel = h('section.panel', { 'aria-labelledby': 'corr-obs-h', dataset: { testid: 'observed-upload' } },
+    h('h2#corr-obs-h', 'Upload an observed day'),
+    h('p.hint', 'Observed speed, density and flow fields of one corridor and period (e.g. from ', h('code', 'ccong fields'),
+      ') with their calibrated parameters: the corridor and its observed scenario are created together, and the result shows the observed time-space diagram beside the modelled ones.'),
+    observedForm({
+      path: 'corridors', button: 'Upload observed day', signal: ctx.signal,
+      onStored: async (c, status) => {
+        status.append(h('div.msg.ok', { role: 'status' }, 'Stored corridor ', h('a', { href: `#/corridors/${c.id}` }, c.name),
+          ` (${c.n_segments} segments, ${show('length', c.length_km, 2)}) with its observed scenario: `,
+          h('a', { href: `#/new?corridor=${c.id}&scenario=${c.scenario_id}` }, 'analyse it')));
+        announce(`Corridor ${c.name} stored from the observed day`);
+        await refresh();
+      },
+    }));
+  side.append(obsPanel);
 
   let picked = []; // [{file, text, kind: 'json'|'segments'|'series', parsed}]
   async function readFiles() {
@@ -299,6 +318,15 @@ export async function detail(root, ctx) {
     }
   });
   scenPanel.append(form);
+  scenPanel.append(observedForm({
+    path: `corridors/${c.id}/scenarios`, title: 'Add an observed day', button: 'Upload observed day', signal: ctx.signal,
+    onStored: async (sc, box) => {
+      box.append(h('div.msg.ok', { role: 'status' }, `Stored observed scenario ${sc.name} (${sc.steps} steps). `,
+        h('a', { href: `#/new?corridor=${c.id}&scenario=${sc.id}` }, 'Analyse it'),
+        (sc.warnings || []).length ? h('ul', sc.warnings.map((w) => h('li', w))) : ''));
+      setTimeout(() => ctx.rerender(), 1500);
+    },
+  }));
   grid.append(scenPanel);
   root.append(grid);
   root.append(h('section.panel', segmentTable(def)));
