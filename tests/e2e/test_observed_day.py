@@ -16,7 +16,7 @@ from observed_fixtures import truncated_i24, zip_bytes
 from service_fixtures import poll_analysis, start_server
 
 pytestmark = pytest.mark.service
-OPTIONS = {"np": 20, "nc": 5}  # see tests/api/test_observed.py
+OPTIONS = {"np": 20, "nc": 5}  # see tests/api/test_observed_uploads.py
 
 
 def test_observed_day_through_the_service_equals_ccong_run(tmp_path: Path) -> None:

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from observed_fixtures import truncated_i24  # noqa: E402
 
 pytestmark = pytest.mark.browser
-OPTIONS = {"np": "20", "nc": "5"}  # 8 windows on the first 40 steps of the I-24 day (see tests/api/test_observed.py)
+OPTIONS = {"np": "20", "nc": "5"}  # 8 windows on the first 40 steps of the I-24 day (see tests/api/test_observed_uploads.py)
 PANEL = "[data-testid=observed-upload]"
 
 
