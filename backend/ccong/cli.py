@@ -190,9 +190,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def add_run_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("MPC")
     g.add_argument("--backend", choices=["casadi", "pyomo"], default="casadi")
-    g.add_argument("--formulation", choices=["auto", "cap-inequality", "smooth"], default="auto",
-                   help="speed cap as inequality rows (fast), the paper's sm equality, or auto (default): "
-                        "smooth when a hold, spatial or temporal constraint is set")
+    g.add_argument("--formulation", choices=["auto", "cap-inequality", "smooth", "binding-set"], default="auto",
+                   help="speed cap as inequality rows (fast), the paper's sm equality, posted limits with a "
+                        "binding pattern, or auto (default): binding-set when a hold, spatial or temporal "
+                        "constraint is set, else cap-inequality")
     g.add_argument("--np", type=int, default=None, help="prediction horizon, steps (default 40, or 2H)")
     g.add_argument("--nc", type=int, default=None, help="control horizon, steps (default 5, or H)")
     g.add_argument("--starts", type=int, default=1, help="solve each window from N cascade starts, keep the best")

@@ -39,16 +39,22 @@ class AnalysisOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     backend: Literal["casadi", "pyomo"] = "casadi"
-    formulation: Literal["auto", "cap-inequality", "smooth"] = Field(
+    formulation: Literal["auto", "cap-inequality", "smooth", "binding-set"] = Field(
         default="auto",
-        description="speed cap as inequality rows on the decided speed (fast), the paper's sm equality, or "
-        "auto: cap-inequality unless a hold, spatial or temporal constraint is set, then smooth",
+        description="speed cap as inequality rows on the decided speed (fast), the paper's sm equality, "
+        "binding-set (posted limits with a binding pattern, for difference constraints), or auto: "
+        "cap-inequality unless a hold, spatial or temporal constraint is set, then binding-set",
     )
     np: int | None = Field(default=None, ge=1, le=400, description="prediction horizon Np, steps (default 40, or 2H)")
     nc: int | None = Field(default=None, ge=1, le=400, description="control horizon Nc, steps (default 5, or H)")
     starts: int = Field(default=1, ge=1, le=10, description="solve each window from this many cascade starts, keep the best")
     max_iter: int = Field(default=40_000, ge=1, le=1_000_000, description="IPOPT iterations per window")
     max_cpu_s: float = Field(default=180.0, gt=0, le=3600, description="IPOPT CPU seconds per window")
+    relaxed_start: bool = Field(
+        default=True,
+        description="with hold, spatial or temporal constraints, start each window from the optimum without "
+        "them (cap-inequality) made feasible; false = the paper's cascade only",
+    )
     max_total_s: float | None = Field(default=None, gt=0, description="wall budget of the whole analysis, s")
     constraints: ConstraintOptions = Field(default_factory=ConstraintOptions)
 
@@ -57,12 +63,14 @@ class AnalysisOptions(BaseModel):
         """Difference constraints (hold, spatial, temporal) bound the *posted* limits. The cap-inequality
         formulation posts the decided desired speed, which cannot exceed V(rho); bounding its differences
         would force limits onto free-flowing segments next to a jam (measured: CC 0 and infeasible windows
-        at S_spat = 5 km/h). With such constraints the limits themselves must be the variables: smooth."""
+        at S_spat = 5 km/h). With such constraints the limits themselves must be the variables: binding-set,
+        which is exact like cap-inequality (the paper's smooth formulation spent hundreds of iterations per
+        window on these runs)."""
         if self.formulation != "auto":
             return self.formulation
         c = self.constraints
         differences = (c.hold_steps, c.max_spatial_step_kmh, c.max_temporal_step_kmh)
-        return "smooth" if any(x is not None for x in differences) else "cap-inequality"
+        return "binding-set" if any(x is not None for x in differences) else "cap-inequality"
 
     @property
     def horizons(self) -> tuple[int, int]:

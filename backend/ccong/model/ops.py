@@ -16,6 +16,8 @@ import numpy as np
 
 #: smoothing parameter of the paper (sm(a, b) deviates from min(a, b) by at most sqrt(eps)/2)
 SMOOTH_EPS = 1e-4
+#: how a symbolic engine writes the speed-limit cap (SymbolicOps)
+CAP_MODES = ("min", "inequality", "binding")
 
 
 def smooth_min(a: Any, b: Any, sqrt: Callable[[Any], Any] = np.sqrt, eps: float = SMOOTH_EPS) -> Any:
@@ -57,11 +59,14 @@ class Ops:
 class SymbolicOps(Ops):
     """Operations on object arrays of an engine's scalar expressions (always smoothed).
 
-    With ``cap_as_constraint`` the speed-limit cap is not an operator but a choice: ``cap`` returns the
-    decision variable itself (the desired speed the limit imposes) and records the pair
-    (V(rho), decision) in ``cap_pairs``, for the formulation to add ``decision <= V(rho)``. The exact
-    min(V, u) with u free in [0, 150] reaches exactly the desired speeds in [0, V(rho)], so this is the
-    same set of controls without the kink of sm (see ``ccong.optimize.formulation``).
+    ``cap_mode`` says how the speed-limit cap min(V(rho), u) enters (see ``ccong.optimize.formulation``):
+
+    - ``"min"``: the smoothed operator sm(V, u), the paper's formulation;
+    - ``"inequality"``: the cap is a choice: ``cap`` returns the decision itself (the desired speed the
+      limit imposes) and records (V(rho), decision) in ``cap_pairs`` for the rows ``decision <= V(rho)``;
+    - ``"binding"``: the decision is the posted limit u and ``binding`` (per controlled segment, 1 or 0)
+      says whether it binds: the desired speed is b u + (1 - b) V(rho), the pairs and the b of each are
+      recorded for the rows b = 1: u <= V(rho), b = 0: u >= V(rho), on which min(V, u) is exactly that.
     """
 
     symbolic = True
@@ -71,20 +76,28 @@ class SymbolicOps(Ops):
         exp: Callable[[Any], Any],
         sqrt: Callable[[Any], Any],
         eps: float = SMOOTH_EPS,
-        cap_as_constraint: bool = False,
+        cap_mode: str = "min",
     ) -> None:
         super().__init__(smooth=True, eps=eps)
+        if cap_mode not in CAP_MODES:
+            raise ValueError(f"cap_mode = {cap_mode!r}; use one of {', '.join(CAP_MODES)}")
         self._exp = np.frompyfunc(exp, 1, 1)
         self._sqrt = np.frompyfunc(sqrt, 1, 1)
         self._sqrt_scalar = sqrt
-        self.cap_as_constraint = cap_as_constraint
+        self.cap_mode = cap_mode
         self.cap_pairs: list[tuple[Any, Any]] = []
+        self.cap_binding: list[Any] = []
+        self.binding: Any = None
 
     def cap(self, desired: Any, limit: Any) -> Any:
-        if not self.cap_as_constraint:
+        if self.cap_mode == "min":
             return self.min(desired, limit)
         self.cap_pairs.extend(zip(desired, limit, strict=True))
-        return limit
+        if self.cap_mode == "inequality":
+            return limit
+        b = self.binding
+        self.cap_binding.extend(b)
+        return b * limit + (1 - b) * desired
 
     def exp(self, x: Any) -> Any:
         return self._exp(x)
@@ -110,16 +123,16 @@ EXACT = Ops(smooth=False)
 SMOOTH = Ops(smooth=True)
 
 
-def casadi_ops(cap_as_constraint: bool = False) -> SymbolicOps:
+def casadi_ops(cap_mode: str = "min") -> SymbolicOps:
     import casadi as ca
 
-    return SymbolicOps(ca.exp, ca.sqrt, cap_as_constraint=cap_as_constraint)
+    return SymbolicOps(ca.exp, ca.sqrt, cap_mode=cap_mode)
 
 
-def pyomo_ops(cap_as_constraint: bool = False) -> SymbolicOps:
+def pyomo_ops(cap_mode: str = "min") -> SymbolicOps:
     import pyomo.environ as pyo
 
-    return SymbolicOps(pyo.exp, pyo.sqrt, cap_as_constraint=cap_as_constraint)
+    return SymbolicOps(pyo.exp, pyo.sqrt, cap_mode=cap_mode)
 
 
 def as_objects(values: Any) -> np.ndarray:

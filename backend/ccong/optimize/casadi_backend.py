@@ -14,13 +14,16 @@ from ccong.model.metanet import Params, step
 from ccong.model.ops import SMOOTH_EPS, as_objects, casadi_ops
 from ccong.optimize.constraints import difference_bounds, has_spatial_rows, has_temporal_rows
 from ccong.optimize.formulation import (
+    BINDING_ROUNDS,
+    cap_mode,
     cap_rows,
     decision_bounds,
     decision_steps,
     expand_decisions,
     ipopt_solution,
+    next_pattern,
     start_decision,
-    uses_cap_rows,
+    start_pattern,
 )
 from ccong.optimize.ipopt import ipopt_options, objective_scale
 from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolution, WindowStart
@@ -64,14 +67,16 @@ def one_step_function(
 ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
     """METANET's ``step`` traced once into a CasADi function of (state, decision, exogenous inputs);
     it returns the next state and the formulation's cap rows (with their bounds). Windows of any length
-    call it per step, so the Python-level expression building happens once per scenario."""
+    call it per step, so the Python-level expression building happens once per scenario. ``bind`` is the
+    binding pattern of the binding-set formulation (unused by the others)."""
     n, m = params.n, params.n_controlled
     rho, v, w = ca.SX.sym("rho", n), ca.SX.sym("v", n), ca.SX.sym("w")
-    u = ca.SX.sym("u", m)
+    u, bind = ca.SX.sym("u", m), ca.SX.sym("bind", m)
     d, down = ca.SX.sym("d"), ca.SX.sym("down")
     ramp, beta = ca.SX.sym("ramp", n), ca.SX.sym("beta", n)
-    ops = casadi_ops(cap_as_constraint=uses_cap_rows(formulation))
+    ops = casadi_ops(cap_mode(formulation))
     ops.eps = eps
+    ops.binding = as_objects(ca.vertsplit(bind))
 
     def obj(x: ca.SX) -> np.ndarray:
         return as_objects(ca.vertsplit(x))
@@ -79,7 +84,7 @@ def one_step_function(
     rho_n, v_n, w_n, _, _ = step(ops, params, obj(rho), obj(v), w, obj(u), d, down, obj(ramp), obj(beta))
     rows = cap_rows(ops, constraints)
     f = ca.Function(
-        "metanet_step", [rho, v, w, u, d, down, ramp, beta],
+        "metanet_step", [rho, v, w, u, bind, d, down, ramp, beta],
         [ca.vertcat(*rho_n), ca.vertcat(*v_n), w_n, ca.vertcat(*[r[0] for r in rows]) if rows else ca.SX(0, 1)],
     )
     return f, np.array([r[1] for r in rows]), np.array([r[2] for r in rows])
@@ -96,6 +101,8 @@ class _BuiltWindow:
         kd = self.layout.kd
         z_u = ca.SX.sym("u", m, kd)  # column t = step t; the last step repeats the one before
         u_all = ca.horzcat(z_u, z_u[:, kd - 1]) if kd < k else z_u
+        p_bind = ca.SX.sym("bind", m, kd)
+        bind_all = ca.horzcat(p_bind, p_bind[:, kd - 1]) if kd < k else p_bind
         p_rho0, p_v0, p_w0 = ca.SX.sym("rho0", n), ca.SX.sym("v0", n), ca.SX.sym("w0")
         p_d, p_down = ca.SX.sym("d", 1, k), ca.SX.sym("down", 1, k)
         p_r, p_b = ca.SX.sym("ramp", n, k), ca.SX.sym("beta", n, k)
@@ -103,7 +110,7 @@ class _BuiltWindow:
         rho_prev = ca.horzcat(p_rho0, z_rho[:, :-1])
         v_prev = ca.horzcat(p_v0, z_v[:, :-1])
         w_prev = ca.horzcat(p_w0, z_w[:, :-1])
-        rho_n, v_n, w_n, caps = f_step.map(k)(rho_prev, v_prev, w_prev, u_all, p_d, p_down, p_r, p_b)
+        rho_n, v_n, w_n, caps = f_step.map(k)(rho_prev, v_prev, w_prev, u_all, bind_all, p_d, p_down, p_r, p_b)
         caps = caps[:, :kd]
         dyn = ca.vertcat(z_rho - rho_n, z_v - v_n, z_w - w_n)  # column per step
         seg_veh = ca.DM(params.length_km * params.lanes)
@@ -111,6 +118,7 @@ class _BuiltWindow:
         g = [ca.vec(dyn)]
         lbg_parts = [np.zeros(dyn.numel())]
         ubg_parts = [np.zeros(dyn.numel())]
+        self.cap_rows = slice(dyn.numel(), dyn.numel() + caps.numel())  # in g, column-major (row, step)
         if caps.numel():
             g.append(ca.vec(caps))
             lbg_parts.append(np.tile(cap_bounds[0], kd))
@@ -126,7 +134,8 @@ class _BuiltWindow:
         self.fixed_lbg = np.concatenate(lbg_parts)
         self.fixed_ubg = np.concatenate(ubg_parts)
         z = ca.vertcat(ca.vec(z_rho), ca.vec(z_v), ca.vec(z_w), ca.vec(z_u))
-        pvec = ca.vertcat(p_rho0, p_v0, p_w0, ca.vec(p_d), ca.vec(p_down), ca.vec(p_r), ca.vec(p_b), p_uprev)
+        pvec = ca.vertcat(p_rho0, p_v0, p_w0, ca.vec(p_d), ca.vec(p_down), ca.vec(p_r), ca.vec(p_b), p_uprev,
+                          ca.vec(p_bind))
         self.nlp = {"x": z, "p": pvec, "f": cost, "g": ca.vertcat(*g)}
         self.params = params
         self._solvers: dict[tuple[int, float], Any] = {}
@@ -143,7 +152,7 @@ class CasadiWindowSolver:
     name = "casadi"
 
     def __init__(self, formulation: str = "cap-inequality", eps: float = SMOOTH_EPS) -> None:
-        uses_cap_rows(formulation)  # validates the name
+        cap_mode(formulation)  # validates the name
         self.formulation = formulation
         self.eps = eps
 
@@ -153,16 +162,15 @@ class CasadiWindowSolver:
     def solve(self, problem: WindowProblem, start: WindowStart, limits: SolverLimits) -> WindowSolution:
         bw = self._window(problem)
         lay = bw.layout
-        k, n, m = lay.k, lay.n, lay.m
+        k, n, m, kd = lay.k, lay.n, lay.m, lay.kd
         p = problem.params
         exo = problem.exo
         u_prev = problem.u_prev if problem.u_prev is not None else np.zeros(m)
-        pval = np.concatenate([
+        p_fixed = np.concatenate([
             problem.rho0, problem.v0, [problem.w0], exo.demand, exo.rho_downstream,
             exo.ramp_inflow.ravel(), exo.split_ratio.ravel(), u_prev,
         ])  # (K, n) row-major = the column-major vec of the (n, K) parameter matrices
         u_lo, u_hi = decision_bounds(self.formulation, problem.constraints)
-        kd = lay.kd
         lbx = lay.pack(np.zeros((k, n)), np.zeros((k, n)), np.zeros(k), np.full((kd, m), u_lo))
         ubx = lay.pack(np.full((k, n), p.rho_max), np.full((k, n), SPEED_UPPER_KMH), np.full(k, np.inf),
                        np.full((kd, m), u_hi))
@@ -177,19 +185,43 @@ class CasadiWindowSolver:
             assert db.spatial_lb is not None and db.spatial_ub is not None
             lbg.append(db.spatial_lb.ravel())
             ubg.append(db.spatial_ub.ravel())
-        args: dict[str, Any] = dict(p=pval, lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+        args: dict[str, Any] = dict(lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+        binding = self.formulation == "binding-set"
+        pattern = np.zeros((kd, m))
         if start.traj is not None:
             tr = start.traj
-            decided = start_decision(self.formulation, p, tr.rho[:-1], start.u)
-            args["x0"] = np.clip(lay.pack(tr.rho[1:], tr.v[1:], tr.w[1:], decided[:kd]), lbx, ubx)
+            if binding:
+                pattern = start_pattern(p, tr.rho[:kd], start.u[:kd])
+            decided = start_decision(self.formulation, p, tr.rho[:kd], start.u[:kd], pattern)
+            args["x0"] = np.clip(lay.pack(tr.rho[1:], tr.v[1:], tr.w[1:], decided), lbx, ubx)
         solver = bw.solver(limits)
         t0 = time.perf_counter()
-        out = solver(**args)
+        rounds = BINDING_ROUNDS if binding else 1
+        best: tuple[float, dict[str, Any], dict[str, Any]] | None = None
+        total_iter = 0
+        for _ in range(rounds):
+            out = solver(p=np.concatenate([p_fixed, pattern.ravel()]), **args)
+            stats = dict(solver.stats())
+            total_iter += int(stats.get("iter_count", 0))
+            ok = bool(stats.get("success")) or "acceptable" in str(stats.get("return_status", "")).lower()
+            if best is not None and not (ok and float(out["f"]) < best[0] - 1e-9):
+                break
+            best = (float(out["f"]), out, stats)
+            if not (binding and ok):
+                break
+            lam = np.asarray(out["lam_g"]).ravel()[bw.cap_rows].reshape(kd, m)
+            new = next_pattern(pattern, lam)
+            if np.array_equal(new, pattern):
+                break
+            pattern = new
+            args["x0"] = np.asarray(out["x"]).ravel()
+        assert best is not None
         seconds = time.perf_counter() - t0
-        stats = solver.stats()
+        f_best, out, stats = best
+        stats["iter_count"] = total_iter
         z = np.asarray(out["x"]).ravel()
         rho, v, w, u = lay.unpack(z)
-        return ipopt_solution(problem, stats, float(out["f"]), seconds, rho, v, w, expand_decisions(u, k))
+        return ipopt_solution(problem, stats, f_best, seconds, rho, v, w, expand_decisions(u, k))
 
 
 #: built NLPs and their IPOPT instances, reused by every analysis of the same corridor in a process

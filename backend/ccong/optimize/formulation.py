@@ -10,6 +10,15 @@ speed d directly, with V(rho) - d >= 0 and d - sm(U_min, V(rho)) >= 0 (the secon
 two optima agree to that order (a test compares them); the origin's three-term min stays smoothed.
 Measured on the synthetic bottleneck: about 20 IPOPT iterations per window instead of hundreds, because
 Newton steps no longer cross the 0.01 km/h-wide kink of sm in every controlled variable.
+
+``binding-set`` is for hold, spatial and temporal constraints, which bound *posted* limits (so the
+decided desired speed of cap-inequality will not do). The decision is the posted limit u, and a 0/1
+pattern b, fixed per solve, says where it binds: b = 1: desired speed u with u <= V(rho); b = 0: desired
+speed V(rho) with u >= V(rho). On both sets min(V(rho), u) is exactly that desired speed, so every point
+of this NLP is a plan of the exact model, without the kink; the pattern comes from the start (where its
+limits bind) and is then updated from the multipliers of those rows (``next_pattern``): a binding row that
+pushes means the limit wants to cross V(rho). It replaces the smooth formulation as the default for those
+constraints (measured: see docs/engine.md).
 """
 
 from __future__ import annotations
@@ -23,9 +32,15 @@ from ccong.model.ops import EXACT, SymbolicOps, smooth_min
 from ccong.optimize.constraints import limit_bounds
 from ccong.options import ConstraintOptions
 
-Formulation = Literal["cap-inequality", "smooth"]
-FORMULATIONS: tuple[str, ...] = ("cap-inequality", "smooth")
+Formulation = Literal["cap-inequality", "smooth", "binding-set"]
+FORMULATIONS: tuple[str, ...] = ("cap-inequality", "smooth", "binding-set")
 INF = float("inf")
+#: a start's limit this far below V(rho) binds, km/h (nearer limits start free, raised to V(rho))
+BINDING_TOL_KMH = 1.0
+#: a cap row's multiplier above this share of the largest one pushes its limit across V(rho)
+PUSH_SHARE = 1e-3
+#: solves of one start in the binding-set formulation (the first, then pattern updates)
+BINDING_ROUNDS = 4
 
 
 def decision_steps(k_steps: int) -> int:
@@ -44,21 +59,30 @@ def expand_decisions(decided: np.ndarray, k_steps: int) -> np.ndarray:
     return np.vstack([decided, np.repeat(decided[-1:], missing, axis=0)]) if missing > 0 else decided
 
 
-def uses_cap_rows(formulation: str) -> bool:
+def cap_mode(formulation: str) -> str:
+    """How the symbolic ops write the cap for this formulation (``SymbolicOps.cap_mode``)."""
     if formulation not in FORMULATIONS:
         raise ValueError(f"formulation = {formulation!r} is unknown; use one of {', '.join(FORMULATIONS)}")
-    return formulation == "cap-inequality"
+    return {"cap-inequality": "inequality", "smooth": "min", "binding-set": "binding"}[formulation]
+
+
+def uses_cap_rows(formulation: str) -> bool:
+    return cap_mode(formulation) != "min"
 
 
 def decision_bounds(formulation: str, c: ConstraintOptions) -> tuple[float, float]:
     """Bounds of the controlled decision variables: the limit u, or the desired speed d."""
     lo, hi = limit_bounds(c)
-    return (0.0, hi) if uses_cap_rows(formulation) else (lo, hi)
+    return (0.0, hi) if formulation == "cap-inequality" else (lo, hi)
 
 
 def cap_rows(ops: SymbolicOps, c: ConstraintOptions) -> list[tuple[Any, float, float]]:
-    """Rows (expression, lb, ub) that keep each decided desired speed reachable by a limit."""
+    """Rows (expression, lb, ub) that make each decision a plan of the exact model (none for smooth)."""
     rows: list[tuple[Any, float, float]] = []
+    if ops.cap_mode == "binding":
+        for (desired, limit), b in zip(ops.cap_pairs, ops.cap_binding, strict=True):
+            rows.append(((2 * b - 1) * (desired - limit), 0.0, INF))
+        return rows
     u_min = c.min_speed_limit_kmh
     for desired, decided in ops.cap_pairs:
         rows.append((desired - decided, 0.0, INF))
@@ -67,12 +91,40 @@ def cap_rows(ops: SymbolicOps, c: ConstraintOptions) -> list[tuple[Any, float, f
     return rows
 
 
-def start_decision(formulation: str, p: Params, rho: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The decision values matching a start plan: u itself, or the desired speed it produces."""
-    if not uses_cap_rows(formulation):
-        return u
+def free_speed(p: Params, rho: np.ndarray) -> np.ndarray:
+    """V(rho) on the controlled segments, (steps, m), km/h."""
     a, b = p.control_first, p.control_last + 1
-    return np.minimum(equilibrium_speed(EXACT, p, rho)[:, a:b], u)
+    return equilibrium_speed(EXACT, p, rho)[:, a:b]
+
+
+def start_pattern(p: Params, rho: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Where a start plan's limits bind (1.0) or not (0.0), from its own states."""
+    return (u < free_speed(p, rho) - BINDING_TOL_KMH).astype(float)
+
+
+def start_decision(
+    formulation: str, p: Params, rho: np.ndarray, u: np.ndarray, pattern: np.ndarray | None = None
+) -> np.ndarray:
+    """The decision values matching a start plan: u itself, the desired speed it produces, or (binding-set)
+    u moved onto the side of V(rho) its pattern entry says."""
+    if formulation == "smooth":
+        return u
+    fd = free_speed(p, rho)
+    if formulation == "cap-inequality":
+        return np.minimum(fd, u)
+    assert pattern is not None
+    return np.where(pattern > 0.5, np.minimum(u, fd), np.maximum(u, fd))
+
+
+def next_pattern(pattern: np.ndarray, row_multipliers: np.ndarray) -> np.ndarray:
+    """The binding pattern after a solve: a cap row whose multiplier pushes (an active row b (V - u) >= 0
+    or (1 - b) (u - V) >= 0 that the optimum leans on) flips its entry, so the limit may cross V(rho)."""
+    lam = np.abs(row_multipliers)
+    top = float(lam.max(initial=0.0))
+    if top <= 0.0:
+        return pattern
+    flip = lam > PUSH_SHARE * top
+    return np.where(flip, 1.0 - pattern, pattern)
 
 
 def plan_from_decision(c: ConstraintOptions, decided: np.ndarray) -> np.ndarray:

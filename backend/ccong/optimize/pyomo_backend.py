@@ -8,6 +8,7 @@ through ``casadi.NlpBuilder.import_nl`` (PyPI carries no ``ipopt`` executable).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 import time
@@ -23,22 +24,28 @@ from ccong.model.ops import as_objects, pyomo_ops
 from ccong.optimize.casadi_backend import SPEED_UPPER_KMH
 from ccong.optimize.constraints import difference_bounds
 from ccong.optimize.formulation import (
+    BINDING_ROUNDS,
+    cap_mode,
     cap_rows,
     decision_bounds,
     decision_steps,
     expand_decisions,
     ipopt_solution,
+    next_pattern,
     start_decision,
-    uses_cap_rows,
+    start_pattern,
 )
 from ccong.optimize.ipopt import ipopt_options, objective_scale
 from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolution, WindowStart
 
 
 def build_window_model(
-    problem: WindowProblem, start: WindowStart | None = None, formulation: str = "cap-inequality"
+    problem: WindowProblem, start: WindowStart | None = None, formulation: str = "cap-inequality",
+    pattern: np.ndarray | None = None,
 ) -> pyo.ConcreteModel:
-    """The window NLP: states and limits are variables, the smoothed dynamics equality constraints."""
+    """The window NLP: states and limits are variables, the smoothed dynamics equality constraints.
+    ``pattern`` (decision steps x controlled segments) is the binding-set formulation's (default: the
+    start's own)."""
     p, exo = problem.params, problem.exo
     k, n, mc = problem.steps, p.n, p.n_controlled
     u_lo, u_hi = decision_bounds(formulation, problem.constraints)
@@ -52,6 +59,11 @@ def build_window_model(
     m.v = pyo.Var(m.T, m.L, bounds=(0.0, SPEED_UPPER_KMH))
     m.w = pyo.Var(m.T, bounds=(0.0, None))
     m.u = pyo.Var(m.T0, m.C, bounds=(u_lo, u_hi))
+    if pattern is None:
+        has_start = start is not None and start.traj is not None
+        pattern = (start_pattern(p, start.traj.rho[:kd], start.u[:kd])  # type: ignore[union-attr]
+                   if has_start else np.zeros((kd, mc)))
+    m.pattern = pattern
     if start is not None and start.traj is not None:
         tr = start.traj
         for t in range(1, k + 1):
@@ -59,18 +71,19 @@ def build_window_model(
             for i in range(n):
                 m.rho[t, i] = float(np.clip(tr.rho[t, i], 0.0, p.rho_max))
                 m.v[t, i] = float(np.clip(tr.v[t, i], 0.0, SPEED_UPPER_KMH))
-        decided = start_decision(formulation, p, tr.rho[:-1], start.u)
+        decided = start_decision(formulation, p, tr.rho[:kd], start.u[:kd], pattern)
         for t in range(kd):
             for j in range(mc):
                 m.u[t, j] = float(np.clip(decided[t, j], u_lo, u_hi))
 
-    ops = pyomo_ops(cap_as_constraint=uses_cap_rows(formulation))
+    ops = pyomo_ops(cap_mode(formulation))
     m.dynamics = pyo.ConstraintList()
     rho: Any = problem.rho0
     v: Any = problem.v0
     w: Any = problem.w0
     for t in range(k):
         u_t = as_objects(m.u[min(t, kd - 1), j] for j in range(mc))  # the last step repeats the one before
+        ops.binding = np.array([float(x) for x in pattern[min(t, kd - 1)]], dtype=object)
         rho_n, v_n, w_n, _, _ = step(ops, p, rho, v, w, u_t, exo.demand[t], exo.rho_downstream[t],
                                      exo.ramp_inflow[t], exo.split_ratio[t])
         rho_var = as_objects(m.rho[t + 1, i] for i in range(n))
@@ -84,6 +97,7 @@ def build_window_model(
 
     m.cap_rows = pyo.ConstraintList()
     ops.cap_pairs = ops.cap_pairs[: kd * mc]
+    ops.cap_binding = ops.cap_binding[: kd * mc]
     for expr, lo, _ in cap_rows(ops, problem.constraints):
         m.cap_rows.add(expr >= lo)
 
@@ -114,12 +128,47 @@ class PyomoWindowSolver:
     name = "pyomo"
 
     def __init__(self, formulation: str = "cap-inequality") -> None:
-        uses_cap_rows(formulation)
+        cap_mode(formulation)  # validates the name
         self.formulation = formulation
 
     def solve(self, problem: WindowProblem, start: WindowStart, limits: SolverLimits) -> WindowSolution:
         t0 = time.perf_counter()
-        model = build_window_model(problem, start, self.formulation)
+        binding = self.formulation == "binding-set"
+        pattern: np.ndarray | None = None
+        best: tuple[float, Any, dict[str, Any]] | None = None
+        total_iter = 0
+        for _ in range(BINDING_ROUNDS if binding else 1):
+            model, out, stats, lam_cap = self._solve_once(problem, start, limits, pattern)
+            total_iter += int(stats.get("iter_count", 0))
+            ok = bool(stats.get("success")) or "acceptable" in str(stats.get("return_status", "")).lower()
+            if best is not None and not (ok and float(out["f"]) < best[0] - 1e-9):
+                break
+            best = (float(out["f"]), model, stats)
+            if not (binding and ok):
+                break
+            new = next_pattern(model.pattern, lam_cap)
+            if np.array_equal(new, model.pattern):
+                break
+            pattern = new
+            start = _start_from_model(model, start)
+        assert best is not None
+        f_best, model, stats = best
+        stats["iter_count"] = total_iter
+        seconds = time.perf_counter() - t0
+        k, n, mc = problem.steps, problem.params.n, problem.params.n_controlled
+        rho = np.array([[pyo.value(model.rho[t, i]) for i in range(n)] for t in range(1, k + 1)])
+        v = np.array([[pyo.value(model.v[t, i]) for i in range(n)] for t in range(1, k + 1)])
+        w = np.array([pyo.value(model.w[t]) for t in range(1, k + 1)])
+        kd = decision_steps(k)
+        u = expand_decisions(np.array([[pyo.value(model.u[t, j]) for j in range(mc)] for t in range(kd)]), k)
+        return ipopt_solution(problem, stats, f_best, seconds, rho, v, w, u)
+
+    def _solve_once(
+        self, problem: WindowProblem, start: WindowStart, limits: SolverLimits, pattern: np.ndarray | None
+    ) -> tuple[pyo.ConcreteModel, dict[str, Any], dict[str, Any], np.ndarray]:
+        """Build, write, import and solve one window model; the solution is loaded into the model, and the
+        multipliers of its cap rows come back as (decision steps, controlled segments)."""
+        model = build_window_model(problem, start, self.formulation, pattern)
         fd, path = tempfile.mkstemp(suffix=".nl")
         try:
             with os.fdopen(fd, "w") as stream:
@@ -137,15 +186,31 @@ class PyomoWindowSolver:
         if start.traj is not None:
             args["x0"] = builder.x_init
         out = solver(**args)
-        stats = solver.stats()
+        stats = dict(solver.stats())
         z = np.asarray(out["x"]).ravel()
         for var, value in zip(info.variables, z, strict=True):
             var.set_value(float(value), skip_validation=True)
-        seconds = time.perf_counter() - t0
-        k, n, mc = problem.steps, problem.params.n, problem.params.n_controlled
-        rho = np.array([[pyo.value(model.rho[t, i]) for i in range(n)] for t in range(1, k + 1)])
-        v = np.array([[pyo.value(model.v[t, i]) for i in range(n)] for t in range(1, k + 1)])
-        w = np.array([pyo.value(model.w[t]) for t in range(1, k + 1)])
-        kd = decision_steps(k)
-        u = expand_decisions(np.array([[pyo.value(model.u[t, j]) for j in range(mc)] for t in range(kd)]), k)
-        return ipopt_solution(problem, stats, float(out["f"]), seconds, rho, v, w, u)
+        lam = np.asarray(out["lam_g"]).ravel()
+        row_of = {id(c): i for i, c in enumerate(info.constraints)}
+        cap = [lam[row_of[id(c)]] if id(c) in row_of else 0.0 for c in model.cap_rows.values()]
+        shape = model.pattern.shape
+        lam_cap = np.array(cap).reshape(shape) if len(cap) == shape[0] * shape[1] else np.zeros(shape)
+        return model, out, stats, lam_cap
+
+
+def _start_from_model(model: pyo.ConcreteModel, start: WindowStart) -> WindowStart:
+    """The solved model's point as the next round's start (states and limits)."""
+    tr = start.traj
+    if tr is None:
+        return start
+    k = len(tr.rho) - 1
+    n = tr.rho.shape[1]
+    rho, v, w = tr.rho.copy(), tr.v.copy(), tr.w.copy()
+    for t in range(1, k + 1):
+        w[t] = pyo.value(model.w[t])
+        for i in range(n):
+            rho[t, i] = pyo.value(model.rho[t, i])
+            v[t, i] = pyo.value(model.v[t, i])
+    kd, mc = model.pattern.shape
+    u = expand_decisions(np.array([[pyo.value(model.u[t, j]) for j in range(mc)] for t in range(kd)]), k)
+    return WindowStart(name=start.name, u=u, traj=dataclasses.replace(tr, rho=rho, v=v, w=w))
