@@ -100,6 +100,7 @@ def run_analysis(
         n_p=n_p, n_c=n_c, starts=options.starts,
         limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
         progress=progress, should_cancel=should_cancel, deadline=deadline,
+        relaxed_solver=make_solver(options.backend, "cap-inequality") if options.relaxed_start else None,
     )
     # the reported metric comes from the applied limits re-simulated on the exact model
     controlled = simulate_plan(scenario, run.limits)
@@ -133,6 +134,7 @@ def run_analysis(
         "np": n_p,
         "nc": n_c,
         "starts": options.starts,
+        "relaxed_start": options.relaxed_start,
         "constraints": options.constraints.model_dump(),
         "steps": scenario.steps,
         "step_s": scenario.step_s,

@@ -105,9 +105,3 @@ def violations(
         if worst > tol:
             out["spatial"] = worst
     return out
-
-
-def project_start(c: ConstraintOptions, u: np.ndarray) -> np.ndarray:
-    """Clip a start plan into the limit bounds (the linear rows are left to the solver)."""
-    lo, hi = limit_bounds(c)
-    return np.clip(u, lo, hi)

@@ -19,7 +19,8 @@ import numpy as np
 from ccong.model.metanet import Params, equilibrium_speed
 from ccong.model.ops import EXACT
 from ccong.model.simulate import Exogenous, simulate
-from ccong.optimize.constraints import project_start, violations
+from ccong.optimize.constraints import violations
+from ccong.optimize.relaxed_start import make_feasible, needs_relaxed_start, relaxed_start
 from ccong.optimize.window import (
     SolverLimits,
     WindowProblem,
@@ -74,18 +75,23 @@ class MpcRun:
 def _cascade(
     problem: WindowProblem, previous: np.ndarray | None, nc: int
 ) -> Iterator[WindowStart]:
-    """The paper's ordered starts, each forward-simulated on the smoothed model; last a cold start."""
+    """The paper's ordered starts, each forward-simulated on the smoothed model; last a cold start.
+    Every start plan is first made to obey the operational constraints, so that it is a plan the plant
+    could follow and (binding-set) its binding pattern admits a feasible point."""
     k, m = problem.steps, problem.params.n_controlled
-    c = problem.constraints
+
+    def fit(u: np.ndarray) -> np.ndarray:
+        return make_feasible(problem.constraints, u, problem.t_start, problem.u_prev)
+
     if previous is not None:
         shifted = previous[nc:]
         pad = np.repeat(previous[-1:], k - len(shifted), axis=0) if len(shifted) < k else shifted[:0]
-        yield make_start(problem, "previous", project_start(c, np.vstack([shifted, pad])[:k]))
+        yield make_start(problem, "previous", fit(np.vstack([shifted, pad])[:k]))
     mean_v = float(np.mean(problem.v0))
-    yield make_start(problem, "mean-speed", project_start(c, np.full((k, m), mean_v)))
+    yield make_start(problem, "mean-speed", fit(np.full((k, m), mean_v)))
     for value in CONSTANT_STARTS_KMH:
-        yield make_start(problem, f"const-{value:g}", project_start(c, np.full((k, m), value)))
-    yield WindowStart(name="cold", u=project_start(c, np.full((k, m), SPEED_LIMIT_MAX_KMH)), traj=None)
+        yield make_start(problem, f"const-{value:g}", fit(np.full((k, m), value)))
+    yield WindowStart(name="cold", u=fit(np.full((k, m), SPEED_LIMIT_MAX_KMH)), traj=None)
 
 
 def _active_share(p: Params, rho: np.ndarray, u: np.ndarray, tol_kmh: float = 1.0) -> float:
@@ -111,8 +117,14 @@ def run_mpc(
     should_cancel: Callable[[], bool] | None = None,
     deadline: float | None = None,
     first_start_hook: Callable[[WindowStart], WindowStart] | None = None,
+    relaxed_solver: WindowSolver | None = None,
 ) -> MpcRun:
-    """Run the receding-horizon MPC over ``exo.steps`` steps and return the applied limits."""
+    """Run the receding-horizon MPC over ``exo.steps`` steps and return the applied limits.
+
+    With ``relaxed_solver`` (a cap-inequality solver) and hold, spatial or temporal constraints, each
+    window's cascade begins with the relaxed optimum made feasible (``optimize.relaxed_start``)."""
+    if relaxed_solver is not None and not needs_relaxed_start(constraints):
+        relaxed_solver = None
     limits = limits or SolverLimits()
     steps, m = exo.steps, p.n_controlled
     applied = np.empty((steps, m))
@@ -131,7 +143,7 @@ def run_mpc(
                 "raise max_total_s, or shorten the period or the prediction horizon")
         problem = WindowProblem(p, rho, v, w, exo.window(t_k, k), t_k, u_prev, constraints)
         plan, record = _solve_window(problem, solver, previous, n_c, starts, limits, index, first_start_hook,
-                                     deadline)
+                                     deadline, relaxed_solver)
         n_apply = min(n_c, k)
         applied[t_k : t_k + n_apply] = plan[:n_apply]
         plant = simulate(p, rho, v, w, plan[:n_apply], exo.window(t_k, n_apply))
@@ -154,6 +166,7 @@ def _solve_window(
     index: int,
     first_start_hook: Callable[[WindowStart], WindowStart] | None,
     deadline: float | None,
+    relaxed_solver: WindowSolver | None = None,
 ) -> tuple[np.ndarray, WindowRecord]:
     """Solve one window down the cascade; return the plan to apply and the window's record."""
     best_plan: np.ndarray | None = None
@@ -163,6 +176,15 @@ def _solve_window(
     cascade = list(_cascade(problem, previous, n_c))
     if first_start_hook is not None:
         cascade[0] = first_start_hook(cascade[0])
+    attempts: list[dict[str, Any]] = []
+    total_iter, total_s = 0, 0.0
+    if relaxed_solver is not None:
+        start, relaxed_record = relaxed_start(problem, relaxed_solver, cascade[0], limits)
+        attempts.append(relaxed_record)
+        total_iter += int(relaxed_record["iterations"])  # type: ignore[call-overload]
+        total_s += float(relaxed_record["seconds"])  # type: ignore[arg-type]
+        if start is not None:
+            cascade.insert(0, start)
     # every start is itself a plan the plant could follow (no limits among them): a solution counts as
     # a success only if it beats the best of them, so a solver resting in the flat no-control region
     # or in a worse local optimum never passes for an answer
@@ -172,8 +194,6 @@ def _solve_window(
             best_plan, best_tts, best_name = start.u, tts, f"{start.name} (start plan)"
     bar = best_tts
     successes = 0
-    attempts: list[dict[str, Any]] = []
-    total_iter, total_s = 0, 0.0
     for start in cascade:
         sol = solver.solve(problem, start, limits)
         total_iter += sol.iterations
@@ -203,7 +223,7 @@ def _solve_window(
         iterations=total_iter,
         seconds=total_s,
         start=best_name,
-        starts_tried=len(attempts),
+        starts_tried=sum(1 for a in attempts if "success" in a),  # the relaxed solve is not a start
         succeeded=successes > 0,
         window_tts_veh_h=best_tts,
         active_share=0.0,
