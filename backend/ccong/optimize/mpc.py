@@ -212,7 +212,15 @@ def _solve_window(
         if deadline is not None and time.monotonic() > deadline:
             break
     if best_plan is None:
-        raise RuntimeError(f"window {index + 1}: no start plan satisfies the operational constraints")
+        steps = f"steps {problem.t_start}-{problem.t_start + problem.steps - 1}"
+        if not any(np.isfinite(window_tts_exact(problem, s.u)) for s in cascade):
+            raise RuntimeError(
+                f"window {index + 1} ({steps}): the exact model diverges (density negative or NaN) under every "
+                "start plan from the state the earlier windows left; METANET is unstable for these parameters "
+                "here: check tau_s, nu_km2_h, kappa and the step against the segment length, or try a longer "
+                "prediction horizon (np)")
+        raise RuntimeError(f"window {index + 1} ({steps}): no start plan satisfies the operational constraints; "
+                           "loosen the hold, spatial or temporal bounds")
     last = best_sol
     return best_plan, WindowRecord(
         index=index,
