@@ -14,14 +14,14 @@ from ccong.model.metanet import Params, step
 from ccong.model.ops import SMOOTH_EPS, as_objects, casadi_ops
 from ccong.optimize.constraints import difference_bounds, has_spatial_rows, has_temporal_rows
 from ccong.optimize.formulation import (
-    BINDING_ROUNDS,
+    Round,
     cap_mode,
     cap_rows,
     decision_bounds,
     decision_steps,
     expand_decisions,
     ipopt_solution,
-    next_pattern,
+    solve_in_rounds,
     start_decision,
     start_pattern,
 )
@@ -196,30 +196,20 @@ class CasadiWindowSolver:
             args["x0"] = np.clip(lay.pack(tr.rho[1:], tr.v[1:], tr.w[1:], decided), lbx, ubx)
         solver = bw.solver(limits)
         t0 = time.perf_counter()
-        rounds = BINDING_ROUNDS if binding else 1
-        best: tuple[float, dict[str, Any], dict[str, Any]] | None = None
-        total_iter = 0
-        for _ in range(rounds):
-            out = solver(p=np.concatenate([p_fixed, pattern.ravel()]), **args)
-            stats = dict(solver.stats())
-            total_iter += int(stats.get("iter_count", 0))
-            ok = bool(stats.get("success")) or "acceptable" in str(stats.get("return_status", "")).lower()
-            if best is not None and not (ok and float(out["f"]) < best[0] - 1e-9):
-                break
-            best = (float(out["f"]), out, stats)
-            if not (binding and ok):
-                break
-            lam = np.asarray(out["lam_g"]).ravel()[bw.cap_rows].reshape(kd, m)
-            new = next_pattern(pattern, lam)
-            if np.array_equal(new, pattern):
-                break
-            pattern = new
-            args["x0"] = np.asarray(out["x"]).ravel()
-        assert best is not None
+
+        def solve_once(new_pattern: np.ndarray | None, point: Any) -> Round:
+            used = pattern if new_pattern is None else new_pattern
+            if point is not None:
+                args["x0"] = point
+            out = solver(p=np.concatenate([p_fixed, used.ravel()]), **args)
+            lam = np.asarray(out["lam_g"]).ravel()[bw.cap_rows]
+            lam_cap = lam.reshape(kd, m) if binding else np.zeros((kd, m))
+            return Round(float(out["f"]), dict(solver.stats()), used, lam_cap, np.asarray(out["x"]).ravel())
+
+        best, total_iter = solve_in_rounds(solve_once, binding)
         seconds = time.perf_counter() - t0
-        f_best, out, stats = best
-        stats["iter_count"] = total_iter
-        z = np.asarray(out["x"]).ravel()
+        stats = {**best.stats, "iter_count": total_iter}
+        f_best, z = best.objective, best.point
         rho, v, w, u = lay.unpack(z)
         return ipopt_solution(problem, stats, f_best, seconds, rho, v, w, expand_decisions(u, k))
 

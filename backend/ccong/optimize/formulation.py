@@ -23,6 +23,8 @@ constraints (measured: see docs/engine.md).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -132,6 +134,43 @@ def plan_from_decision(c: ConstraintOptions, decided: np.ndarray) -> np.ndarray:
     which the limit U_min reproduces exactly."""
     lo, hi = limit_bounds(c)
     return np.clip(decided, lo, hi)
+
+
+@dataclass
+class Round:
+    """One IPOPT solve of a window: what the rounds loop needs, and the backend's own solution."""
+
+    objective: float
+    stats: dict[str, Any]
+    pattern: np.ndarray  # the binding pattern it was solved with (zeros for other formulations)
+    multipliers: np.ndarray  # of its cap rows, (decision steps, controlled segments)
+    point: Any  # the backend's solution, handed back to the next solve as its start
+
+
+def solve_in_rounds(solve_once: Callable[[np.ndarray | None, Any], Round], binding: bool) -> tuple[Round, int]:
+    """One solve, or for binding-set up to BINDING_ROUNDS: after each converged solve the pattern is
+    updated (``next_pattern``) and the window re-solved from that point while the objective falls.
+    ``solve_once(pattern, point)`` gets None, None the first time (the start's own pattern and point).
+    Returns the best round and the IPOPT iterations of all of them."""
+    best: Round | None = None
+    total_iter = 0
+    pattern: np.ndarray | None = None
+    point: Any = None
+    for _ in range(BINDING_ROUNDS if binding else 1):
+        r = solve_once(pattern, point)
+        total_iter += int(r.stats.get("iter_count", 0))
+        ok = bool(r.stats.get("success")) or "acceptable" in str(r.stats.get("return_status", "")).lower()
+        if best is not None and not (ok and r.objective < best.objective - 1e-9):
+            break
+        best = r
+        if not (binding and ok):
+            break
+        new = next_pattern(r.pattern, r.multipliers)
+        if np.array_equal(new, r.pattern):
+            break
+        pattern, point = new, r.point
+    assert best is not None
+    return best, total_iter
 
 
 def ipopt_solution(

@@ -24,14 +24,14 @@ from ccong.model.ops import as_objects, pyomo_ops
 from ccong.optimize.casadi_backend import SPEED_UPPER_KMH
 from ccong.optimize.constraints import difference_bounds
 from ccong.optimize.formulation import (
-    BINDING_ROUNDS,
+    Round,
     cap_mode,
     cap_rows,
     decision_bounds,
     decision_steps,
     expand_decisions,
     ipopt_solution,
-    next_pattern,
+    solve_in_rounds,
     start_decision,
     start_pattern,
 )
@@ -133,27 +133,15 @@ class PyomoWindowSolver:
 
     def solve(self, problem: WindowProblem, start: WindowStart, limits: SolverLimits) -> WindowSolution:
         t0 = time.perf_counter()
-        binding = self.formulation == "binding-set"
-        pattern: np.ndarray | None = None
-        best: tuple[float, Any, dict[str, Any]] | None = None
-        total_iter = 0
-        for _ in range(BINDING_ROUNDS if binding else 1):
-            model, out, stats, lam_cap = self._solve_once(problem, start, limits, pattern)
-            total_iter += int(stats.get("iter_count", 0))
-            ok = bool(stats.get("success")) or "acceptable" in str(stats.get("return_status", "")).lower()
-            if best is not None and not (ok and float(out["f"]) < best[0] - 1e-9):
-                break
-            best = (float(out["f"]), model, stats)
-            if not (binding and ok):
-                break
-            new = next_pattern(model.pattern, lam_cap)
-            if np.array_equal(new, model.pattern):
-                break
-            pattern = new
-            start = _start_from_model(model, start)
-        assert best is not None
-        f_best, model, stats = best
-        stats["iter_count"] = total_iter
+
+        def solve_once(pattern: np.ndarray | None, point: Any) -> Round:
+            begin = start if point is None else _start_from_model(point, start)
+            model, out, stats, lam_cap = self._solve_once(problem, begin, limits, pattern)
+            return Round(float(out["f"]), stats, model.pattern, lam_cap, model)
+
+        best, total_iter = solve_in_rounds(solve_once, self.formulation == "binding-set")
+        f_best, model = best.objective, best.point
+        stats = {**best.stats, "iter_count": total_iter}
         seconds = time.perf_counter() - t0
         k, n, mc = problem.steps, problem.params.n, problem.params.n_controlled
         rho = np.array([[pyo.value(model.rho[t, i]) for i in range(n)] for t in range(1, k + 1)])
