@@ -107,3 +107,14 @@ def test_relaxed_start_finds_control_under_a_hold(jammed_scenario: Scenario) -> 
           .summary["controllable_congestion"] for relaxed in (True, False)}
     assert cc[True] > 0.01
     assert cc[True] >= cc[False] - 0.005
+
+
+def test_a_myopic_horizon_does_not_pay_for_ties_with_control() -> None:
+    """Hold H = 1 ties the horizons to Np = 2, Nc = 1: within two steps almost every plan ties with no
+    control, and picking the controlled side of each tie built a jam no window could see (measured on the
+    full peak-5500 run: CC -383 %). Control is applied only where it pays within the horizon."""
+    from conftest import jammed
+
+    s = run_analysis(jammed(steps=120, t0=60), AnalysisOptions(constraints=ConstraintOptions(hold_steps=1))).summary
+    assert (s["np"], s["nc"]) == (2, 1)
+    assert s["controllable_congestion"] >= -1e-6

@@ -40,6 +40,12 @@ CONSTANT_STARTS_KMH = (SPEED_LIMIT_MAX_KMH, 130.0, 100.0, 70.0, 50.0)
 #: plan's: the NLP optimizes the smoothed model, so a plan optimal there can re-simulate a hair worse
 #: than an equally good start plan (measured differences are ~1e-6 relative)
 TTS_RELATIVE_TOLERANCE = 1e-5
+#: a plan with control is applied only if it beats the least-control start (const-150 made feasible) by
+#: this share of the window's TTS; below it the two tie within the horizon, and with a myopic horizon
+#: (hold H = 1: Np = 2) picking the tie's controlled side window after window built a jam no window saw
+#: (measured: CC -383 % at peak 5500)
+CONTROL_GAIN_MIN = 1e-6
+LEAST_CONTROL_START = f"const-{SPEED_LIMIT_MAX_KMH:g}"
 
 
 @dataclass
@@ -211,6 +217,11 @@ def _solve_window(
                 break
         if deadline is not None and time.monotonic() > deadline:
             break
+    least = next((s for s in cascade if s.name == LEAST_CONTROL_START), None)
+    if least is not None and best_plan is not None and not _violates(problem, least.u):
+        least_tts = window_tts_exact(problem, least.u)
+        if best_tts > least_tts * (1 - CONTROL_GAIN_MIN):
+            best_plan, best_tts, best_name = least.u, least_tts, f"{least.name} (control gains < {CONTROL_GAIN_MIN:g})"
     if best_plan is None:
         steps = f"steps {problem.t_start}-{problem.t_start + problem.steps - 1}"
         if not any(np.isfinite(window_tts_exact(problem, s.u)) for s in cascade):
