@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from ccong.model.metanet import Params, equilibrium_speed
-from ccong.model.ops import EXACT
+from ccong.model.metanet import Params
 from ccong.model.simulate import Exogenous, simulate
 from ccong.optimize.constraints import violations
+from ccong.optimize.formulation import free_speed
 from ccong.optimize.relaxed_start import make_feasible, needs_relaxed_start, relaxed_start
 from ccong.optimize.window import (
     SolverLimits,
@@ -102,9 +102,7 @@ def _cascade(
 
 def _active_share(p: Params, rho: np.ndarray, u: np.ndarray, tol_kmh: float = 1.0) -> float:
     """Share of segment-steps whose limit is below the uncapped desired speed (the limit binds)."""
-    a, b = p.control_first, p.control_last + 1
-    fd = equilibrium_speed(EXACT, p, rho)[:, a:b]
-    return float(np.mean(u < fd - tol_kmh)) if u.size else 0.0
+    return float(np.mean(u < free_speed(p, rho) - tol_kmh)) if u.size else 0.0
 
 
 def run_mpc(
@@ -194,9 +192,10 @@ def _solve_window(
     # every start is itself a plan the plant could follow (no limits among them): a solution counts as
     # a success only if it beats the best of them, so a solver resting in the flat no-control region
     # or in a worse local optimum never passes for an answer
+    start_plans = {s.name: (window_tts_exact(problem, s.u), not _violates(problem, s.u)) for s in cascade}
     for start in cascade:
-        tts = window_tts_exact(problem, start.u)
-        if tts < best_tts and not _violates(problem, start.u):
+        tts, obeys = start_plans[start.name]
+        if tts < best_tts and obeys:
             best_plan, best_tts, best_name = start.u, tts, f"{start.name} (start plan)"
     bar = best_tts
     successes = 0
@@ -218,13 +217,13 @@ def _solve_window(
         if deadline is not None and time.monotonic() > deadline:
             break
     least = next((s for s in cascade if s.name == LEAST_CONTROL_START), None)
-    if least is not None and best_plan is not None and not _violates(problem, least.u):
-        least_tts = window_tts_exact(problem, least.u)
+    if least is not None and best_plan is not None and start_plans[least.name][1]:
+        least_tts = start_plans[least.name][0]
         if best_tts > least_tts * (1 - CONTROL_GAIN_MIN):
             best_plan, best_tts, best_name = least.u, least_tts, f"{least.name} (control gains < {CONTROL_GAIN_MIN:g})"
     if best_plan is None:
         steps = f"steps {problem.t_start}-{problem.t_start + problem.steps - 1}"
-        if not any(np.isfinite(window_tts_exact(problem, s.u)) for s in cascade):
+        if not any(np.isfinite(tts) for tts, _ in start_plans.values()):
             raise RuntimeError(
                 f"window {index + 1} ({steps}): the exact model diverges (density negative or NaN) under every "
                 "start plan from the state the earlier windows left; METANET is unstable for these parameters "

@@ -13,15 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ccong.model.metanet import equilibrium_speed
-from ccong.model.ops import EXACT
 from ccong.optimize.constraints import has_spatial_rows, has_temporal_rows, limit_bounds
+from ccong.optimize.formulation import BINDING_TOL_KMH, free_speed
 from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolver, WindowStart, make_start
 from ccong.options import ConstraintOptions
 from ccong.scenario import SPEED_LIMIT_MAX_KMH
-
-#: a decided desired speed this far below V(rho) counts as a binding limit, km/h
-BINDING_TOL_KMH = 1.0
 
 
 def needs_relaxed_start(c: ConstraintOptions) -> bool:
@@ -56,25 +52,17 @@ def hold_blocks(u: np.ndarray, t_start: int, hold: int | None, u_prev: np.ndarra
 
 def lipschitz_minorant(u: np.ndarray, s_time: float | None, s_space: float | None) -> np.ndarray:
     """The largest field below ``u`` whose steps in time are <= s_time and between adjacent segments
-    <= s_space (None = unbounded): min over all cells of u + s_time |dt| + s_space |dl|, by alternating
-    one-dimensional passes (each pass keeps the other direction's bound, so they converge to it)."""
+    <= s_space (None = unbounded): min over all cells of u + s_time |dt| + s_space |dl|. That distance is
+    a sum over the two axes, so one forward and one backward pass along each axis compute it exactly."""
     out = u.copy()
-    for _ in range(out.shape[0] + out.shape[1]):
-        before = out.copy()
-        for axis, s in ((0, s_time), (1, s_space)):
-            if s is None:
-                continue
-            length = out.shape[axis]
-            for i in range(1, length):  # forward, then backward
-                cur = np.take(out, i, axis=axis)
-                prev = np.take(out, i - 1, axis=axis)
-                _put(out, i, axis, np.minimum(cur, prev + s))
-            for i in range(length - 2, -1, -1):
-                cur = np.take(out, i, axis=axis)
-                nxt = np.take(out, i + 1, axis=axis)
-                _put(out, i, axis, np.minimum(cur, nxt + s))
-        if np.array_equal(out, before):
-            break
+    for axis, s in ((0, s_time), (1, s_space)):
+        if s is None:
+            continue
+        length = out.shape[axis]
+        for i in range(1, length):
+            _put(out, i, axis, np.minimum(np.take(out, i, axis=axis), np.take(out, i - 1, axis=axis) + s))
+        for i in range(length - 2, -1, -1):
+            _put(out, i, axis, np.minimum(np.take(out, i, axis=axis), np.take(out, i + 1, axis=axis) + s))
     return out
 
 
@@ -125,9 +113,7 @@ def relaxed_start(
                                  "iterations": sol.iterations, "seconds": round(sol.seconds, 4)}
     if not sol.converged or sol.rho is None or not np.all(np.isfinite(sol.u)):
         return None, record
-    p = problem.params
-    a, b = p.control_first, p.control_last + 1
-    free = equilibrium_speed(EXACT, p, sol.rho[:-1])[:, a:b]
+    free = free_speed(problem.params, sol.rho[:-1])
     # a limit that does not bind may be anything above V(rho), so lowering it costs nothing
     posted = np.where(sol.u < free - BINDING_TOL_KMH, sol.u, np.nan)
     plan = make_feasible(c, posted, problem.t_start, problem.u_prev)
