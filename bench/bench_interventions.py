@@ -4,8 +4,11 @@ ramp queue, and the delay-optimal plan's emissions beside the CO2-optimal plan's
     python bench/bench_interventions.py [--workers 2] [--out docs/results/interventions.md]
         [--scenarios merge,i24] [--steps N]
 
-Prints one table row per run, the wall time of a VSL+RM run beside a VSL run on the same scenario, and
-writes the markdown table. I-24 11/30's ramps get a capacity of 3000 veh/h: a capacity above its
+Each MPC runs once, as its own analysis with ``candidate_plans = "none"``; every row then reports what
+``ccong run`` reports for that intervention set and measure (``candidate_plans = "auto"``): the best
+re-simulated plan among ``candidate_plans.candidate_specs`` of its options (each single intervention of a
+set, the delay-optimal plan of an emission objective), beside that analysis's own MPC. Prints the rows,
+the wall time of a VSL+RM run beside a VSL run on the same scenario, and writes the markdown table. I-24 11/30's ramps get a capacity of 3000 veh/h: a capacity above its
 calibrated ramp inflows keeps the uncontrolled run identical to the fixed-inflow one, so every row shares
 one baseline (docs/engine.md, "Ramp metering").
 """
@@ -13,6 +16,7 @@ one baseline (docs/engine.md, "Ramp metering").
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -49,7 +53,7 @@ def jobs(names: list[str], steps: int | None) -> list[dict[str, Any]]:
         runs = [("vsl", None, "tts"), ("rm", None, "tts"), ("vsl,rm", None, "tts"), ("rm", queue, "tts"),
                 ("vsl,rm", queue, "tts"), ("vsl", None, "co2"), ("rm", None, "co2"), ("vsl,rm", None, "co2")]
         for interventions, max_queue, measure in runs:
-            options = AnalysisOptions(interventions=interventions.split(","), measure=measure,
+            options = AnalysisOptions(interventions=interventions.split(","), measure=measure, candidate_plans="none",
                                       ramp_metering=RampMeteringOptions(max_queue_veh=max_queue))
             out.append(sweeps.job(scenario, options, max_queue_veh=max_queue)
                        | {"label": label, "set": interventions, "measure_optimised": measure})
@@ -61,7 +65,7 @@ def run(job: dict[str, Any]) -> dict[str, Any]:
     from ccong.options import AnalysisOptions
     from ccong.scenario import Scenario
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     summary = run_analysis(Scenario.model_validate(job["scenario"]), AnalysisOptions.model_validate(job["options"])).summary
     m = summary["measures"]
     return {"scenario": job["label"], "interventions": job["set"], "max_queue_veh": job["labels"]["max_queue_veh"],
@@ -69,20 +73,51 @@ def run(job: dict[str, Any]) -> dict[str, Any]:
             "controllable_co2": summary["controllable_co2"], "controllable_fuel": summary["controllable_fuel"],
             "delay_uc": summary["uncontrolled_delay_veh_h"], "delay_c": summary["controlled_delay_veh_h"],
             "co2_uc": m["co2"]["uncontrolled"], "co2_c": m["co2"]["controlled"], "fuel_c": m["fuel"]["controlled"],
-            "windows_failed": summary["windows_failed"], "wall_s": time.perf_counter() - t0}
+            "shares": {k: v["controllable"] for k, v in m.items()},
+            "windows_failed": summary["windows_failed"], "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - cpu0}
+
+
+def reported(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each run's row as ``ccong run`` reports it with ``candidate_plans = "auto"``: the best plan by the
+    objective among the runs ``candidate_specs`` names for its options (a run without rm ignores the queue
+    limit). Adds ``own_cc``/``own_objective_share`` (the run's own MPC) and ``plan_from``."""
+    from ccong.candidate_plans import candidate_specs
+    from ccong.options import AnalysisOptions, RampMeteringOptions
+
+    def find(scenario: str, interventions: tuple[str, ...], measure: str, queue: Any) -> dict[str, Any]:
+        q = queue if "rm" in interventions else None
+        return next(r for r in rows if r["scenario"] == scenario and r["interventions"] == ",".join(interventions)
+                    and r["objective"] == measure and (r["max_queue_veh"] if "rm" in interventions else None) == q)
+
+    out = []
+    for r in rows:
+        options = AnalysisOptions(interventions=r["interventions"].split(","), measure=r["objective"],
+                                  ramp_metering=RampMeteringOptions(max_queue_veh=r["max_queue_veh"]))
+        pool = [(spec, find(r["scenario"], spec.interventions, spec.measure, r["max_queue_veh"]))
+                for spec in candidate_specs(options)]
+        spec, best = max(pool, key=lambda pair: pair[1]["shares"][r["objective"]])  # max keeps the first tie
+        wall, cpu = sum(c["wall_s"] for _, c in pool), sum(c["cpu_s"] for _, c in pool)
+        out.append(best | {"interventions": r["interventions"], "max_queue_veh": r["max_queue_veh"],
+                           "objective": r["objective"], "own_cc": r["cc"],
+                           "own_objective_share": r["shares"][r["objective"]], "plan_from": spec.label,
+                           "windows_failed": best["windows_failed"], "wall_s": wall, "cpu_s": cpu})
+    return out
 
 
 def table(rows: list[dict[str, Any]]) -> str:
     head = ("| scenario | interventions | max ramp queue (veh) | optimised | CC % | controllable CO2 % | "
-            "controllable fuel % | delay veh-h (none -> plan) | CO2 kg (none -> plan) | failed windows | wall s |")
-    lines = [head, "|" + "---|" * 11]
+            "controllable fuel % | delay veh-h (none -> plan) | CO2 kg (none -> plan) | plan from | "
+            "own MPC: CC % / objective % | failed windows | wall s | CPU s |")
+    lines = [head, "|" + "---|" * 14]
     for r in rows:
         q = "-" if r["max_queue_veh"] is None else f"{r['max_queue_veh']:g}"
         lines.append(
             f"| {r['scenario']} | {r['interventions']} | {q} | {r['objective']} | {100 * r['cc']:.1f} | "
             f"{100 * r['controllable_co2']:.1f} | {100 * r['controllable_fuel']:.1f} | "
             f"{r['delay_uc']:.1f} -> {r['delay_c']:.1f} | {r['co2_uc']:.0f} -> {r['co2_c']:.0f} | "
-            f"{r['windows_failed']} | {r['wall_s']:.0f} |")
+            f"{r['plan_from']} | {100 * r['own_cc']:.1f} / {100 * r['own_objective_share']:.1f} | "
+            f"{r['windows_failed']} | {r['wall_s']:.0f} | {r['cpu_s']:.0f} |")
     return "\n".join(lines)
 
 
@@ -97,16 +132,18 @@ def main(argv: list[str] | None = None) -> int:
 
     todo = jobs(args.scenarios.split(","), args.steps)
     t0 = time.perf_counter()
+    runs = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        rows = list(pool.map(run, todo))
-    for r in rows:
-        print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()}, flush=True)
+        for r in pool.map(run, todo):
+            runs.append(r)
+            print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()}), flush=True)
+    wall = {(r["scenario"], r["interventions"]): r["wall_s"] for r in runs
+            if r["objective"] == "tts" and r["max_queue_veh"] is None}
+    rows = reported(runs)
     print(table(rows))
-    for label in dict.fromkeys(r["scenario"] for r in rows):
-        wall = {r["interventions"]: r["wall_s"] for r in rows
-                if r["scenario"] == label and r["objective"] == "tts" and r["max_queue_veh"] is None}
-        print(f"{label}: wall VSL {wall['vsl']:.1f} s, VSL+RM {wall['vsl,rm']:.1f} s "
-              f"({wall['vsl,rm'] / wall['vsl']:.2f}x), RM {wall['rm']:.1f} s")
+    for label in dict.fromkeys(r["scenario"] for r in rows):  # one MPC each, not the candidates' sum
+        vsl, both, rm = (wall[(label, k)] for k in ("vsl", "vsl,rm", "rm"))
+        print(f"{label}: wall of one MPC: VSL {vsl:.1f} s, VSL+RM {both:.1f} s ({both / vsl:.2f}x), RM {rm:.1f} s")
     Path(args.out).write_text(
         "# Controllable congestion and emissions by intervention\n\n"
         f"`python bench/bench_interventions.py` ({time.strftime('%Y-%m-%d')}, this 2-core machine, "

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ccong.candidate_plans import candidates_report, run_candidates
 from ccong.controls import interventions_of
 from ccong.measures import MEASURES
 from ccong.model.metanet import SPEED_LIMIT
@@ -20,8 +21,7 @@ from ccong.model.ops import EXACT
 from ccong.model.simulate import Trajectory
 from ccong.optimize.constraints import violations
 from ccong.optimize.full_horizon import FullHorizonResult, full_horizon_optimum
-from ccong.optimize.mpc import run_mpc
-from ccong.optimize.window import SolverLimits, WindowSolver
+from ccong.optimize.window import WindowSolver
 from ccong.optimize.window_controls import max_ramp_queue
 from ccong.options import AnalysisOptions
 from ccong.planner_metrics import planner_metrics
@@ -62,24 +62,19 @@ def run_analysis(
     uncontrolled = simulate_plan(scenario, None)
     deadline = time.monotonic() + options.max_total_s if options.max_total_s else None
     _check_interventions(scenario, options)
-    run = run_mpc(
-        scenario.params, scenario.initial_model_state, scenario.exogenous,
-        solver=make_solver(options.backend, options.resolved_formulation),
-        options=options,
-        n_p=n_p, n_c=n_c, starts=options.starts,
-        limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
-        progress=progress, should_cancel=should_cancel, deadline=deadline,
-        relaxed_solver=make_solver(options.backend, "cap-inequality") if options.relaxed_start else None,
-    )
-    # the reported metric comes from the applied limits re-simulated on the exact model
-    controlled = simulate_plan(scenario, run.plan)
+    chosen, candidates = run_candidates(
+        scenario, options, lambda formulation: make_solver(options.backend, formulation),
+        progress=progress, should_cancel=should_cancel, deadline=deadline)
+    run = chosen.run
+    # the reported metric comes from the applied plan re-simulated on the exact model
+    controlled = chosen.trajectory
     metrics = metrics_of(scenario, uncontrolled, controlled)
     full = None
     if options.bound == "full-horizon":
         full = full_horizon_optimum(scenario.params, scenario.initial_model_state, scenario.exogenous, options,
-                                    make_solver(options.backend, options.resolved_formulation), run.plan)
-    if SPEED_LIMIT in run.plan:
-        broken = violations(options.constraints, run.limits)
+                                    make_solver(options.backend, options.resolved_formulation), chosen.plan)
+    if SPEED_LIMIT in chosen.plan:
+        broken = violations(options.constraints, chosen.plan[SPEED_LIMIT])
         if broken:
             notes.append(f"applied limits break operational constraints: {broken}")
     notes += _queue_notes(scenario, options, controlled)
@@ -103,6 +98,9 @@ def run_analysis(
         "interventions": list(options.interventions),
         "measure": options.measure,
         "bound": bound,
+        "plan_from": chosen.spec.label,
+        "candidates": candidates_report(scenario, candidates, chosen, lambda traj: {
+            key: row["controllable"] for key, row in measures_of(scenario, uncontrolled, traj).items()}),
         "ramps": ramps_of(scenario, options),
         "windows": len(windows),
         "windows_failed": run.windows_failed,
@@ -131,8 +129,8 @@ def run_analysis(
         summary["controllers"] = controllers_block(scenario, options, summary, uncontrolled)
     fields = {**state_fields("uncontrolled", uncontrolled), **state_fields("controlled", controlled)}
     for kind in interventions_of(options.interventions):
-        if kind.input in run.plan:
-            fields[kind.field] = run.plan[kind.input]
+        if kind.input in chosen.plan:
+            fields[kind.field] = chosen.plan[kind.input]
         if full is not None and kind.input in full.plan:
             fields[f"{kind.field}_full_horizon"] = full.plan[kind.input]
     if full_traj is not None:

@@ -86,6 +86,13 @@ class AnalysisOptions(BaseModel):
     )
     posting: PostingRules = Field(default_factory=PostingRules,
                                   description="what the controllers post: display step, minimum limit, hold")
+    candidate_plans: Literal["auto", "none"] = Field(
+        default="auto",
+        description="auto: also run the MPC of each single intervention (when several are asked for) and the "
+        "delay-optimal MPC (when the measure is not tts), and report the best plan by the measure, since each "
+        "is a plan of this problem; none: this analysis's MPC only. Every run is listed in the result's "
+        "candidates",
+    )
     bound: Literal["none", "full-horizon"] = Field(
         default="none",
         description="also solve the whole period as one NLP (perfect foresight), warm-started from the MPC's "

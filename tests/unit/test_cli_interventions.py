@@ -36,6 +36,10 @@ def test_measure_co2_optimises_co2() -> None:
     s = json.loads(proc.stdout)
     assert s["measure"] == "co2" and s["bound"]["measure"] == "co2"
     assert s["bound"]["mpc"] == s["controllable_co2"]
+    # the delay-optimal plans of the same interventions are plans for CO2 too: the reported one is no worse
+    labels = [c["label"] for c in s["candidates"]]
+    assert labels == ["vsl,rm / co2", "vsl / co2", "rm / co2", "vsl,rm / tts"]
+    assert s["controllable_co2"] >= max(c["controllable"]["co2"] for c in s["candidates"]) - 1e-12
 
 
 def test_unknown_intervention_or_measure_is_refused_naming_the_choices() -> None:

@@ -82,14 +82,30 @@ def test_both_backends_reach_the_same_metering_window_optimum(interventions: lis
 
 
 def test_vsl_and_metering_together_do_at_least_as_well_as_either() -> None:
+    """Any plan of one intervention is a plan of both: the VSL+RM analysis also runs each alone
+    (candidate_plans auto) and reports the best re-simulated plan, so it is never below either."""
     s = _jammed_merge()
-    cc = {}
-    for names in (("vsl",), ("rm",), ("vsl", "rm")):
-        summary = run_analysis(s, AnalysisOptions(np=20, nc=5, interventions=list(names))).summary
-        assert summary["windows_failed"] == 0
-        cc[names] = summary["controllable_congestion"]
-    assert cc[("rm",)] > 0.0
-    assert cc[("vsl", "rm")] >= max(cc[("vsl",)], cc[("rm",)]) - 0.005, cc
+    both = run_analysis(s, AnalysisOptions(np=20, nc=5, interventions=["vsl", "rm"])).summary
+    alone = {name: run_analysis(s, AnalysisOptions(np=20, nc=5, interventions=[name])).summary
+             for name in ("vsl", "rm")}
+    assert both["windows_failed"] == 0
+    assert alone["rm"]["controllable_congestion"] > 0.0
+    assert both["controllable_congestion"] >= max(a["controllable_congestion"] for a in alone.values()) - 1e-12
+    shares = {tuple(c["interventions"]): c["controllable"]["tts"] for c in both["candidates"]}
+    assert set(shares) == {("vsl", "rm"), ("vsl",), ("rm",)}
+    for name, a in alone.items():  # the same MPC inside the analysis and on its own
+        assert shares[(name,)] == pytest.approx(a["controllable_congestion"], abs=1e-9)
+    assert both["controllable_congestion"] == pytest.approx(max(shares.values()), abs=1e-12)
+    chosen = [c for c in both["candidates"] if c["chosen"]]
+    assert len(chosen) == 1 and both["plan_from"] == chosen[0]["label"]
+
+
+def test_candidate_plans_none_runs_the_analysis_own_mpc_only() -> None:
+    s = synthetic_merge(steps=40)
+    summary = run_analysis(s, AnalysisOptions(np=10, nc=5, interventions=["vsl", "rm"],
+                                              candidate_plans="none")).summary
+    assert [c["label"] for c in summary["candidates"]] == ["vsl,rm / tts"]
+    assert summary["plan_from"] == "vsl,rm / tts"
 
 
 def test_a_maximum_ramp_queue_is_kept() -> None:

@@ -82,6 +82,21 @@ class BoundReport(_Open):
     upper_bound_note: str | None = None
 
 
+class CandidateReport(_Open):
+    """One MPC the analysis ran and chose among (``ccong.candidate_plans``)."""
+
+    interventions: list[str] | None = Field(default=None, description="what this MPC controlled")
+    measure: str | None = Field(default=None, description="what it minimised")
+    label: str | None = None
+    objective_value: Num = Field(default=None, description="the analysis's measure of its plan, re-simulated "
+                                 "(the measure's unit)")
+    controllable: dict[str, Num] | None = Field(default=None, description="every measure's controllable share "
+                                                "of its plan (tts = controllable congestion)")
+    windows_failed: int | None = None
+    wall_s: Num = None
+    chosen: bool | None = Field(default=None, description="its plan is the one reported")
+
+
 class RampReport(_Open):
     """A queued on-ramp of the analysis."""
 
@@ -126,6 +141,10 @@ class ResultSummary(_Open):
         default=None, description="every measure (tts, co2, nox, hc, co, fuel) of both runs; "
         "controllable_<key> repeats each share at the top level")
     bound: BoundReport | None = None
+    plan_from: str | None = Field(default=None, description="the candidate whose plan is reported: "
+                                  "'interventions / measure'")
+    candidates: list[CandidateReport] | None = Field(
+        default=None, description="every MPC the analysis ran, in the order run (its own first)")
     ramps: list[RampReport] | None = Field(default=None, description="the queued on-ramps (ramp_* fields' columns)")
     warnings: list[str] | None = None
     wall_s: Num = None

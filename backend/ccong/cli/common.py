@@ -113,7 +113,7 @@ def options_from_args(args: argparse.Namespace) -> AnalysisOptions:
         interventions=[x for x in args.interventions.split(",") if x.strip()], measure=args.measure,
         ramp_metering=RampMeteringOptions(min_rate_veh_h=args.min_ramp_rate, hold_steps=args.ramp_hold_steps,
                                           max_queue_veh=args.max_ramp_queue),
-        bound=args.bound,
+        bound=args.bound, candidate_plans=args.candidate_plans,
     )
 
 
@@ -176,6 +176,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     i.add_argument("--max-ramp-queue", type=float, default=None, help="longest queue at each metered ramp, veh")
     i.add_argument("--bound", choices=["none", "full-horizon"], default="none",
                    help="also solve the whole period as one NLP and report the gap (summary.bound)")
+    i.add_argument("--candidate-plans", choices=["auto", "none"], default="auto",
+                   help="auto (default): also run each single intervention's MPC (with several) and the "
+                        "delay-optimal MPC (for a measure other than tts), and keep the best plan by the "
+                        "measure (summary.candidates lists each); none: this MPC only")
 
 
 def add_scenario_args(p: argparse.ArgumentParser, required: bool = True) -> None:

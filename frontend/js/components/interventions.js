@@ -129,6 +129,35 @@ export function boundPanel(summary) {
     b.upper_bound_note ? h('p.hint', { dataset: { testid: 'upper-bound-note' } }, b.upper_bound_note) : null);
 }
 
+/**
+ * The MPCs the analysis chose among (summary.candidates): each single intervention of a VSL + RM analysis,
+ * and the delay-optimal plan of an emission analysis, since each is also a plan of the analysis's problem.
+ * A planner reads VSL alone, RM alone and both side by side; null when only the analysis's own MPC ran.
+ */
+export function candidatesPanel(summary) {
+  const list = summary && Array.isArray(summary.candidates) ? summary.candidates : [];
+  if (list.length < 2) return null;
+  const optimised = summary.measure || 'tts';
+  const label = (k) => (MEASURE_CHOICES.find(([key]) => key === k) || [k, k])[1];
+  const extra = optimised !== 'tts' ? [optimised] : [];
+  return h('section.panel', { 'aria-labelledby': 'cand-h', dataset: { panel: 'candidates' } },
+    h('h2#cand-h', 'Which controls, which objective'),
+    h('p.hint', 'Each row is one MPC run of this analysis, its plan re-simulated on the exact model. A plan of one intervention is a plan of both, and a delay-optimal plan is a plan for any measure, so the result reports the best row by ',
+      label(optimised), '.'),
+    h('div.table-wrap', h('table.compact', { dataset: { testid: 'candidates' } },
+      h('caption', 'MPC runs of this analysis'),
+      h('thead', h('tr', h('th', { scope: 'col' }, 'controls'), h('th', { scope: 'col' }, 'minimised'),
+        h('th.num', { scope: 'col' }, 'controllable congestion'),
+        ...extra.map((k) => h('th.num', { scope: 'col' }, `controllable ${label(k)}`)),
+        h('th.num', { scope: 'col' }, 'failed windows'), h('th.num', { scope: 'col' }, 'time (s)'))),
+      h('tbody', list.map((c) => h('tr', { dataset: { candidate: c.label || '' }, class: c.chosen ? 'optimised' : '' },
+        h('th', { scope: 'row' }, interventionsText(c.interventions), c.chosen ? h('span.badge.optimised', 'reported') : ''),
+        h('td', label(c.measure)),
+        h('td.num', pct((c.controllable || {}).tts)),
+        ...extra.map((k) => h('td.num', pct((c.controllable || {})[k]))),
+        h('td.num', String(c.windows_failed ?? '–')), h('td.num', num(c.wall_s, 0))))))));
+}
+
 /** does the result have queued ramps (ramp fields and figures)? */
 export function hasRamps(summary) {
   return Boolean(summary && ((Array.isArray(summary.ramps) && summary.ramps.length) || (summary.interventions || []).includes('rm')));

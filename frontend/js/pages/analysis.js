@@ -11,7 +11,7 @@ import { sortableTable, kv } from '../components/table.js';
 import { schematic, describe } from '../components/schematic.js';
 import { HEADLINE, headlineValue } from '../components/headline.js';
 import { fitReportPanel } from '../components/fit-report.js';
-import { emissionsPanel, boundPanel, rampPanel, hasRamps, interventionsText, FIGURE_LABELS } from '../components/interventions.js';
+import { emissionsPanel, boundPanel, candidatesPanel, rampPanel, hasRamps, interventionsText, FIGURE_LABELS } from '../components/interventions.js';
 
 // ---- the headline numbers ----
 
@@ -220,6 +220,8 @@ export async function detail(root, ctx) {
     const emissions = emissionsPanel(s);
     const boundReport = boundPanel(s);
     if (emissions || boundReport) body.append(h('div.grid', emissions, boundReport));
+    const candidates = candidatesPanel(s);
+    if (candidates) body.append(candidates);
     body.append(h('p', h('a', { href: `#/scenarios/${a.scenario_id}/plan?analysis=${a.id}`, dataset: { action: 'plan' } },
       "Evaluate an agency's own plan against this result")));
     const observed = isObserved(s);

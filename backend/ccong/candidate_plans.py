@@ -1,0 +1,144 @@
+"""The plans an analysis chooses among: its own MPC, and MPCs of simpler problems whose plans are also
+plans of it.
+
+Any plan of one intervention is a plan of a set that contains it (the other controls at their no-control
+values), and a delay-optimal plan is a plan for an emission objective too. The receding-horizon MPC is a
+local, myopic optimizer, so with both controls, or with an emission objective, it can end below such a
+plan (measured on synthetic-merge: VSL+RM 58.7 % against RM alone 59.5 %; the CO2-optimal MPC with VSL
+emitted more CO2 than the delay-optimal one). An analysis therefore also runs, by default
+(``candidate_plans = "auto"``):
+
+- the MPC of each single intervention, when more than one is asked for;
+- the delay-optimal (TTS) MPC of the same interventions, when the objective is not TTS;
+
+re-simulates every plan on the exact model and reports the best by the objective measure. Every
+candidate's controllable shares stay in the result (``candidates``), so a planner also reads VSL alone and
+RM alone from a VSL+RM analysis, and the delay-optimal plan's emissions beside the emission-optimal plan's.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from ccong.controls import interventions_of
+from ccong.measures import MEASURES
+from ccong.model.ops import EXACT
+from ccong.model.simulate import Trajectory
+from ccong.optimize.feasibility import Plan
+from ccong.optimize.mpc import MpcRun, run_mpc
+from ccong.optimize.window import SolverLimits, WindowSolver
+from ccong.options import AnalysisOptions
+from ccong.plant import simulate_plan
+from ccong.result import Progress
+from ccong.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class CandidateSpec:
+    """One MPC an analysis runs: which interventions it controls and which measure it minimises."""
+
+    interventions: tuple[str, ...]
+    measure: str
+
+    @property
+    def label(self) -> str:
+        return f"{','.join(self.interventions)} / {self.measure}"
+
+
+@dataclass
+class Candidate:
+    spec: CandidateSpec
+    run: MpcRun
+    plan: Plan  # completed to every input of the analysis's interventions (absent controls at no control)
+    trajectory: Trajectory  # the plan re-simulated on the exact model
+    value: float  # the analysis's objective measure of that trajectory
+    seconds: float
+
+
+def candidate_specs(options: AnalysisOptions) -> list[CandidateSpec]:
+    """The analysis's own MPC first, then (``candidate_plans = "auto"``) each single intervention of a
+    multi-intervention set, then the delay-optimal MPC of the same set when the objective is not TTS."""
+    own = CandidateSpec(tuple(options.interventions), options.measure)
+    specs = [own]
+    if options.candidate_plans == "none":
+        return specs
+    if len(own.interventions) > 1:
+        specs += [CandidateSpec((key,), options.measure) for key in own.interventions]
+    if options.measure != "tts":
+        specs.append(CandidateSpec(own.interventions, "tts"))
+    return specs
+
+
+def run_candidates(
+    scenario: Scenario,
+    options: AnalysisOptions,
+    make_solver: Callable[[str], WindowSolver],
+    progress: Callable[[Progress], None] | None = None,
+    should_cancel: Callable[[], bool] | None = None,
+    deadline: float | None = None,
+) -> tuple[Candidate, list[Candidate]]:
+    """Run every candidate MPC, re-simulate its plan, and return (the best by the objective, all of them).
+    Ties go to the earlier candidate (the analysis's own MPC first). Progress counts the windows of all runs
+    together; ``make_solver(formulation)`` builds a window solver."""
+    specs = candidate_specs(options)
+    n_p, n_c = options.horizons
+    per_run = len(range(0, scenario.steps, n_c))
+    total = per_run * len(specs)
+    started = time.perf_counter()
+    objective = MEASURES[options.measure]
+    out: list[Candidate] = []
+    for index, spec in enumerate(specs):
+        run_options = options.model_copy(update={"interventions": list(spec.interventions), "measure": spec.measure})
+
+        def run_progress(p: Progress, done_before: int = index * per_run) -> None:
+            if progress is not None:
+                progress(Progress(done_before + p.windows_done, total, time.perf_counter() - started))
+
+        t0 = time.perf_counter()
+        run = run_mpc(
+            scenario.params, scenario.initial_model_state, scenario.exogenous,
+            solver=make_solver(run_options.resolved_formulation),
+            options=run_options, n_p=n_p, n_c=n_c, starts=options.starts,
+            limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
+            progress=run_progress, should_cancel=should_cancel, deadline=deadline,
+            relaxed_solver=make_solver("cap-inequality") if options.relaxed_start else None,
+        )
+        plan = complete_plan(scenario, options, run.plan)
+        traj = simulate_plan(scenario, plan)
+        value = float(objective.value(EXACT, scenario.params, traj))
+        out.append(Candidate(spec, run, plan, traj, value, time.perf_counter() - t0))
+    best = min(out, key=lambda c: c.value)  # min keeps the first of equal values
+    return best, out
+
+
+def complete_plan(scenario: Scenario, options: AnalysisOptions, plan: Plan) -> Plan:
+    """``plan`` with every input of the analysis's interventions, absent ones at their no-control values."""
+    p, steps = scenario.params, scenario.steps
+    full = dict(plan)
+    for kind in interventions_of(options.interventions):
+        if kind.input not in full:
+            full[kind.input] = kind.no_control(p, steps)
+    return full
+
+
+def candidates_report(scenario: Scenario, candidates: list[Candidate], chosen: Candidate,
+                      measure_shares: Callable[[Trajectory], dict[str, float]]) -> list[dict[str, Any]]:
+    """One row per candidate: what it controlled and minimised, every measure's controllable share of its
+    plan (``controllable``: {measure: share}), its failed windows and wall time, and whether it was chosen."""
+    rows = []
+    for c in candidates:
+        rows.append({
+            "interventions": list(c.spec.interventions),
+            "measure": c.spec.measure,
+            "label": c.spec.label,
+            "objective_value": c.value,
+            "controllable": measure_shares(c.trajectory),
+            "windows_failed": c.run.windows_failed,
+            "wall_s": round(c.seconds, 2),
+            "chosen": c is chosen,
+        })
+    return rows
+
