@@ -39,10 +39,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_service_sweep import drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
 
 
+def read_kind(path: str) -> str:
+    """What a read asks for, to split latencies: analysis, figure, list or decision chart."""
+    if "/figures/" in path:
+        return "figure"
+    if path.startswith("/api/v1/decision-chart"):
+        return "decision chart"
+    if "?" in path:
+        return "list"
+    return "analysis"
+
+
 class Stats:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.read_ms: list[float] = []
+        self.read_kind: list[str] = []
+        self.server_ms: list[float] = []
         self.errors: list[str] = []
         self.throttled = 0
         self.revalidated = 0
@@ -62,6 +75,10 @@ class Stats:
         ms = (time.perf_counter() - t0) * 1000
         with self.lock:
             self.read_ms.append(ms)
+            self.read_kind.append(read_kind(path))
+            timing = r.headers.get("server-timing", "")
+            if timing.startswith("app;dur="):
+                self.server_ms.append(float(timing.split("=", 1)[1]))
             if r.status_code == 304:
                 self.revalidated += 1
         if r.status_code == 304 and cached:
@@ -248,6 +265,15 @@ def main() -> int:
               f"left queued/running {counts['queued'] + counts['running']}")
         print(f"reads {lat.size}: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
               f"max {lat.max():.1f} ms")
+        if stats.server_ms:  # the service's own time to the response (Server-Timing), without the client's
+            srv = np.asarray(stats.server_ms)
+            print(f"  in the service (Server-Timing): p50 {np.percentile(srv, 50):.1f} ms, "
+                  f"p99 {np.percentile(srv, 99):.1f} ms, max {srv.max():.1f} ms")
+        kinds = np.asarray(stats.read_kind)
+        for kind in sorted(set(stats.read_kind)):
+            part = lat[kinds == kind]
+            print(f"  {kind}: {part.size} reads, p50 {np.percentile(part, 50):.1f} ms, "
+                  f"p99 {np.percentile(part, 99):.1f} ms, max {part.max():.1f} ms")
         print(f"of them 304 (If-None-Match on an ended analysis or figure) {stats.revalidated}")
         print(f"large uploads meanwhile ({args.uploads} threads): {dict(sorted(stats.uploads.items()))} by status")
         print(f"errors {len(stats.errors)}; 429 (per-agency cap, retried after Retry-After) {stats.throttled}")

@@ -65,8 +65,9 @@ def test_another_agency_gets_404_for_figures_sweeps_and_is_not_on_the_chart(
     assert other_client.get("/api/v1/sweeps").json()["items"] == []
     mine, theirs = client.get("/api/v1/decision-chart"), other_client.get("/api/v1/decision-chart")
     assert mine.status_code == 200 and theirs.status_code == 200
-    assert aid in mine.text and label in mine.text
-    assert aid not in theirs.text
+    # read as JSON: plotly's text escapes "/" and "<" (veh\/h), which a JSON reader undoes
+    assert aid in json.dumps(mine.json()) and label in json.dumps(mine.json())
+    assert aid not in json.dumps(theirs.json())
     # another agency cannot sweep or analyse this agency's scenario either
     sc = client.get(f"/api/v1/analyses/{aid}").json()["scenario_id"]
     assert other_client.post("/api/v1/sweeps", json={"scenario_id": sc, "values": [5000]}).status_code == 404

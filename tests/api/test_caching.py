@@ -35,3 +35,31 @@ def test_an_ended_analysis_and_its_figures_are_cacheable(client: TestClient, api
                            headers={"If-None-Match": fig.headers["etag"]})
             assert r.status_code == 304 and r.content == b""
     assert len(tags) == 4 and tag not in tags
+
+
+def _chart_ids(client: TestClient) -> set[str]:
+    chart = client.get("/api/v1/decision-chart")
+    assert chart.status_code == 200 and chart.headers["content-type"].startswith("application/json")
+    return {i for trace in chart.json()["data"] for i in (trace.get("customdata") or [])}
+
+
+def test_the_cached_decision_chart_follows_finished_and_deleted_analyses(client: TestClient,
+                                                                         api_settings: Settings) -> None:
+    """The chart is rebuilt only when the agency's succeeded analyses change: a new one appears on it, a
+    deleted one leaves it, and a read in between is the same answer."""
+    body = {"builtin": "synthetic-bottleneck", "steps": 20, "options": {"np": 10, "nc": 5}}
+    first = client.post("/api/v1/analyses", json=body | {"peak_demand_veh_h": 5600}).json()["id"]
+    assert run_job(first, api_settings.database_url, 1.0) == "succeeded"
+    assert first in _chart_ids(client)
+    before = client.get("/api/v1/decision-chart").content
+    assert client.get("/api/v1/decision-chart").content == before  # served again, unchanged
+    second = client.post("/api/v1/analyses", json=body | {"peak_demand_veh_h": 6000}).json()["id"]
+    assert second not in _chart_ids(client)  # queued: not on the chart yet
+    assert run_job(second, api_settings.database_url, 1.0) == "succeeded"
+    assert {first, second} <= _chart_ids(client)
+    assert client.delete(f"/api/v1/analyses/{first}").status_code == 204
+    ids = _chart_ids(client)
+    assert first not in ids and second in ids
+    # an ended analysis's answer is served from its cached text and still reads as the same analysis
+    a = client.get(f"/api/v1/analyses/{second}")
+    assert a.json()["id"] == second and a.json()["status"] == "succeeded" and a.json()["result"]["steps"] == 20

@@ -4,6 +4,7 @@ cancel between windows, figures and charts from the stored result. Jobs run in-p
 
 from __future__ import annotations
 
+import json
 import threading
 from typing import Any
 
@@ -152,7 +153,7 @@ def test_figures_tables_and_the_decision_chart_come_from_stored_results(
     assert client.get(f"/api/v1/analyses/{queued_aid}/figures/delay-bars").status_code == 404
     chart = client.get("/api/v1/decision-chart")
     assert chart.status_code == 200
-    text = chart.text
+    text = json.dumps(chart.json())  # plotly escapes "/" in its text; compare what a JSON reader sees
     labels = [client.get(f"/api/v1/analyses/{i}").json()["label"] for i in sweep["analyses"]]
     assert all(label in text for label in labels)
 

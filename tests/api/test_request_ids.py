@@ -16,6 +16,8 @@ def test_request_ids_on_answers_and_log_lines(client: TestClient, anonymous: Tes
     with caplog.at_level(logging.INFO):
         r = client.get("/api/v1/corridors", headers={"X-Request-ID": "trace-42"})
         assert r.headers["x-request-id"] == "trace-42"
+        timing = r.headers["server-timing"]  # the service's own time, W3C Server-Timing
+        assert timing.startswith("app;dur=") and float(timing.split("=", 1)[1]) >= 0.0
         generated = client.get("/api/v1/nope").headers["x-request-id"]  # a 404 too
         assert len(generated) == 32
         assert anonymous.get("/api/v1/corridors").headers["x-request-id"]  # and a 401

@@ -10,6 +10,9 @@ reading the result or building the figure. Answers depend on the caller's key, h
 from __future__ import annotations
 
 import hashlib
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
 from typing import Annotated
 
 from fastapi import Header
@@ -45,3 +48,24 @@ def not_modified(tag: str | None, if_none_match: str | None) -> Response | None:
     if tag in sent or "*" in sent:
         return Response(status_code=304, headers=headers(tag))
     return None
+
+
+_ENDED: OrderedDict[str, bytes] = OrderedDict()
+_ENDED_SIZE = 1024
+_ENDED_LOCK = threading.Lock()
+
+
+def ended_answer(tag: str, build: Callable[[], bytes]) -> bytes:
+    """The JSON text of an ended analysis's answer, built once per ETag: the tag names a version that never
+    changes, so every later reader (the dashboard polls, integrators re-read) gets the same bytes without
+    validating and encoding the summary again. The caller has checked the tenant before asking."""
+    with _ENDED_LOCK:
+        if tag in _ENDED:
+            _ENDED.move_to_end(tag)
+            return _ENDED[tag]
+    body = build()
+    with _ENDED_LOCK:
+        _ENDED[tag] = body
+        while len(_ENDED) > _ENDED_SIZE:
+            _ENDED.popitem(last=False)
+    return body

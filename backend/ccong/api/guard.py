@@ -84,7 +84,10 @@ class RequestId:
             if message["type"] == "http.response.start":
                 status = message["status"]
                 message.setdefault("headers", [])
-                message["headers"] = [*message["headers"], (b"x-request-id", rid.encode())]
+                # Server-Timing (W3C): the time the service spent until the response started, so a client
+                # tells the server's latency from its own (bench/bench_load.py prints both)
+                spent = f"app;dur={(time.perf_counter() - started) * 1000:.1f}".encode()
+                message["headers"] = [*message["headers"], (b"x-request-id", rid.encode()), (b"server-timing", spent)]
             await send(message)
 
         try:

@@ -1,13 +1,17 @@
 """Figures from stored results (never recomputed): plotly figure JSON built by ``ccong.figures``.
 
-A succeeded analysis never changes, so its figure JSON is cached per (analysis, name, units)."""
+Figures are served as the JSON text plotly writes (``FigureJson``), never as a dict that FastAPI would walk
+and encode again: a 720-step time-space figure is tens of thousands of numbers. A succeeded analysis never
+changes, so its figure text is cached per (analysis, name, units); the decision chart is cached per
+(agency, units) until the agency's set of succeeded analyses changes (``Repo.finished_version``)."""
 
 from __future__ import annotations
 
-import json
 import threading
 from collections import OrderedDict
 from typing import Any
+
+from starlette.responses import Response
 
 from ccong.api.errors import ApiError, not_found
 from ccong.db.models import Analysis, AnalysisStatus, Sweep
@@ -16,16 +20,38 @@ from ccong.result import AnalysisResult
 
 ANALYSIS_FIGURES = ("time-space", "speed-limits", "control-fields", "ramp-queues")
 SWEEP_FIGURES = ("delay-bars",)
-_CACHE: OrderedDict[tuple[str, str, str], dict[str, Any]] = OrderedDict()
+_CACHE: OrderedDict[tuple[str, ...], bytes] = OrderedDict()
 _CACHE_SIZE = 256
 _LOCK = threading.Lock()
 
 
-def _to_json(fig: Any) -> dict[str, Any]:
-    return json.loads(fig.to_json())  # type: ignore[no-any-return]
+class FigureJson(Response):
+    """A plotly figure's JSON text as the answer (``application/json``)."""
+
+    media_type = "application/json"
 
 
-def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> dict[str, Any]:
+def _to_json(fig: Any) -> bytes:
+    return fig.to_json().encode()  # type: ignore[no-any-return]
+
+
+def _cached(key: tuple[str, ...]) -> bytes | None:
+    with _LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key]
+    return None
+
+
+def _remember(key: tuple[str, ...], body: bytes) -> bytes:
+    with _LOCK:
+        _CACHE[key] = body
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return body
+
+
+def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
     if name in SWEEP_FIGURES:
         if a.sweep_id is None:
             raise ApiError(404, f"'{name}' is a figure of a sweep and analysis '{a.id}' is not part of one; "
@@ -39,23 +65,17 @@ def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> dict[str,
                        f" (and {', '.join(SWEEP_FIGURES)} for an analysis of a sweep)", "name")
     if a.status != AnalysisStatus.SUCCEEDED:
         raise ApiError(409, not_ready_message(a), "analysis_id")
-    key = (a.id, name, units)
-    with _LOCK:
-        if key in _CACHE:
-            _CACHE.move_to_end(key)
-            return _CACHE[key]
+    key = ("analysis", a.id, name, units)
+    hit = _cached(key)
+    if hit is not None:
+        return hit
     stored = repo.get_result(a.id)
     if stored is None:
         raise ApiError(409, f"analysis '{a.id}' has no stored result; resubmit it", "analysis_id")
     import ccong.figures as figures
 
     result = AnalysisResult.from_stored(stored.data, stored.fields_npz)
-    out = _to_json(figures.build(name, result, units))
-    with _LOCK:
-        _CACHE[key] = out
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return out
+    return _remember(key, _to_json(figures.build(name, result, units)))
 
 
 def not_ready_message(a: Analysis) -> str:
@@ -71,7 +91,7 @@ def not_ready_message(a: Analysis) -> str:
             "and submit it again (POST /api/v1/analyses)")
 
 
-def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> dict[str, Any]:
+def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> bytes:
     if name not in SWEEP_FIGURES:
         raise ApiError(404, f"no figure '{name}' for a sweep; the figures of a sweep are {', '.join(SWEEP_FIGURES)}"
                        f"; per-analysis figures ({', '.join(ANALYSIS_FIGURES)}) are under /analyses/{{id}}/figures",
@@ -103,7 +123,13 @@ def decision_points(repo: Repo) -> list[dict[str, Any]]:
     ]
 
 
-def decision_chart(repo: Repo, units: str) -> dict[str, Any]:
+def decision_chart(repo: Repo, units: str) -> bytes:
+    """The agency's decision chart, rebuilt only when its succeeded analyses changed (one finished, one
+    deleted): every reader of the dashboard's home page asks for it."""
     import ccong.figures as figures
 
-    return _to_json(figures.decision_chart(decision_points(repo), units))
+    key = ("decision-chart", repo.agency_id, units, *repo.finished_version())
+    hit = _cached(key)
+    if hit is not None:
+        return hit
+    return _remember(key, _to_json(figures.decision_chart(decision_points(repo), units)))

@@ -285,6 +285,16 @@ class Repo:
         ).all()
         return {r[0]: r[1] for r in rows}
 
+    def finished_version(self) -> tuple[str, str]:
+        """What changes whenever the agency's set of succeeded analyses does: one more ends (the latest end
+        time moves) or one is deleted (the count drops). A cache of anything built over them is valid while
+        this holds (labels and results of an ended analysis never change)."""
+        count, last = self.s.execute(
+            select(func.count(Analysis.id), func.max(Analysis.finished_at))
+            .where(Analysis.agency_id == self.agency_id, Analysis.status == AnalysisStatus.SUCCEEDED)
+        ).one()
+        return str(count), last.isoformat() if last is not None else ""
+
     def finished_with_summary(self, limit: int = 1000) -> Sequence[tuple[Analysis, dict[str, Any]]]:
         rows = self.s.execute(
             select(Analysis, AnalysisResultRow.summary)

@@ -18,7 +18,7 @@ from ccong.api.schemas import (
     ErrorOut,
     Units,
 )
-from ccong.api.stored_figures import analysis_figure
+from ccong.api.stored_figures import FigureJson, analysis_figure
 from ccong.db.models import TERMINAL, AnalysisStatus
 from ccong.scenario import Scenario
 
@@ -104,10 +104,16 @@ def get_analysis(analysis_id: str, repo: RepoDep, response: Response,
     unchanged = caching.not_modified(tag, if_none_match)
     if unchanged is not None:
         return unchanged
-    response.headers.update(caching.headers(tag))
-    # the summary column only: the result row also holds the per-window records and the fields' npz (MBs)
-    summary = repo.summaries([a.id]).get(a.id) if a.status == AnalysisStatus.SUCCEEDED else None
-    return services.analysis_out(a, summary)
+    def answer() -> AnalysisOut:
+        # the summary column only: the result row also holds the per-window records and the fields' npz (MBs)
+        summary = repo.summaries([a.id]).get(a.id) if a.status == AnalysisStatus.SUCCEEDED else None
+        return services.analysis_out(a, summary)
+
+    if tag is None:  # queued or running: it changes as it runs
+        response.headers.update(caching.headers(tag))
+        return answer()
+    body = caching.ended_answer(tag, lambda: answer().model_dump_json().encode())
+    return Response(body, media_type="application/json", headers=caching.headers(tag))
 
 
 @router.post(
@@ -145,6 +151,4 @@ def get_figure(analysis_id: str, name: AnalysisFigure, repo: RepoDep, response: 
     unchanged = caching.not_modified(tag, if_none_match)
     if unchanged is not None:
         return unchanged
-    figure = analysis_figure(repo, a, name, units)
-    response.headers.update(caching.headers(tag))
-    return figure
+    return FigureJson(analysis_figure(repo, a, name, units), headers=caching.headers(tag))

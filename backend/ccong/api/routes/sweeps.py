@@ -11,7 +11,7 @@ from ccong.api import deletion, limits, services, webhooks
 from ccong.api.deps import IdempotencyKey, QueueDep, RepoDep, SettingsDep, strict_body
 from ccong.api.errors import ApiError, not_found
 from ccong.api.schemas import ErrorOut, SweepCreate, SweepFigure, SweepList, SweepOut, Units
-from ccong.api.stored_figures import sweep_figure
+from ccong.api.stored_figures import FigureJson, sweep_figure
 from ccong.scenario import Scenario
 
 router = APIRouter(tags=["sweeps"])
@@ -116,11 +116,13 @@ def get_sweep(sweep_id: str, repo: RepoDep) -> SweepOut:
 
 @router.get(
     "/sweeps/{sweep_id}/figures/{name}",
+    response_model=dict[str, Any],
     responses={404: {"model": ErrorOut}},
     summary="Plotly figure JSON of a sweep: delay-bars",
 )
-def get_sweep_figure(sweep_id: str, name: SweepFigure, repo: RepoDep, units: Units = Query("metric")) -> dict[str, Any]:
+def get_sweep_figure(sweep_id: str, name: SweepFigure, repo: RepoDep,
+                     units: Units = Query("metric")) -> dict[str, Any] | Response:
     sweep = repo.get_sweep(sweep_id)
     if sweep is None:
         raise not_found("sweep", sweep_id)
-    return sweep_figure(repo, sweep, name, units)
+    return FigureJson(sweep_figure(repo, sweep, name, units))
