@@ -9,7 +9,8 @@ emitted more CO2 than the delay-optimal one). An analysis therefore also runs, b
 (``candidate_plans = "auto"``):
 
 - the MPC of each single intervention, when more than one is asked for;
-- the delay-optimal (TTS) MPC of the same interventions, when the objective is not TTS;
+- the delay-optimal (TTS) MPC of the same interventions and of each single one, when the objective is not
+  TTS;
 
 re-simulates every plan on the exact model and reports the best by the objective measure. Every
 candidate's controllable shares stay in the result (``candidates``), so a planner also reads VSL alone and
@@ -60,16 +61,15 @@ class Candidate:
 
 def candidate_specs(options: AnalysisOptions) -> list[CandidateSpec]:
     """The analysis's own MPC first, then (``candidate_plans = "auto"``) each single intervention of a
-    multi-intervention set, then the delay-optimal MPC of the same set when the objective is not TTS."""
+    multi-intervention set, then, when the objective is not TTS, the delay-optimal MPC of the set and of
+    each single intervention. So the candidates of a set always contain those of each of its single
+    interventions under the same measure, and VSL+RM cannot report less than VSL or RM alone."""
     own = CandidateSpec(tuple(options.interventions), options.measure)
-    specs = [own]
     if options.candidate_plans == "none":
-        return specs
-    if len(own.interventions) > 1:
-        specs += [CandidateSpec((key,), options.measure) for key in own.interventions]
-    if options.measure != "tts":
-        specs.append(CandidateSpec(own.interventions, "tts"))
-    return specs
+        return [own]
+    sets = [own.interventions] + ([(key,) for key in own.interventions] if len(own.interventions) > 1 else [])
+    measures = [own.measure] + (["tts"] if own.measure != "tts" else [])
+    return [CandidateSpec(s, m) for m in measures for s in sets]
 
 
 def run_candidates(

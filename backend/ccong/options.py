@@ -89,7 +89,7 @@ class AnalysisOptions(BaseModel):
     candidate_plans: Literal["auto", "none"] = Field(
         default="auto",
         description="auto: also run the MPC of each single intervention (when several are asked for) and the "
-        "delay-optimal MPC (when the measure is not tts), and report the best plan by the measure, since each "
+        "delay-optimal MPCs of those (when the measure is not tts), and report the best plan by the measure, since each "
         "is a plan of this problem; none: this analysis's MPC only. Every run is listed in the result's "
         "candidates",
     )

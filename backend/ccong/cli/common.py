@@ -178,7 +178,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="also solve the whole period as one NLP and report the gap (summary.bound)")
     i.add_argument("--candidate-plans", choices=["auto", "none"], default="auto",
                    help="auto (default): also run each single intervention's MPC (with several) and the "
-                        "delay-optimal MPC (for a measure other than tts), and keep the best plan by the "
+                        "delay-optimal MPCs of those (for a measure other than tts), and keep the best plan by the "
                         "measure (summary.candidates lists each); none: this MPC only")
 
 
