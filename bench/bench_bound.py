@@ -56,7 +56,7 @@ def run(job: dict[str, Any]) -> dict[str, Any]:
     row = {"scenario": job["scenario"], "peak": job.get("peak"), "starts": job["starts"], "mpc": b["mpc"],
            "full_horizon": b["full_horizon"], "best": b["best"], "gap_pp": b["gap_pp"],
            "limit": b["limit_stopped_a_solve"], "windows_failed": s["windows_failed"],
-           "full_horizon_s": b["full_horizon_wall_s"], "wall_s": time.perf_counter() - t0,
+           "full_horizon_s": b["full_horizon_wall_s"], "full_horizon_cpu_s": b["full_horizon_cpu_s"], "wall_s": time.perf_counter() - t0,
            "cpu_s": time.process_time() - cpu0}
     for name, c in (s.get("controllers") or {}).items():
         # the realizable share of the bound: the delay the controller removes over the delay the best plan
@@ -72,14 +72,15 @@ def table(rows: list[dict[str, Any]]) -> str:
 
     lines = ["| scenario | starts | MPC CC % | full-horizon CC % | best % | gap (points) | IPOPT limit hit | "
              "failed windows | MTFC CC % (share of bound %) | thresholds CC % (share of bound %) | "
-             "full-horizon s | total s | total CPU s |", "|" + "---|" * 13]
+             "full-horizon s (CPU s) | total s | total CPU s |", "|" + "---|" * 13]
     for r in rows:
         name = "I-24 11/30" if r["scenario"] == "i24" else f"peak {r['peak']:g}"
         ctrl = [f"{pct(r.get(f'{c}_cc'))} ({pct(r.get(f'{c}_share_of_bound'))})" if f"{c}_cc" in r else "-"
                 for c in CONTROLLERS]
         lines.append(f"| {name} | {r['starts']} | {100 * r['mpc']:.2f} | {100 * r['full_horizon']:.2f} | "
                      f"{100 * r['best']:.2f} | {r['gap_pp']:.2f} | {'yes' if r['limit'] else 'no'} | "
-                     f"{r['windows_failed']} | {ctrl[0]} | {ctrl[1]} | {r['full_horizon_s']:.0f} | "
+                     f"{r['windows_failed']} | {ctrl[0]} | {ctrl[1]} | {r['full_horizon_s']:.0f} "
+                     f"({r.get('full_horizon_cpu_s') or float('nan'):.0f}) | "
                      f"{r['wall_s']:.0f} | {r['cpu_s']:.0f} |")
     return "\n".join(lines)
 

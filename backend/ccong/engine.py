@@ -190,7 +190,7 @@ def bound_report(scenario: Scenario, options: AnalysisOptions, run: Any, measure
     mpc_share = float(m["controllable"])
     limit_hit = any(a.get("outcome") == "limit" for w in run.windows for a in w.attempts)
     out: dict[str, Any] = {"measure": key, "mpc": mpc_share, "starts": options.starts, "full_horizon": None,
-                           "full_horizon_wall_s": None, "full_horizon_source": None,
+                           "full_horizon_wall_s": None, "full_horizon_cpu_s": None, "full_horizon_source": None,
                            "upper_bound": None, "upper_bound_note": UPPER_BOUND_NOTE}
     traj = None
     if full is not None:
@@ -198,7 +198,8 @@ def bound_report(scenario: Scenario, options: AnalysisOptions, run: Any, measure
         value = float(MEASURES[key].value(EXACT, scenario.params, traj))
         excess = m["uncontrolled"] - m["floor"]
         share = 1.0 - (value - m["floor"]) / excess if excess > 1e-9 * max(abs(m["uncontrolled"]), 1.0) else 0.0
-        out.update(full_horizon=share, full_horizon_wall_s=full.seconds, full_horizon_source=full.source,
+        out.update(full_horizon=share, full_horizon_wall_s=full.seconds, full_horizon_cpu_s=full.cpu_seconds,
+                   full_horizon_source=full.source,
                    full_horizon_attempts=full.attempts)
         limit_hit = limit_hit or full.stopped_by_limit
     best = max(v for v in (out["mpc"], out["full_horizon"]) if v is not None)

@@ -122,6 +122,7 @@ def test_the_full_horizon_optimum_is_never_worse_than_its_mpc_start(jammed_scena
     assert bound["full_horizon"] >= bound["mpc"] - 1e-9
     assert bound["gap_pp"] == pytest.approx(100 * (bound["best"] - bound["mpc"]))
     assert bound["limit_stopped_a_solve"] is False
+    assert bound["full_horizon_cpu_s"] > 0.0 and bound["full_horizon_wall_s"] > 0.0  # both reported
     replay = simulate_plan(s, result.fields["speed_limits_full_horizon"])
     assert np.array_equal(replay.v, result.fields["speed_full_horizon"])
 

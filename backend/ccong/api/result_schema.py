@@ -77,6 +77,8 @@ class BoundReport(_Open):
     limit_stopped_a_solve: bool | None = Field(default=None, description="an IPOPT iteration or time limit "
                                                "stopped a solve")
     full_horizon_wall_s: Num = None
+    full_horizon_cpu_s: Num = Field(default=None, description="CPU seconds of the full-horizon solve (the wall "
+                                    "time includes waiting on a busy machine)")
     full_horizon_source: str | None = None
     upper_bound: Num = Field(default=None, description="a certified upper bound, where one is known")
     upper_bound_note: str | None = None

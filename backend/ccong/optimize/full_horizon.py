@@ -38,7 +38,8 @@ class FullHorizonResult:
     plan: Plan  # the best plan found, control input -> (T, size)
     value: float  # its exact measure (TTS, veh-h, unless another measure is optimised)
     source: str  # which start or solve gave it
-    seconds: float
+    seconds: float  # wall time
+    cpu_seconds: float = 0.0  # this process's CPU time: the wall time on a busy machine overstates the cost
     attempts: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -52,7 +53,7 @@ def full_horizon_optimum(
 ) -> FullHorizonResult:
     """Solve the whole period as one NLP from the MPC's plan and from the best constant plan of the cascade;
     return the best re-simulated plan among those starts and solutions."""
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     limits = limits or SolverLimits(max_iter=3000, max_cpu_s=600.0)
     problem = WindowProblem(p, start, exo, 0, None, options)
     mpc_start = make_start(problem, "mpc", feasible_plan(problem, mpc_plan))
@@ -75,4 +76,5 @@ def full_horizon_optimum(
         if feasible and exact < best_value:
             best_plan, best_value, best_source = sol.plan, exact, f"full-horizon NLP from {cand.name}"
     return FullHorizonResult(plan=best_plan, value=float(best_value), source=best_source,
-                             seconds=time.perf_counter() - t0, attempts=attempts)
+                             seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - cpu0,
+                             attempts=attempts)
