@@ -33,7 +33,7 @@ from ccong.optimize.mpc import MpcRun, run_mpc
 from ccong.optimize.window import SolverLimits, WindowSolver
 from ccong.options import AnalysisOptions
 from ccong.plant import simulate_plan
-from ccong.result import Progress
+from ccong.result import BudgetExceeded, Progress
 from ccong.scenario import Scenario
 
 
@@ -79,10 +79,12 @@ def run_candidates(
     progress: Callable[[Progress], None] | None = None,
     should_cancel: Callable[[], bool] | None = None,
     deadline: float | None = None,
-) -> tuple[Candidate, list[Candidate]]:
-    """Run every candidate MPC, re-simulate its plan, and return (the best by the objective, all of them).
-    Ties go to the earlier candidate (the analysis's own MPC first). Progress counts the windows of all runs
-    together; ``make_solver(formulation)`` builds a window solver."""
+) -> tuple[Candidate, list[Candidate], list[str]]:
+    """Run every candidate MPC, re-simulate its plan, and return (the best by the objective, all of them,
+    the labels of those the time budget left out). Ties go to the earlier candidate (the analysis's own MPC
+    first). When ``deadline`` passes after the analysis's own MPC finished, the remaining candidates are
+    skipped rather than the analysis failed. Progress counts the windows of all runs together;
+    ``make_solver(formulation)`` builds a window solver."""
     specs = candidate_specs(options)
     n_p, n_c = options.horizons
     per_run = len(range(0, scenario.steps, n_c))
@@ -90,6 +92,7 @@ def run_candidates(
     started = time.perf_counter()
     objective = MEASURES[options.measure]
     out: list[Candidate] = []
+    skipped: list[str] = []
     for index, spec in enumerate(specs):
         run_options = options.model_copy(update={"interventions": list(spec.interventions), "measure": spec.measure})
 
@@ -98,20 +101,27 @@ def run_candidates(
                 progress(Progress(done_before + p.windows_done, total, time.perf_counter() - started))
 
         t0 = time.perf_counter()
-        run = run_mpc(
-            scenario.params, scenario.initial_model_state, scenario.exogenous,
-            solver=make_solver(run_options.resolved_formulation),
-            options=run_options, n_p=n_p, n_c=n_c, starts=options.starts,
-            limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
-            progress=run_progress, should_cancel=should_cancel, deadline=deadline,
-            relaxed_solver=make_solver("cap-inequality") if options.relaxed_start else None,
-        )
+        try:
+            run = run_mpc(
+                scenario.params, scenario.initial_model_state, scenario.exogenous,
+                solver=make_solver(run_options.resolved_formulation),
+                options=run_options, n_p=n_p, n_c=n_c, starts=options.starts,
+                limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
+                progress=run_progress, should_cancel=should_cancel, deadline=deadline,
+                relaxed_solver=make_solver("cap-inequality") if options.relaxed_start else None,
+            )
+        except BudgetExceeded:
+            if not out:  # the analysis's own MPC did not finish: nothing to report
+                raise
+            skipped.append(spec.label)
+            break
         plan = complete_plan(scenario, options, run.plan)
         traj = simulate_plan(scenario, plan)
         value = float(objective.value(EXACT, scenario.params, traj))
         out.append(Candidate(spec, run, plan, traj, value, time.perf_counter() - t0))
     best = min(out, key=lambda c: c.value)  # min keeps the first of equal values
-    return best, out
+    skipped += [spec.label for spec in specs[len(out) + len(skipped):]]
+    return best, out, skipped
 
 
 def complete_plan(scenario: Scenario, options: AnalysisOptions, plan: Plan) -> Plan:

@@ -62,7 +62,7 @@ def run_analysis(
     uncontrolled = simulate_plan(scenario, None)
     deadline = time.monotonic() + options.max_total_s if options.max_total_s else None
     _check_interventions(scenario, options)
-    chosen, candidates = run_candidates(
+    chosen, candidates, skipped = run_candidates(
         scenario, options, lambda formulation: make_solver(options.backend, formulation),
         progress=progress, should_cancel=should_cancel, deadline=deadline)
     run = chosen.run
@@ -78,6 +78,9 @@ def run_analysis(
         if broken:
             notes.append(f"applied limits break operational constraints: {broken}")
     notes += _queue_notes(scenario, options, controlled)
+    if skipped:
+        notes.append(f"the time budget (max_total_s) ran out before the candidate MPCs {', '.join(skipped)}; "
+                     "the result is the best of those that ran (raise max_total_s for all)")
     if metrics.congested and metrics.controllable_congestion < 0:
         notes.append("the controlled run is slower than the uncontrolled one: the MPC found no useful control")
     if run.windows_failed:

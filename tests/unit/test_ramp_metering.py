@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -125,3 +127,30 @@ def test_held_rates_obey_the_hold() -> None:
     assert rates.min() >= 200.0 - 1e-6
     for block in range(0, len(rates), 5):
         assert np.ptp(rates[block : block + 5]) < 1e-6
+
+
+def test_a_time_budget_spent_after_the_own_mpc_skips_the_other_candidates(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The analysis's own MPC finished: when the budget runs out before the other candidates, they are
+    skipped and named, and the result is the own MPC's (not a failed analysis)."""
+    import time as real_time
+    import types
+
+    import ccong.optimize.mpc as mpc
+    from ccong.candidate_plans import run_candidates
+    from ccong.engine import make_solver
+
+    s = synthetic_merge(steps=40)
+    options = AnalysisOptions(np=10, nc=5, interventions=["vsl", "rm"])
+    made: list[str] = []
+    start = real_time.monotonic()
+
+    def solver(formulation: str) -> Any:
+        made.append(formulation)
+        if len(made) > 2:  # the second candidate starts: the MPC's clock is past the deadline
+            late = types.SimpleNamespace(monotonic=lambda: start + 1e9, perf_counter=real_time.perf_counter)
+            monkeypatch.setattr(mpc, "time", late)
+        return make_solver("casadi", formulation)
+
+    best, ran, skipped = run_candidates(s, options, solver, deadline=start + 1e6)
+    assert [c.spec.label for c in ran] == ["vsl,rm / tts"] and best is ran[0]
+    assert skipped == ["vsl / tts", "rm / tts"]
