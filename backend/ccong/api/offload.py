@@ -4,10 +4,12 @@ with the requests the API answers meanwhile.
 A thread keeps the event loop free but not the interpreter: a CSV table or a JSON scenario of thousands of
 steps is pure-Python work, and while it runs every other request of the process waits for the GIL (the load
 bench saw reads slow down while two upload threads parsed). :func:`run` sends such a function to a small
-process pool (spawned, at nice +10 like the embedded job pool, ignoring SIGINT, ending itself when the server
-vanishes) and gives back its result, or raises the same refusal the function raised there (an ``ApiError``,
+process pool (spawned, at the API's priority, above the solvers' nice +10, ignoring SIGINT, ending itself
+when the server vanishes) and gives back its result, or raises the same refusal the function raised there (an ``ApiError``,
 or the validation errors as a 422), converted to plain data on the way because exceptions do not pickle
-reliably. Small bodies are parsed in a thread: starting a process costs more than they do.
+reliably. Small bodies are parsed in a thread: starting a process costs more than they do. The same process
+builds figures from stored results (``run_in_process``, from the figure routes): a 720-step time-space
+figure is pure-Python work too.
 """
 
 from __future__ import annotations
@@ -29,17 +31,23 @@ from ccong.api.errors import ApiError, ValidationItems, validation_items
 
 log = logging.getLogger("ccong.api.offload")
 T = TypeVar("T")
-#: bodies below this are parsed in a thread of the API process
-PROCESS_BYTES = 256 * 1024
+#: bodies below this are parsed in a thread of the API process (a one-day series at 10 s, 8,640 rows, is
+#: about 220 kB: its parse held the API's GIL for tens of ms, seen in a profile of the load bench)
+PROCESS_BYTES = 64 * 1024
+#: the processes, one per kind of work: "uploads" (parsing) and "figures" (built from stored results), so
+#: that a reader waiting for a figure does not queue behind a large upload's parse
+LANES = ("uploads", "figures")
 _lock = threading.Lock()
-_pool: ProcessPoolExecutor | None = None
+_pools: dict[str, ProcessPoolExecutor] = {}
 
 
 def _new_pool() -> ProcessPoolExecutor:
     from ccong.jobs.local import _pool_process_init
 
+    # at the API's own priority: what it computes is on a request's path (a reader waits for the figure),
+    # unlike the solvers below it
     return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_pool_process_init, initargs=(os.getpid(),))
+                               initializer=_pool_process_init, initargs=(os.getpid(), 0))
 
 
 def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -62,33 +70,40 @@ def _unpack(out: tuple[Any, ...]) -> Any:
 
 async def run(fn: Callable[..., T], *args: Any, size: int) -> T:
     """``fn(*args)`` in the parsing process when the upload is large (``size`` bytes), else in a thread."""
-    global _pool
     if size < PROCESS_BYTES:
         return await run_in_threadpool(fn, *args)
     loop = asyncio.get_running_loop()
+    return await loop.run_in_executor(None, lambda: run_in_process(fn, *args))
+
+
+def run_in_process(fn: Callable[..., T], *args: Any, lane: str = "uploads") -> T:
+    """``fn(*args)`` in the ``lane``'s process, from a thread that may block on it (a sync route's thread):
+    the API's interpreter stays free for other requests while it runs. A process that died is replaced
+    once."""
+    assert lane in LANES
     for attempt in (1, 2):
         with _lock:
-            if _pool is None:
-                _pool = _new_pool()
-            pool = _pool
+            pool = _pools.get(lane)
+            if pool is None:
+                pool = _pools[lane] = _new_pool()
         try:
-            return _unpack(await loop.run_in_executor(pool, _call, fn, args))  # type: ignore[no-any-return]
+            return _unpack(pool.submit(_call, fn, args).result())  # type: ignore[no-any-return]
         except BrokenProcessPool:  # the parsing process died (killed, out of memory): a new one, once
             log.warning("the upload parsing process died; starting a new one")
             with _lock:
-                if _pool is pool:
-                    _pool = None
+                if _pools.get(lane) is pool:
+                    del _pools[lane]
             if attempt == 2:
                 raise
     raise AssertionError("unreachable")
 
 
 def close() -> None:
-    """End the parsing process (the service stops)."""
-    global _pool
+    """End the parsing and figure processes (the service stops)."""
     with _lock:
-        pool, _pool = _pool, None
-    if pool is not None:
+        pools = list(_pools.values())
+        _pools.clear()
+    for pool in pools:
         processes = list((getattr(pool, "_processes", None) or {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in processes:

@@ -72,10 +72,17 @@ def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
     stored = repo.get_result(a.id)
     if stored is None:
         raise ApiError(409, f"analysis '{a.id}' has no stored result; resubmit it", "analysis_id")
+    from ccong.api.offload import run_in_process
+
+    return _remember(key, run_in_process(figure_json, name, stored.data, stored.fields_npz, units,
+                                         lane="figures"))
+
+
+def figure_json(name: str, data: dict[str, Any], fields_npz: bytes, units: str) -> bytes:
+    """One figure of a stored result as JSON text (run in the parsing process: see ``api.offload``)."""
     import ccong.figures as figures
 
-    result = AnalysisResult.from_stored(stored.data, stored.fields_npz)
-    return _remember(key, _to_json(figures.build(name, result, units)))
+    return _to_json(figures.build(name, AnalysisResult.from_stored(data, fields_npz), units))
 
 
 def not_ready_message(a: Analysis) -> str:

@@ -20,6 +20,9 @@ class NulInText(ValueError):
         self.field = field
 
 
+_MAY_HOLD_TEXT = (str, dict, list, tuple)
+
+
 def _nul_path(value: Any, path: str) -> str | None:
     stack = [(value, path)]
     while stack:
@@ -31,9 +34,11 @@ def _nul_path(value: Any, path: str) -> str | None:
             for k, v in node.items():
                 if isinstance(k, str) and "\x00" in k:
                     return at
-                stack.append((v, f"{at}.{k}"))
+                if isinstance(v, _MAY_HOLD_TEXT):
+                    stack.append((v, f"{at}.{k}"))
         elif isinstance(node, (list, tuple)):
-            stack.extend((v, f"{at}[{i}]") for i, v in enumerate(node))
+            # a scenario's series are lists of thousands of numbers: no path string is built for a number
+            stack.extend((v, f"{at}[{i}]") for i, v in enumerate(node) if isinstance(v, _MAY_HOLD_TEXT))
     return None
 
 

@@ -36,11 +36,13 @@ POOL_NICENESS = 10
 STOP_GRACE_S = 5.0
 
 
-def _pool_process_init(server_pid: int) -> None:
-    """In each pool process: ignore SIGINT, lower the CPU priority, and exit if the server dies."""
+def _pool_process_init(server_pid: int, niceness: int = POOL_NICENESS) -> None:
+    """In each pool process: ignore SIGINT, lower the CPU priority by ``niceness``, and exit if the server
+    dies."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        os.nice(POOL_NICENESS)
+        if niceness:
+            os.nice(niceness)
     except OSError:  # not permitted here: run at the same priority
         pass
 
