@@ -314,7 +314,8 @@ def c_max_queue(problem: WindowProblem) -> np.ndarray:
 
 #: built NLPs and their IPOPT instances, reused by every analysis of the same corridor in a process
 #: (sweeps, workers, tests); keyed by parameter values, not object identity
-_CACHE: dict[tuple[Any, ...], tuple[tuple[ca.Function, np.ndarray, np.ndarray, int], dict[int, _BuiltWindow]]] = {}
+_CACHE: dict[tuple[Any, ...], tuple[tuple[ca.Function, np.ndarray, np.ndarray, int], list[WindowControl],
+                                   dict[int, _BuiltWindow]]] = {}
 _CACHE_SIZE = 8
 
 
@@ -327,13 +328,13 @@ def _params_key(p: Params) -> tuple[Any, ...]:
 def _cached_window(p: Params, options: AnalysisOptions, k: int, eps: float, formulation: str) -> _BuiltWindow:
     key = (_params_key(p), _options_key(options), eps, formulation)
     entry = _CACHE.get(key)
-    controls = window_controls(interventions_of(options.interventions), p, options, formulation)
     if entry is None:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        entry = (one_step_function(p, options, eps, formulation, controls), {})
+        controls = window_controls(interventions_of(options.interventions), p, options, formulation)
+        entry = (one_step_function(p, options, eps, formulation, controls), controls, {})
         _CACHE[key] = entry
-    (f_step, lb, ub, n_cap), windows = entry
+    (f_step, lb, ub, n_cap), controls, windows = entry  # a hit reuses the controls the step was built with
     if k not in windows:
         windows[k] = _BuiltWindow(f_step, p, k, options, controls, (lb, ub), n_cap)
     return windows[k]
