@@ -27,11 +27,14 @@ I24_PARAMS = ROOT / "examples" / "i24-2022-11-30-params.json"
 
 #: sweep -> (ccong.sweeps.CONSTRAINTS key, values, unit); holds in steps of 10 s
 SWEEPS: dict[str, tuple[str, list[float], str]] = {
-    "hold": ("hold", [1, 3, 6, 12, 18, 30, 60], "steps of 10 s"),
-    "min-speed": ("min-speed", [0, 10, 20, 30, 40, 50, 60, 70, 80, 90], "km/h"),
-    "temporal": ("temporal", [10, 5, 3, 2, 1.5], "km/h per step (S_spat = 25)"),
-    "spatial": ("spatial", [10, 5, 3, 2, 1.5], "km/h between segments (S_temp = 25)"),
+    "hold": ("hold", [1, 6, 12, 30], "steps of 10 s"),
+    "min-speed": ("min-speed", [0, 30, 50, 70, 90], "km/h"),
+    "temporal": ("temporal", [10, 5, 1.5], "km/h per step (S_spat = 25)"),
+    "spatial": ("spatial", [10, 5, 1.5], "km/h between segments (S_temp = 25)"),
 }
+#: the paper's grids are finer (hold 10 s to 10 min, U_min every 10 km/h); these values bracket each of its
+#: statements below (10 s / 1 min / 2 min / 5 min holds, U_min 0-50 and 90, bounds 10 to 1.5) in what one
+#: run on the 2-core machine can afford (a constrained I-24 run takes minutes, binding-set formulation)
 
 #: the paper's statements on 11/30 (section "Operational Constraints on Controllable Congestion")
 PAPER = {
