@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
@@ -24,6 +25,14 @@ _MAY_HOLD_TEXT = (str, dict, list, tuple)
 
 
 def _nul_path(value: Any, path: str) -> str | None:
+    if isinstance(value, (dict, list, tuple)):
+        # the usual answer (no NUL) from one C-speed pass: JSON writes a NUL as \u0000; only a hit (or
+        # that text typed literally) pays for the walk that names the path
+        try:
+            if "\\u0000" not in json.dumps(value, default=str):
+                return None
+        except (TypeError, ValueError):
+            pass
     stack = [(value, path)]
     while stack:
         node, at = stack.pop()
