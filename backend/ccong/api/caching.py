@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import threading
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from typing import Annotated
 
 from fastapi import Header
@@ -50,22 +50,33 @@ def not_modified(tag: str | None, if_none_match: str | None) -> Response | None:
     return None
 
 
-_ENDED: OrderedDict[str, bytes] = OrderedDict()
-_ENDED_SIZE = 1024
-_ENDED_LOCK = threading.Lock()
+class BytesCache:
+    """A thread-safe LRU of answer texts: ``get_or_build(key, build)`` returns the cached bytes or builds,
+    keeps and returns them (the least recently used beyond ``size`` are dropped)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict[Hashable, bytes] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get_or_build(self, key: Hashable, build: Callable[[], bytes]) -> bytes:
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        body = build()  # outside the lock: a build may take a while (a figure)
+        with self._lock:
+            self._items[key] = body
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return body
+
+
+_ENDED = BytesCache(1024)
 
 
 def ended_answer(tag: str, build: Callable[[], bytes]) -> bytes:
     """The JSON text of an ended analysis's answer, built once per ETag: the tag names a version that never
     changes, so every later reader (the dashboard polls, integrators re-read) gets the same bytes without
     validating and encoding the summary again. The caller has checked the tenant before asking."""
-    with _ENDED_LOCK:
-        if tag in _ENDED:
-            _ENDED.move_to_end(tag)
-            return _ENDED[tag]
-    body = build()
-    with _ENDED_LOCK:
-        _ENDED[tag] = body
-        while len(_ENDED) > _ENDED_SIZE:
-            _ENDED.popitem(last=False)
-    return body
+    return _ENDED.get_or_build(tag, build)

@@ -7,12 +7,11 @@ changes, so its figure text is cached per (analysis, name, units); the decision 
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
 from typing import Any
 
 from starlette.responses import Response
 
+from ccong.api.caching import BytesCache
 from ccong.api.errors import ApiError, not_found
 from ccong.db.models import Analysis, AnalysisStatus, Sweep
 from ccong.db.repo import Repo
@@ -20,9 +19,8 @@ from ccong.result import AnalysisResult
 
 ANALYSIS_FIGURES = ("time-space", "speed-limits", "control-fields", "ramp-queues")
 SWEEP_FIGURES = ("delay-bars",)
-_CACHE: OrderedDict[tuple[str, ...], bytes] = OrderedDict()
-_CACHE_SIZE = 256
-_LOCK = threading.Lock()
+#: figure texts per (kind, analysis or agency, name or version, units)
+_FIGURES = BytesCache(256)
 
 
 class FigureJson(Response):
@@ -33,22 +31,6 @@ class FigureJson(Response):
 
 def _to_json(fig: Any) -> bytes:
     return fig.to_json().encode()  # type: ignore[no-any-return]
-
-
-def _cached(key: tuple[str, ...]) -> bytes | None:
-    with _LOCK:
-        if key in _CACHE:
-            _CACHE.move_to_end(key)
-            return _CACHE[key]
-    return None
-
-
-def _remember(key: tuple[str, ...], body: bytes) -> bytes:
-    with _LOCK:
-        _CACHE[key] = body
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return body
 
 
 def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
@@ -65,17 +47,16 @@ def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
                        f" (and {', '.join(SWEEP_FIGURES)} for an analysis of a sweep)", "name")
     if a.status != AnalysisStatus.SUCCEEDED:
         raise ApiError(409, not_ready_message(a), "analysis_id")
-    key = ("analysis", a.id, name, units)
-    hit = _cached(key)
-    if hit is not None:
-        return hit
+    return _FIGURES.get_or_build(("analysis", a.id, name, units), lambda: _build_analysis_figure(repo, a, name, units))
+
+
+def _build_analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
     stored = repo.get_result(a.id)
     if stored is None:
         raise ApiError(409, f"analysis '{a.id}' has no stored result; resubmit it", "analysis_id")
     from ccong.api.offload import run_in_process
 
-    return _remember(key, run_in_process(figure_json, name, stored.data, stored.fields_npz, units,
-                                         lane="figures"))
+    return run_in_process(figure_json, name, stored.data, stored.fields_npz, units, lane="figures")
 
 
 def figure_json(name: str, data: dict[str, Any], fields_npz: bytes, units: str) -> bytes:
@@ -136,7 +117,4 @@ def decision_chart(repo: Repo, units: str) -> bytes:
     import ccong.figures as figures
 
     key = ("decision-chart", repo.agency_id, units, *repo.finished_version())
-    hit = _cached(key)
-    if hit is not None:
-        return hit
-    return _remember(key, _to_json(figures.decision_chart(decision_points(repo), units)))
+    return _FIGURES.get_or_build(key, lambda: _to_json(figures.decision_chart(decision_points(repo), units)))
