@@ -85,4 +85,5 @@ def test_a_500k_row_segment_table_is_refused_without_parsing(server: tuple[str, 
     r = httpx.post(f"{base}/api/v1/corridors", files={"file": ("segs.csv", table, "text/csv")}, timeout=300,
                    headers={"Authorization": f"Bearer {key}"})
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "segments", r.text[:500]
-    assert "500002 lines" in r.json()["message"] and "CCONG_MAX_SEGMENTS" in r.json()["message"]
+    # known too long from its first 64 kB, not counted to the end of its 15 MB
+    assert "segs.csv has more than 205 lines" in r.json()["message"] and "CCONG_MAX_SEGMENTS" in r.json()["message"]

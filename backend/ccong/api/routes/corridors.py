@@ -127,6 +127,10 @@ async def create_corridor(request: Request, repo: RepoDep, settings: SettingsDep
 
 
 async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> CorridorOut:
+    # a CSV table's rows are counted on the raw body (the BodyLimit middleware bounded it), before the
+    # multipart parse that a 500,000-row table would make every other request wait for
+    limits.check_multipart_tables(settings, request.headers.get("content-type", ""), await request.body(),
+                                  {"file": "segments", "series": "steps"})
     upload = await _observed_upload(request, settings.max_upload_bytes)
     if upload is not None:
         day = await run_in_threadpool(services.build_observed_day, upload, settings)
