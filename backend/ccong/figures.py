@@ -37,6 +37,16 @@ def build(name: str, result: AnalysisResult, units: str = "metric") -> go.Figure
     raise ValueError(f"figure {name!r} is unknown; use one of {', '.join(NAMES)}")
 
 
+def figure_text(name: str, result: AnalysisResult, units: str = "metric") -> bytes:
+    """The figure as the plotly JSON text the API serves."""
+    return build(name, result, units).to_json().encode()  # type: ignore[no-any-return]
+
+
+def figure_texts(result: AnalysisResult, units: str = "metric") -> dict[str, bytes]:
+    """Every figure of an analysis (``NAMES``), for the worker to store with the result."""
+    return {name: figure_text(name, result, units) for name in NAMES}
+
+
 def _axes(result: AnalysisResult, units: str) -> tuple[np.ndarray, np.ndarray, Any]:
     u = units_of(units)
     g = result.geometry

@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
 from test_resources import corridor_body, series_body
 
-from ccong.db.models import Analysis, AnalysisResultRow, ScenarioRow
+from ccong.db.models import Analysis, AnalysisFigureRow, AnalysisResultRow, ScenarioRow
 from ccong.db.session import session_scope
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings
@@ -29,6 +29,7 @@ def test_delete_a_corridor_with_its_scenarios_analyses_and_results(
     sc = client.post(f"/api/v1/corridors/{corridor['id']}/scenarios", json=series_body(20)).json()
     aid = client.post("/api/v1/analyses", json={"scenario_id": sc["id"], "options": SHORT}).json()["id"]
     assert run_job(aid, api_settings.database_url, 1.0) == "succeeded"
+    assert rows(api_settings, AnalysisFigureRow, agency[0]) == 4  # the worker's figures, removed with it below
     queued = client.post("/api/v1/analyses", json={"scenario_id": sc["id"], "options": SHORT}).json()["id"]
     # another agency cannot delete it
     for path in (f"/api/v1/corridors/{corridor['id']}", f"/api/v1/scenarios/{sc['id']}", f"/api/v1/analyses/{aid}"):
@@ -40,6 +41,7 @@ def test_delete_a_corridor_with_its_scenarios_analyses_and_results(
                  f"/api/v1/analyses/{queued}"):
         assert client.get(path).status_code == 404, path
     assert rows(api_settings, AnalysisResultRow, agency[0]) == 0
+    assert rows(api_settings, AnalysisFigureRow, agency[0]) == 0
     assert client.delete(f"/api/v1/corridors/{corridor['id']}").status_code == 404
 
 

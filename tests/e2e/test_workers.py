@@ -25,7 +25,7 @@ from fixtures.service import (
 from sqlalchemy import func, select
 
 from ccong.builtin import synthetic_bottleneck
-from ccong.db.models import Analysis, AnalysisResultRow
+from ccong.db.models import Analysis, AnalysisFigureRow, AnalysisResultRow
 from ccong.db.session import session_scope
 from ccong.options import AnalysisOptions
 
@@ -73,6 +73,18 @@ def test_builtin_analysis_through_http_and_a_celery_worker(
         assert a["progress"]["windows_done"] == a["progress"]["windows_total"]
         fig = http.get(url + "/figures/time-space")
         assert fig.status_code == 200 and fig.json()["data"]
+        # the worker stored every figure with the result, the very text the API builds from the stored row
+        from ccong.api.stored_figures import figure_json
+
+        with session_scope(own_pg_url) as s:
+            stored = s.execute(select(AnalysisFigureRow.name, AnalysisFigureRow.units, AnalysisFigureRow.body)
+                               .where(AnalysisFigureRow.analysis_id == a["id"])).all()
+            result = s.scalars(select(AnalysisResultRow).where(AnalysisResultRow.analysis_id == a["id"])).one()
+            on_request = {name: figure_json(name, result.data, result.fields_npz, "metric")
+                          for name in ("time-space", "speed-limits", "control-fields", "ramp-queues")}
+        assert {(name, units) for name, units, _ in stored} == {(name, "metric") for name in on_request}
+        assert all(body == on_request[name] for name, _, body in stored)
+        assert fig.content == on_request["time-space"]
         # the service's answer is the engine's answer
         from ccong.engine import run_analysis
 

@@ -2,8 +2,10 @@
 
 Figures are served as the JSON text plotly writes (``FigureJson``), never as a dict that FastAPI would walk
 and encode again: a 720-step time-space figure is tens of thousands of numbers. A succeeded analysis never
-changes, so its figure text is cached per (analysis, name, units); the decision chart is cached per
-(agency, units) until the agency's set of succeeded analyses changes (``Repo.finished_version``)."""
+changes, so its figure text is cached per (analysis, name, units). The worker stores the metric ones with
+the result (``jobs.runner.stored_figures``), so a reader waits for a build only in other units. The
+decision chart is cached per (agency, units) until the agency's set of succeeded analyses changes
+(``Repo.finished_version``)."""
 
 from __future__ import annotations
 
@@ -51,6 +53,9 @@ def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
 
 
 def _build_analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
+    prebuilt = repo.get_figure(a.id, name, units)  # the worker's (jobs.runner.stored_figures)
+    if prebuilt is not None:
+        return prebuilt
     stored = repo.get_result(a.id)
     if stored is None:
         raise ApiError(409, f"analysis '{a.id}' has no stored result; resubmit it", "analysis_id")
@@ -63,7 +68,7 @@ def figure_json(name: str, data: dict[str, Any], fields_npz: bytes, units: str) 
     """One figure of a stored result as JSON text (run in the parsing process: see ``api.offload``)."""
     import ccong.figures as figures
 
-    return _to_json(figures.build(name, AnalysisResult.from_stored(data, fields_npz), units))
+    return figures.figure_text(name, AnalysisResult.from_stored(data, fields_npz), units)
 
 
 def not_ready_message(a: Analysis) -> str:

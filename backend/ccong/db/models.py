@@ -210,6 +210,20 @@ class AnalysisResultRow(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
+class AnalysisFigureRow(Base):
+    """A figure of a succeeded analysis as the plotly JSON text the API serves, built by the worker with
+    the result (one transaction), so that no reader waits for a figure's first build."""
+
+    __tablename__ = "analysis_figures"
+    __table_args__ = (UniqueConstraint("analysis_id", "name", "units", name="uq_analysis_figures_name_units"),)
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    analysis_id: Mapped[str] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"))
+    agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(40))
+    units: Mapped[str] = mapped_column(String(10))
+    body: Mapped[bytes] = mapped_column(LargeBinary)
+
+
 class WebhookDelivery(Base):
     """One attempt to POST a webhook: what was sent where, and what came back."""
 

@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from ccong.db.models import (
     Agency,
     Analysis,
+    AnalysisFigureRow,
     AnalysisResultRow,
     AnalysisStatus,
     ApiKey,
@@ -268,6 +269,15 @@ class Repo:
         return a
 
     # ---- results ----
+    def get_figure(self, analysis_id: str, name: str, units: str) -> bytes | None:
+        """A figure the worker stored with the result (plotly JSON), or None."""
+        return self.s.scalar(
+            select(AnalysisFigureRow.body).where(
+                AnalysisFigureRow.analysis_id == analysis_id, AnalysisFigureRow.agency_id == self.agency_id,
+                AnalysisFigureRow.name == name, AnalysisFigureRow.units == units,
+            )
+        )
+
     def get_result(self, analysis_id: str) -> AnalysisResultRow | None:
         return self.s.scalar(
             select(AnalysisResultRow).where(

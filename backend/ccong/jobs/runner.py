@@ -17,7 +17,7 @@ import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -180,9 +180,31 @@ class _Attempt:
         summary = dict(result.summary)
         notes = list(summary.get("warnings") or [])
         summary["warnings"] = notes + [w for w in demand_warnings(scenario) if w not in notes]
-        ok = store.store_result(self.url, self.claim, summary, result.to_dict(), result.fields_npz(),
-                                windows_total, self.elapsed_s())
+        data, npz = result.to_dict(), result.fields_npz()
+        ok = store.store_result(self.url, self.claim, summary, data, npz, windows_total, self.elapsed_s(),
+                                stored_figures(data, npz))
         return AnalysisStatus.SUCCEEDED if ok else SUPERSEDED
+
+
+#: the units the worker builds figures in (the dashboard's default); other units are built on request
+FIGURE_UNITS = "metric"
+
+
+def stored_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], bytes]:
+    """The analysis's figures, built here (below the API's priority) from the result as the database will
+    hold it, so that they are the texts the API would build from the stored row. A figure that cannot be
+    built is left out (the API builds it on request and reports its error there); the result is kept."""
+    import json
+
+    from ccong.figures import figure_texts
+    from ccong.result import AnalysisResult
+
+    try:
+        stored = AnalysisResult.from_stored(json.loads(json.dumps(store.finite_json(data))), npz)
+        return {(name, FIGURE_UNITS): body for name, body in figure_texts(stored, FIGURE_UNITS).items()}
+    except Exception:  # noqa: BLE001 - figures are a convenience; the result must be stored regardless
+        log.exception("the figures of the result could not be built; they will be built on request")
+        return {}
 
 
 def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 10.0, db_retry_s: float = 60.0,

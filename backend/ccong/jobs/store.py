@@ -21,6 +21,7 @@ from sqlalchemy.sql.elements import ColumnElement
 
 from ccong.db.models import (
     Analysis,
+    AnalysisFigureRow,
     AnalysisResultRow,
     AnalysisStatus,
     ScenarioObserved,
@@ -218,9 +219,11 @@ def finite_json(obj: Any) -> Any:
 
 @retrying
 def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, Any], npz: bytes,
-                 windows_total: int | None, elapsed_s: float | None) -> bool:
-    """Write the result and mark the analysis succeeded, in one transaction. A rerun replaces the row
-    (unique ``analysis_id``), so the database ends in the same state; a stale attempt writes nothing."""
+                 windows_total: int | None, elapsed_s: float | None,
+                 figures: dict[tuple[str, str], bytes] | None = None) -> bool:
+    """Write the result and its ``figures`` ((name, units) -> plotly JSON) and mark the analysis succeeded,
+    in one transaction. A rerun replaces the rows (unique ``analysis_id``), so the database ends in the same
+    state; a stale attempt writes nothing."""
     summary, data = finite_json(summary), finite_json(data)
     with session_scope(url) as s:
         res = s.execute(
@@ -246,8 +249,12 @@ def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, An
             ).scalar()
             return bool(done)
         s.execute(delete(AnalysisResultRow).where(AnalysisResultRow.analysis_id == c.analysis_id))
+        s.execute(delete(AnalysisFigureRow).where(AnalysisFigureRow.analysis_id == c.analysis_id))
         s.add(AnalysisResultRow(analysis_id=c.analysis_id, agency_id=c.agency_id, summary=summary, data=data,
                                 fields_npz=npz))
+        for (name, units), body in (figures or {}).items():
+            s.add(AnalysisFigureRow(analysis_id=c.analysis_id, agency_id=c.agency_id, name=name, units=units,
+                                    body=body))
     return True
 
 
