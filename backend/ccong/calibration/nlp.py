@@ -316,13 +316,17 @@ def solve_nlp(problem: CalibrationNLP, opt: CalibrationOptions) -> tuple[np.ndar
     no bound relaxation) and the calibration's tolerances and limits. Returns the solution and stats."""
     import casadi as ca
 
-    from ccong.optimize.ipopt import ipopt_options
+    from ccong.optimize.casadi_backend import set_blas_threads
+    from ccong.optimize.ipopt import BLAS_THREADS, ipopt_options, solver_profile
     from ccong.optimize.window import SolverLimits
 
     ipopt = ipopt_options(SolverLimits(max_iter=opt.max_iter, max_cpu_s=10 * opt.max_wall_s))
     ipopt.update({"tol": opt.tol, "acceptable_tol": opt.acceptable_tol, "acceptable_iter": opt.acceptable_iter,
                   "max_wall_time": opt.max_wall_s, "print_level": opt.print_level})
     solver = ca.nlpsol("calibration", "ipopt", problem.nlp, {"expand": True, "ipopt": ipopt, "print_time": False})
+    # a second OpenBLAS thread spins beside MUMPS's fronts here (CPU 20 s against 10 s for 30 iterations on
+    # 11/30, the same wall time): one thread, as in the MPC windows' profile
+    set_blas_threads(BLAS_THREADS[solver_profile()])
     sol = solver(x0=problem.x0, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg)
     stats = dict(solver.stats())
     stats["objective"] = float(sol["f"])
