@@ -12,7 +12,7 @@ agency and its key, then:
 - reader threads fetch analyses, their time-space and speed-limit figures and the decision chart
   until every analysis ended, as a client that caches would: an ended analysis or figure is asked again
   with If-None-Match and answers 304;
-- 2 upload threads (--uploads) keep sending large uploads meanwhile: a 15 MB segment table of 500,000 rows
+- 2 upload processes (--uploads) keep sending large uploads meanwhile: a 15 MB segment table of 500,000 rows
   (refused: 422 before it is parsed) and an 8,640-step series with its segment table (a corridor, 201).
 
 Prints p50/p99 latency of reads, the error count (any answer other than 2xx/304 and the cap's 429, an upload
@@ -23,6 +23,7 @@ The solver workers run at nice +10 (worker/celery_app.py), below the API.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import random
 import sys
@@ -31,6 +32,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -158,15 +160,19 @@ def reader_thread(base: str, key: str, stats: Stats, ids: list[str], lock: threa
             time.sleep(0.02)
 
 
-def upload_thread(base: str, key: str, stats: Stats, done: threading.Event) -> None:
-    """Large uploads while the load runs: a 500,000-row segment table (refused before parsing: 422) and an
-    8,640-step series with its segments (the largest scenario the default limits take: 201)."""
+def upload_process(base: str, key: str, done: Any, out: Any) -> None:
+    """Large uploads while the load runs, from a process of their own (another agency's machine: their
+    encoding and sending must not hold the readers' interpreter): a 500,000-row segment table (refused
+    before it is parsed: 422) and an 8,640-step series with its segments (the largest scenario the default
+    limits take: 201). Puts ({status: count}, [errors]) on ``out`` when ``done`` is set."""
     examples = Path(__file__).resolve().parents[1] / "examples"
     seg_lines = (examples / "corridor-segments.csv").read_text().splitlines()
     huge = ("\n".join(seg_lines[:2] + [seg_lines[-1]] * 500_000)).encode()
     segs = (examples / "corridor-segments.csv").read_bytes()
     head = (examples / "corridor-series.csv").read_text().splitlines()[:2]
     series = "\n".join(head + [f"{10 * i},{3000 + i % 50},20,300,0.05" for i in range(8640)]).encode()
+    counts: dict[int, int] = {}
+    errors: list[str] = []
     with httpx.Client(base_url=base, timeout=300, headers={"Authorization": f"Bearer {key}"}) as http:
         while not done.is_set():
             for files, want in (({"file": ("big.csv", huge, "text/csv")}, 422),
@@ -175,12 +181,12 @@ def upload_thread(base: str, key: str, stats: Stats, done: threading.Event) -> N
                 try:
                     r = http.post("/api/v1/corridors", files=files)
                 except httpx.HTTPError as e:
-                    stats.error(f"upload: {type(e).__name__}: {e}")
+                    errors.append(f"upload: {type(e).__name__}: {e}")
                     continue
-                with stats.lock:
-                    stats.uploads[r.status_code] = stats.uploads.get(r.status_code, 0) + 1
+                counts[r.status_code] = counts.get(r.status_code, 0) + 1
                 if r.status_code != want:
-                    stats.error(f"upload: {r.status_code} (expected {want}) {r.text[:200]}")
+                    errors.append(f"upload: {r.status_code} (expected {want}) {r.text[:200]}")
+    out.put((counts, errors))
 
 
 def count_status(base: str, key: str) -> dict[str, int]:
@@ -197,7 +203,7 @@ def main() -> int:
     ap.add_argument("--clients", type=int, default=20)
     ap.add_argument("--readers", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--uploads", type=int, default=2, help="threads sending large uploads meanwhile")
+    ap.add_argument("--uploads", type=int, default=2, help="processes sending large uploads meanwhile")
     ap.add_argument("--pg-admin", default=os.environ.get("CCONG_TEST_PG_ADMIN",
                                                           "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
     ap.add_argument("--redis", default=os.environ.get("CCONG_BENCH_REDIS", "redis://127.0.0.1:6379/12"))
@@ -247,15 +253,27 @@ def main() -> int:
                    for i, n in enumerate(per)]
         readers = [threading.Thread(target=reader_thread, args=(base, key, stats, ids, lock, done, 1000 + i))
                    for i in range(args.readers)]
-        uploaders = [threading.Thread(target=upload_thread, args=(base, key, stats, done))
+        spawn_ctx = multiprocessing.get_context("spawn")
+        uploads_done, upload_out = spawn_ctx.Event(), spawn_ctx.Queue()
+        uploaders = [spawn_ctx.Process(target=upload_process, args=(base, key, uploads_done, upload_out))
                      for _ in range(args.uploads)]
-        for t in clients + readers + uploaders:
+        for p in uploaders:
+            p.start()
+        for t in clients + readers:
             t.start()
         for t in clients:
             t.join(timeout=max(1.0, args.timeout - (time.perf_counter() - t0)))
         done.set()
-        for t in readers + uploaders:
+        uploads_done.set()
+        for t in readers:
             t.join(timeout=300)
+        for _ in uploaders:
+            counts_of, errors_of = upload_out.get(timeout=300)
+            for code, count in counts_of.items():
+                stats.uploads[code] = stats.uploads.get(code, 0) + count
+            stats.errors.extend(errors_of)
+        for p in uploaders:
+            p.join(timeout=30)
         wall = time.perf_counter() - t0
         counts = count_status(base, key)
         lat = np.asarray(stats.read_ms)
@@ -275,7 +293,7 @@ def main() -> int:
             print(f"  {kind}: {part.size} reads, p50 {np.percentile(part, 50):.1f} ms, "
                   f"p99 {np.percentile(part, 99):.1f} ms, max {part.max():.1f} ms")
         print(f"of them 304 (If-None-Match on an ended analysis or figure) {stats.revalidated}")
-        print(f"large uploads meanwhile ({args.uploads} threads): {dict(sorted(stats.uploads.items()))} by status")
+        print(f"large uploads meanwhile ({args.uploads} processes): {dict(sorted(stats.uploads.items()))} by status")
         print(f"errors {len(stats.errors)}; 429 (per-agency cap, retried after Retry-After) {stats.throttled}")
         print(f"wall {wall:.1f} s; {counts['succeeded'] / wall * 3600:.0f} analyses per hour")
         for e in stats.errors[:10]:
@@ -283,6 +301,8 @@ def main() -> int:
         ok = not stats.errors and counts["succeeded"] == args.analyses
         return 0 if ok else 1
     finally:
+        for child in multiprocessing.active_children():  # the upload processes, if the run broke off
+            child.terminate()
         for p in procs:
             stop(p)
         drop_database(args.pg_admin, url)
