@@ -203,6 +203,7 @@ def main() -> int:
     ap.add_argument("--clients", type=int, default=20)
     ap.add_argument("--readers", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--api-workers", type=int, default=1, help="API processes (ccong serve --workers)")
     ap.add_argument("--uploads", type=int, default=2, help="processes sending large uploads meanwhile")
     ap.add_argument("--pg-admin", default=os.environ.get("CCONG_TEST_PG_ADMIN",
                                                           "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
@@ -226,7 +227,8 @@ def main() -> int:
         port = free_port()
         base = f"http://127.0.0.1:{port}"
         procs.append(spawn([sys.executable, "-m", "ccong.cli.service", "serve", "--port", str(port),
-                            "--require-keys", "--log-level", "warning"], env, logs / "serve.log"))
+                            "--require-keys", "--log-level", "warning", "--workers", str(args.api_workers)], env,
+                           logs / "serve.log"))
         for i in range(args.workers):
             procs.append(spawn([sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "--concurrency",
                                 "1", "-Q", queue, "-n", f"load{i}@%h", "--without-gossip", "--without-mingle",
@@ -277,8 +279,8 @@ def main() -> int:
         wall = time.perf_counter() - t0
         counts = count_status(base, key)
         lat = np.asarray(stats.read_ms)
-        print(f"topology: ccong serve (PostgreSQL + Redis) with {args.workers} celery worker(s), "
-              f"{args.clients} clients + {args.readers} readers, loopback; logs in {logs}")
+        print(f"topology: ccong serve --workers {args.api_workers} (PostgreSQL + Redis) with {args.workers} celery "
+              f"worker(s), {args.clients} clients + {args.readers} readers, loopback; logs in {logs}")
         print(f"analyses submitted {len(ids)}, completed (succeeded) {counts['succeeded']}, failed {counts['failed']}, "
               f"left queued/running {counts['queued'] + counts['running']}")
         print(f"reads {lat.size}: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "

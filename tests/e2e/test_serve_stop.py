@@ -11,31 +11,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fixtures.service import service_env, start_server, wait_for
+from fixtures.service import alive, children, service_env, start_server, wait_for
 from sqlalchemy import create_engine, text
 
 pytestmark = pytest.mark.service
-
-
-def children(pid: int) -> set[int]:
-    """Processes whose parent is ``pid`` (from /proc)."""
-    out = set()
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.add(int(stat.parent.name))
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
@@ -44,14 +23,14 @@ def test_a_stop_ends_the_pool_and_hands_the_running_analysis_back(tmp_path: Path
     env = service_env(db, None, "unused", CCONG_HEARTBEAT_STALE_S="3600")  # the reaper must not be what fixes it
     server, base = start_server(env, tmp_path, cwd=tmp_path)
     try:
-        # a short analysis and its figure first: the figure is built in a process of its own, which must
-        # end with the server too
+        # a short analysis and its figure first: the worker stored the metric figures with the result; one
+        # in US units is built on request in a process of its own, which must end with the server too
         short = httpx.post(f"{base}/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "steps": 20,
                                                              "options": {"np": 10, "nc": 5}}, timeout=30).json()["id"]
         wait_for(lambda: httpx.get(f"{base}/api/v1/analyses/{short}", timeout=30).json()["status"] == "succeeded",
                  120, "the short analysis to succeed")
         before = children(server.p.pid)
-        assert httpx.get(f"{base}/api/v1/analyses/{short}/figures/time-space", timeout=60).status_code == 200
+        assert httpx.get(f"{base}/api/v1/analyses/{short}/figures/time-space?units=us", timeout=60).status_code == 200
         assert children(server.p.pid) - before, "the figure was built in a process of its own"
         body = {"builtin": "synthetic-bottleneck", "steps": 720, "options": {"np": 40, "nc": 5}}
         aid = httpx.post(f"{base}/api/v1/analyses", json=body, timeout=30).json()["id"]

@@ -13,7 +13,9 @@ import pytest
 from fixtures.service import (
     SHORT_OPTIONS,
     SHORT_STEPS,
+    alive,
     ccong_command,
+    children,
     create_database,
     drop_database,
     poll_analysis,
@@ -151,3 +153,40 @@ def test_serve_refuses_an_unmigrated_database(redis_url: str, queue_name: str) -
         assert "alembic upgrade head" in p.stderr
     finally:
         drop_database(url)
+
+
+def test_serve_with_two_api_processes_serves_and_stops_whole(own_pg_url: str, redis_url: str, queue_name: str,
+                                                            tmp_path: Path) -> None:
+    """``ccong serve --workers 2`` (production): two API processes answer, an analysis runs through them and a
+    Celery worker, and a SIGTERM to the server ends every process it started."""
+    env = service_env(own_pg_url, redis_url, queue_name)
+    server, base = start_server(env, tmp_path, extra=["--workers", "2"])
+    worker = start_worker(env, "w1", tmp_path)
+    try:
+        def api_processes() -> set[int] | None:
+            found = {p for p in children(server.p.pid)
+                     if "multiprocessing" in Path(f"/proc/{p}/cmdline").read_text()}
+            return found if len(found) >= 2 else None
+
+        started = wait_for(api_processes, 60, "two API processes")
+        with httpx.Client(base_url=base, timeout=30) as http:
+            url = submit(http, SHORT_STEPS)
+            a = poll_analysis(http, url)
+            assert a["status"] == "succeeded", f"{a}\n{worker.log()}\n{server.log()}"
+            assert http.get(url + "/figures/time-space").status_code == 200
+        descendants = started | {c for p in started for c in children(p)}
+        server.p.terminate()
+        server.p.wait(timeout=60)
+        wait_for(lambda: not any(alive(p) for p in descendants), 15, "the API processes to end")
+    finally:
+        worker.stop()
+        server.stop()
+    assert "Traceback" not in server.log(), server.log()
+
+
+def test_serve_refuses_several_processes_in_embedded_mode(tmp_path: Path) -> None:
+    env = service_env(f"sqlite:///{tmp_path / 'ccong.db'}", None, "unused")
+    p = subprocess.run([*ccong_command(), "serve", "--port", "1", "--workers", "2"], env=env, capture_output=True,
+                       text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "--workers" in p.stderr and "CCONG_BROKER_URL" in p.stderr, p.stderr

@@ -1,6 +1,7 @@
 """``ccong serve`` and ``ccong agency``: the service's commands.
 
-- ``ccong serve [--host 127.0.0.1] [--port 8000] [--require-keys]``: the REST service and the dashboard.
+- ``ccong serve [--host 127.0.0.1] [--port 8000] [--require-keys] [--workers N]``: the REST service and the
+  dashboard (N API processes in production mode).
   With no environment it is the embedded default: SQLite file ./ccong.db, migrations applied, jobs in a
   local process pool. With ``CCONG_BROKER_URL`` set it is the production API (jobs go to Celery workers)
   and it refuses an unmigrated database, printing the ``alembic upgrade head`` command.
@@ -16,6 +17,7 @@ service that way).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -36,6 +38,8 @@ def register(subparsers: Subparsers) -> None:
     serve.add_argument("--port", type=int, default=8000, help="port (default 8000)")
     serve.add_argument("--require-keys", action="store_true", help="every request needs 'Authorization: Bearer KEY'")
     serve.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    serve.add_argument("--workers", type=int, default=1, metavar="N",
+                       help="API processes (production mode only: the embedded job pool lives in its one process)")
     serve.set_defaults(func=cmd_serve)
 
     agency = subparsers.add_parser("agency", help="manage agencies (tenants) and their API keys")
@@ -87,8 +91,25 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except NotMigrated as e:
         print(f"ccong serve: refusing to start: {e}", file=sys.stderr)
         return 2
-    print(_describe(settings, args.host, args.port), flush=True)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+    workers = int(getattr(args, "workers", 1))
+    if workers < 1 or (workers > 1 and settings.embedded):
+        why = ("--workers: give 1 or more" if workers < 1 else
+               "--workers: the embedded service runs its jobs in its own process pool, so it is one process; "
+               "for several API processes set CCONG_BROKER_URL and run `celery -A worker.celery_app worker`")
+        print(f"ccong serve: {why}", file=sys.stderr)
+        return 2
+    print(_describe(settings, args.host, args.port) + (f"\nccong serve: {workers} API processes" if workers > 1
+                                                       else ""), flush=True)
+    if workers == 1:
+        uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+        return 0
+    # each process builds its own app (engine, caches, reaper, webhook thread: all safe side by side, their
+    # writes are compare-and-set) from the environment, which the flags are put into
+    del app
+    if args.require_keys:
+        os.environ["CCONG_REQUIRE_KEYS"] = "true"
+    uvicorn.run("ccong.api.app:create_app_from_env", factory=True, workers=workers, host=args.host, port=args.port,
+                log_level=args.log_level)
     return 0
 
 
