@@ -4,12 +4,12 @@ with the requests the API answers meanwhile.
 A thread keeps the event loop free but not the interpreter: a CSV table or a JSON scenario of thousands of
 steps is pure-Python work, and while it runs every other request of the process waits for the GIL (the load
 bench saw reads slow down while two upload threads parsed). :func:`run` sends such a function to a small
-process pool (spawned, at the API's priority, above the solvers' nice +10, ignoring SIGINT, ending itself
-when the server vanishes) and gives back its result, or raises the same refusal the function raised there (an ``ApiError``,
-or the validation errors as a 422), converted to plain data on the way because exceptions do not pickle
-reliably. Small bodies are parsed in a thread: starting a process costs more than they do. The same process
-builds figures from stored results (``run_in_process``, from the figure routes): a 720-step time-space
-figure is pure-Python work too.
+process pool (spawned; uploads at nice +5, figures at the API's priority, both above the solvers' nice
++10; ignoring SIGINT; ending itself when the server vanishes) and gives back its result, or raises the
+same refusal the function raised there (an ``ApiError``, or the validation errors as a 422), converted to
+plain data on the way because exceptions do not pickle reliably. Small bodies are parsed in a thread:
+starting a process costs more than they do. The same process builds figures from stored results
+(``run_in_process``, from the figure routes): a 720-step time-space figure is pure-Python work too.
 """
 
 from __future__ import annotations
@@ -41,13 +41,17 @@ _lock = threading.Lock()
 _pools: dict[str, ProcessPoolExecutor] = {}
 
 
-def _new_pool() -> ProcessPoolExecutor:
+#: CPU priority below the API's, per lane: a figure is on a reader's path (at the API's own priority); an
+#: upload's parse is batch work of one client, which the reads of every other client must not wait behind
+#: (the load bench: two clients uploading without pause kept this process busy a quarter of a core)
+LANE_NICENESS = {"uploads": 5, "figures": 0}
+
+
+def _new_pool(lane: str) -> ProcessPoolExecutor:
     from ccong.jobs.local import _pool_process_init
 
-    # at the API's own priority: what it computes is on a request's path (a reader waits for the figure),
-    # unlike the solvers below it
     return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_pool_process_init, initargs=(os.getpid(), 0))
+                               initializer=_pool_process_init, initargs=(os.getpid(), LANE_NICENESS[lane]))
 
 
 def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -85,7 +89,7 @@ def run_in_process(fn: Callable[..., T], *args: Any, lane: str = "uploads") -> T
         with _lock:
             pool = _pools.get(lane)
             if pool is None:
-                pool = _pools[lane] = _new_pool()
+                pool = _pools[lane] = _new_pool(lane)
         try:
             return _unpack(pool.submit(_call, fn, args).result())  # type: ignore[no-any-return]
         except BrokenProcessPool:  # the parsing process died (killed, out of memory): a new one, once
