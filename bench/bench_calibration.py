@@ -6,6 +6,7 @@ and the identifiability of each parameter (the objective's change at +-2 %, or d
 
     .venv/bin/python bench/bench_calibration.py [OBSERVED_DIR] [--out PARAMS.json] [--error-scale observed]
         [--ramp-block-steps 1] [--boundary-average 1] [--first-step auto] [--skip holdout,constant-ramps,ident]
+        [--derivatives assembled|casadi|both]
 
 The paper reports a TTS error of 2.3 % on this day; metanet-calibration's published fit has speed 25.7 %,
 density 27.9 % MAPE (its NLP's own states) and TTS 19 %; the goal is TTS <= 2.3 %, MAPE speed <= 20 %,
@@ -50,6 +51,9 @@ def main() -> None:
     ap.add_argument("--boundary-average", type=int, default=None)
     ap.add_argument("--first-step", default=None)
     ap.add_argument("--weight-tts", type=float, default=None)
+    ap.add_argument("--derivatives", choices=["assembled", "casadi", "both"], default="assembled",
+                    help="the NLP's Jacobian and Hessian assembled from one step's (default) or CasADi's own (the "
+                    "baseline); both: the in-sample fit with each, and the ratio, in this run")
     ap.add_argument("--skip", default="", help="comma list of: holdout, constant-ramps, ident")
     args = ap.parse_args()
     skip = set(args.skip.split(",")) - {""}
@@ -66,6 +70,19 @@ def main() -> None:
     if args.weight_tts is not None:
         opts.weight_tts = args.weight_tts
 
+    if args.derivatives == "both":
+        timing = {}
+        for d in ("casadi", "assembled"):
+            c0 = time.process_time()
+            fit = calibrate(obs, replace(opts, derivatives=d))
+            timing[d] = (fit.wall_s, time.process_time() - c0)
+            print(f"derivatives {d:9s}: wall {fit.wall_s:6.1f} s, CPU {timing[d][1]:6.1f} s, {fit.iterations} IPOPT "
+                  f"iterations, objective {fit.extra['objective']:.6g}; TTS error {pct(fit.tts_error)}  MAPE speed "
+                  f"{pct(fit.mape_speed)}  MAPE density {pct(fit.mape_density)}")
+        print(f"assembled derivatives against CasADi's: {timing['casadi'][0] / timing['assembled'][0]:.2f}x wall, "
+              f"{timing['casadi'][1] / timing['assembled'][1]:.2f}x CPU")
+    else:
+        opts.derivatives = args.derivatives
     cpu0 = time.process_time()
     res = calibrate_with_holdout(obs, opts) if "holdout" not in skip else calibrate(obs, opts)
     cpu_fit = time.process_time() - cpu0

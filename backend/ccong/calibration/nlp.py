@@ -96,6 +96,10 @@ class CalibrationNLP:
     layout: VariableLayout
     lower: np.ndarray  # (6, n) parameter bounds, to report which sit on them
     upper: np.ndarray
+    #: the constraint Jacobian and the Lagrangian's Hessian assembled step by step
+    #: (``calibration.derivatives``); None: CasADi's own
+    jac_g: Any = None
+    hess_lag: Any = None
 
 
 def _step_function(obs: ObservedFields, rho_max: float, capacity: float) -> Any:
@@ -226,7 +230,8 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
     r_full = ca.mtimes(ca.mtimes(ca.DM(m_on), R_on), expand) * 1000.0 if n_on else ca.DM.zeros(n, K)
     b_full = ca.mtimes(ca.mtimes(ca.DM(m_off), B_off), expand) if n_off else ca.DM.zeros(n, K)
 
-    F = _step_function(obs, RHO_MAX, CAPACITY).map(K)
+    step_fn = _step_function(obs, RHO_MAX, CAPACITY)
+    F = step_fn.map(K)
     rho_prev = ca.horzcat(ca.DM(np.minimum(k_obs[0], RHO_MAX)), RHO[:, : K - 1])
     v_prev = ca.horzcat(ca.DM(v_obs[0]), V[:, : K - 1])
     w_prev = ca.horzcat(ca.DM(0.0), W[:, : K - 1])
@@ -304,11 +309,92 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
     x0 = np.concatenate([pack(start, np.median), np.minimum(k_obs[1:], RHO_MAX).ravel(), v_obs[1:].ravel(),
                          np.zeros(K), r0_blocks.T.ravel(), b0_blocks.T.ravel(), [tts_obs]])
     x0 = np.clip(x0, lbx, ubx)
+    jac_g = hess_lag = None
+    if opt.derivatives == "assembled":
+        rows = [len(lo) for lo, _ in bounds_g]
+        antic = slice(sum(rows[:4]), sum(rows[:5])) if opt.anticipation_limit is not None and \
+            opt.fixed_segments is None else None
+        step_inputs = (rho_prev, v_prev, w_prev, theta, ca.DM(demand[:K]).T, ca.DM(down[:K]).T, r_full, b_full)
+        jac_g, hess_lag = _assembled_derivatives(x, obj, ca.vertcat(*g), antic, step_fn, step_inputs, layout)
     return CalibrationNLP(
-        nlp={"x": x, "f": obj, "g": ca.vertcat(*g)}, x0=x0, lbx=lbx, ubx=ubx,
+        nlp={"x": x, "f": obj, "g": ca.vertcat(*g)}, x0=x0, lbx=lbx, ubx=ubx, jac_g=jac_g, hess_lag=hess_lag,
         lbg=np.concatenate([lo for lo, _ in bounds_g]), ubg=np.concatenate([hi for _, hi in bounds_g]),
         layout=layout, lower=lower, upper=upper,
     )
+
+
+def step_variables(layout: VariableLayout) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 10 n + 3) decision variable (-1: a constant) and scale of each entry of step k's input
+    z = (rho, v, w of step k - 1, theta, demand, rho_down, on-ramp inflow, split): what
+    ``calibration.derivatives`` assembles the NLP's derivatives with."""
+    n, K, s = layout.n, layout.steps, layout.slices()
+    index = np.full((K, 10 * n + 3), -1, dtype=np.int64)
+    scale = np.ones((K, 10 * n + 3))
+    k = np.arange(K)
+    prev = np.where(k > 0, k - 1, -1)
+    for part, start in ((0, s["rho"].start), (1, s["v"].start)):
+        cols = part * n + np.arange(n)
+        index[1:, cols] = start + np.arange(n)[None, :] + n * prev[1:, None]
+    index[1:, 2 * n] = s["w"].start + prev[1:]
+    at = 2 * n + 1
+    for name_slice, size in zip(layout.param_slices().values(), layout.param_sizes, strict=True):
+        index[:, at : at + n] = s["params"].start + name_slice.start + (np.arange(n) if size == n else 0)
+        at += n
+    at += 2  # demand and rho_down: data
+    block = k // layout.ramp_block_steps
+    for j, i in enumerate(layout.on_segments):
+        index[:, at + i] = s["r_on"].start + j + len(layout.on_segments) * block
+        scale[:, at + i] = 1000.0
+    at += n
+    for j, i in enumerate(layout.off_segments):
+        index[:, at + i] = s["b_off"].start + j + len(layout.off_segments) * block
+    return index, scale
+
+
+def _assembled_derivatives(x: Any, obj: Any, g: Any, antic: slice | None, step_fn: Any,
+                           step_inputs: tuple[Any, ...], layout: VariableLayout) -> tuple[Any, Any]:
+    """(``nlp_jac_g``, ``nlp_hess_l``): the constraint Jacobian and the upper triangle of the Lagrangian's
+    Hessian, assembled from one step's (``calibration.derivatives``); the dynamics rows are g's first
+    2 n K + K, the rest (TTS, anticipation, outflow) and the objective get CasADi's own derivatives."""
+    import casadi as ca
+
+    from ccong.calibration.derivatives import assembly_matrix, jacobian_assembly, step_hessian, step_jacobian
+
+    n, K, s = layout.n, layout.steps, layout.slices()
+    dyn = 2 * n * K + K
+    lam_f, lam_g, p = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0]), ca.MX.sym("p", 0)
+    index, scale = step_variables(layout)
+    xs = ca.SX.sym("x", x.shape[0])
+    g_sx = ca.Function("g", [x], [g]).expand()(xs)
+
+    k = np.arange(K)
+    rows_of = np.concatenate([np.arange(n)[None, :] + n * k[:, None], n * K + np.arange(n)[None, :] + n * k[:, None],
+                              (2 * n * K + k)[:, None]], axis=1)
+    jl, jl_sp = step_jacobian(step_fn, n)
+    jm, j_pattern = jacobian_assembly(jl_sp, rows_of, index, scale, dyn, layout.size)
+    state_cols = np.concatenate([s["rho"].start + np.arange(n * K), s["v"].start + np.arange(n * K),
+                                 s["w"].start + np.arange(K)])
+    identity = ca.DM.triplet(list(range(dyn)), state_cols.tolist(), [1.0] * (n * K) + [0.1] * (n * K) + [1.0] * K,
+                             dyn, layout.size)
+    jac_dyn = ca.MX(j_pattern, ca.mtimes(ca.DM(jm), ca.vec(jl.map(K)(*step_inputs)))) + identity
+    jac_rest = ca.Function("jac_rest", [xs], [ca.jacobian(g_sx[dyn:], xs)])(x)
+    jac_g = ca.Function("nlp_jac_g", [x, p], [ca.Function("g", [xs], [g_sx])(x), ca.vertcat(jac_dyn, jac_rest)],
+                        ["x", "p"], ["g", "jac_g_x"])
+
+    h, local = step_hessian(step_fn, n)
+    m, pattern = assembly_matrix(local, index, scale, layout.size)
+    lam_rho = ca.reshape(lam_g[: n * K], n, K)
+    lam_v = ca.reshape(lam_g[n * K : 2 * n * K], n, K)
+    lam_w = ca.reshape(lam_g[2 * n * K : dyn], 1, K)
+    dynamics = ca.MX(pattern, ca.mtimes(ca.DM(m), ca.vec(h.map(K)(*step_inputs, lam_rho, lam_v, lam_w))))
+    # the objective (quadratic) and the anticipation rows (parameters only): small, CasADi's own Hessian
+    lam_f_sx, lam_g_sx = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
+    obj_sx = ca.Function("f", [x], [obj]).expand()(xs)
+    rest = lam_f_sx * obj_sx + (ca.dot(lam_g_sx[antic], g_sx[antic]) if antic is not None else 0)
+    rest_h = ca.Function("rest_hess", [xs, lam_f_sx, lam_g_sx], [ca.triu(ca.hessian(rest, xs)[0])])
+    hess_lag = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [rest_h(x, lam_f, lam_g) + dynamics],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    return jac_g, hess_lag
 
 
 def solve_nlp(problem: CalibrationNLP, opt: CalibrationOptions) -> tuple[np.ndarray, dict[str, Any]]:
@@ -323,7 +409,10 @@ def solve_nlp(problem: CalibrationNLP, opt: CalibrationOptions) -> tuple[np.ndar
     ipopt = ipopt_options(SolverLimits(max_iter=opt.max_iter, max_cpu_s=10 * opt.max_wall_s))
     ipopt.update({"tol": opt.tol, "acceptable_tol": opt.acceptable_tol, "acceptable_iter": opt.acceptable_iter,
                   "max_wall_time": opt.max_wall_s, "print_level": opt.print_level})
-    solver = ca.nlpsol("calibration", "ipopt", problem.nlp, {"expand": True, "ipopt": ipopt, "print_time": False})
+    options: dict[str, Any] = {"expand": True, "ipopt": ipopt, "print_time": False}
+    if problem.jac_g is not None:
+        options.update(jac_g=problem.jac_g, hess_lag=problem.hess_lag)
+    solver = ca.nlpsol("calibration", "ipopt", problem.nlp, options)
     # a second OpenBLAS thread spins beside MUMPS's fronts here (CPU 20 s against 10 s for 30 iterations on
     # 11/30, the same wall time): one thread, as in the MPC windows' profile
     set_blas_threads(BLAS_THREADS[solver_profile()])

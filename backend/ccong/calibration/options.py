@@ -66,6 +66,10 @@ class CalibrationOptions:
     data_start: bool = True
     #: start values of the segment parameters (default: mid-range values and v_free from the data)
     start_segments: list[SegmentParams] | None = None
+    #: "assembled": the constraint Jacobian and the Lagrangian's Hessian from one step's
+    #: (calibration.derivatives); "casadi": CasADi's own (the baseline: 84 s of colouring on 11/30); the same
+    #: matrices
+    derivatives: Literal["assembled", "casadi"] = "assembled"
     max_iter: int = 3000
     max_wall_s: float = 540.0
     tol: float = 1e-6
