@@ -30,7 +30,6 @@ from ccong.calibrate import (
     calibrate_with_holdout,
     fit_report,
     identifiability,
-    observed_day,
 )
 from ccong.io.observed import load_observed
 from ccong.io.params import save_params
@@ -115,8 +114,7 @@ def main() -> None:
     for o in res.params.off_ramps:
         print(f"  off-ramp segment {o.segment:2d}: mean split  {np.mean(o.split_ratio):7.3f}")
     if "ident" not in skip:
-        day = observed_day(obs, res.params)
-        ident = identifiability(day, res.params, opts)
+        ident = identifiability(obs, res.params, opts)
         print(f"identifiability (objective {ident['objective']:.4g}; relative change at -2 % / +2 %, all segments "
               "at once; segments whose own +-2 % diverges):")
         for name, d in ident["parameters"].items():

@@ -148,7 +148,10 @@ def identifiability(obs: ObservedFields, cp: CalibratedParams, options: Calibrat
     opt = options or CalibrationOptions()
     n = obs.n_segments
     segs = cp.segment_list(n)
-    v_obs, k_obs = obs.speed_kmh[1:, 1:-1], obs.density_per_lane[1:, 1:-1]
+    # ``obs`` is the whole file (the runs start at ``cp.first_step``, whose ramp series count from row 0);
+    # the errors are on the modelled rows
+    day = observed_day(obs, cp)
+    v_obs, k_obs = day.speed_kmh[1:, 1:-1], day.density_per_lane[1:, 1:-1]
     if opt.error_scale == "observed":
         v_scale: Any = np.maximum(v_obs, opt.speed_floor_kmh)
         k_scale: Any = np.maximum(k_obs, opt.density_floor_veh_km_lane)
@@ -162,7 +165,7 @@ def identifiability(obs: ObservedFields, cp: CalibratedParams, options: Calibrat
             return float("inf"), {}
         j = (opt.weight_speed * np.mean(((traj.v[1:] - v_obs) / v_scale) ** 2)
              + opt.weight_density * np.mean(((traj.rho[1:] - k_obs) / k_scale) ** 2))
-        return float(j), fit_errors(obs, traj, _numeric_params(obs, candidate))
+        return float(j), fit_errors(day, traj, _numeric_params(day, candidate))
 
     base, base_errs = objective(cp)
     out: dict[str, Any] = {"objective": base, "relative_step": rel, "errors": base_errs, "parameters": {}}

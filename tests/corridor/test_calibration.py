@@ -13,6 +13,7 @@ from ccong.calibrate import (
     CalibrationOptions,
     calibrate,
     fit_errors,
+    identifiability,
     scenario_from_fields,
     scenario_from_observed,
     simulate_observed,
@@ -111,3 +112,8 @@ def test_a_fit_after_warm_up_rows_writes_series_counted_from_row_0(
     again = simulate_observed(obs, res.params)
     assert again.rho.shape[0] == obs.steps - 3 and np.allclose(again.rho, res.simulated.rho)
     assert res.mape_speed < 0.05  # the fit itself; its series and the re-run are what this test is about
+    # identifiability on the whole file: the unperturbed run is the fit's (a finite objective, its errors)
+    ident = identifiability(obs, res.params, CalibrationOptions())
+    assert np.isfinite(ident["objective"]) and ident["objective"] > 0
+    assert ident["errors"]["mape_speed"] == pytest.approx(res.mape_speed, rel=1e-9)
+    assert any(r is not None for d in ident["parameters"].values() for r in d["all"])
