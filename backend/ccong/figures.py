@@ -37,9 +37,14 @@ def build(name: str, result: AnalysisResult, units: str = "metric") -> go.Figure
     raise ValueError(f"figure {name!r} is unknown; use one of {', '.join(NAMES)}")
 
 
+def as_text(fig: go.Figure) -> bytes:
+    """A figure as the plotly JSON text the API serves."""
+    return fig.to_json().encode()  # type: ignore[no-any-return]
+
+
 def figure_text(name: str, result: AnalysisResult, units: str = "metric") -> bytes:
-    """The figure as the plotly JSON text the API serves."""
-    return build(name, result, units).to_json().encode()  # type: ignore[no-any-return]
+    """The analysis figure ``name`` as the plotly JSON text the API serves."""
+    return as_text(build(name, result, units))
 
 
 def figure_texts(result: AnalysisResult, units: str = "metric") -> dict[str, bytes]:

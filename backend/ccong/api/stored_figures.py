@@ -31,10 +31,6 @@ class FigureJson(Response):
     media_type = "application/json"
 
 
-def _to_json(fig: Any) -> bytes:
-    return fig.to_json().encode()  # type: ignore[no-any-return]
-
-
 def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
     if name in SWEEP_FIGURES:
         if a.sweep_id is None:
@@ -95,8 +91,8 @@ def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> bytes:
     table = sweep_out(repo, sweep).table
     rows = [r.model_dump() | {"parameter": sweep.parameter} for r in table if r.status == AnalysisStatus.SUCCEEDED]
     if sweep.parameter == "peak_demand_veh_h":
-        return _to_json(figures.delay_bars(rows, units))
-    return _to_json(figures.delay_bars(rows, units, x_key="value", parameter=sweep.parameter))
+        return figures.as_text(figures.delay_bars(rows, units))
+    return figures.as_text(figures.delay_bars(rows, units, x_key="value", parameter=sweep.parameter))
 
 
 def decision_points(repo: Repo) -> list[dict[str, Any]]:
@@ -122,4 +118,4 @@ def decision_chart(repo: Repo, units: str) -> bytes:
     import ccong.figures as figures
 
     key = ("decision-chart", repo.agency_id, units, *repo.finished_version())
-    return _FIGURES.get_or_build(key, lambda: _to_json(figures.decision_chart(decision_points(repo), units)))
+    return _FIGURES.get_or_build(key, lambda: figures.as_text(figures.decision_chart(decision_points(repo), units)))
