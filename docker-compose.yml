@@ -73,6 +73,9 @@ services:
       timeout: 20s
       retries: 3
       start_period: 30s
+    # the solvers' nice +10 does not reach across containers (each is a cgroup the scheduler shares the CPU
+    # between first): a quarter of the API's CPU weight keeps reads fast while the workers saturate the CPUs
+    cpu_shares: 256
     # a warm shutdown lets the running MPC window finish (a window is seconds to a few minutes; IPOPT is
     # capped at max_cpu_s = 180 s per window); a job cut off anyway is redelivered (acks_late)
     stop_grace_period: 5m

@@ -8,7 +8,6 @@ else from the database and writes progress, heartbeats and the result there. Set
 from __future__ import annotations
 
 import logging
-import os
 import threading
 from typing import Any
 
@@ -16,6 +15,7 @@ from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
 from celery.signals import worker_process_init, worker_ready, worker_shutdown
 
+from ccong.jobs.priority import lower_cpu_priority
 from ccong.jobs.queue import TASK_NAME, CeleryQueue, celery_config
 from ccong.jobs.reaper import ReaperThread
 from ccong.jobs.runner import TimeLimit, run_job
@@ -29,6 +29,9 @@ if settings.broker_url is None:
         "CCONG_BROKER_URL is not set: the Celery worker needs a broker (e.g. CCONG_BROKER_URL=redis://127.0.0.1:6379/0). "
         "Without a broker, `ccong serve` runs the jobs itself"
     )
+
+#: how much lower than the API a solver process runs
+SOLVER_NICENESS = 10
 
 app = Celery("ccong")
 app.conf.update(celery_config(settings))
@@ -55,12 +58,10 @@ _lock = threading.Lock()
 
 @worker_process_init.connect
 def _lower_priority(**_: Any) -> None:
-    """Solver processes run below the API (nice +10): on a machine they share, reads stay fast while the
-    workers saturate the CPUs (ccong.jobs.local does the same for the embedded pool)."""
-    try:
-        os.nice(10)
-    except OSError:  # not permitted here: run at the same priority
-        log.warning("could not lower the worker's CPU priority")
+    """Solver processes run below the API (nice +10, and their session's autogroup where the scheduler
+    shares the CPU by session): on a machine they share, reads stay fast while the workers saturate the
+    CPUs (ccong.jobs.local lowers the embedded pool, which shares the API's session, by nice alone)."""
+    lower_cpu_priority(SOLVER_NICENESS)
 
 
 @worker_ready.connect

@@ -97,6 +97,28 @@ def test_builtin_analysis_through_http_and_a_celery_worker(
         worker.stop()
 
 
+def test_solver_processes_run_below_the_api(own_pg_url: str, redis_url: str, queue_name: str, tmp_path: Path) -> None:
+    """nice +10, and where the kernel shares the CPU by session (autogroup) the worker's session at +10 too:
+    nice alone does not lower a process below one in another session. The test's own session (the
+    API's, in a deployment that starts both from one shell) keeps its priority."""
+    import os
+
+    from ccong.jobs.priority import autogroup_nice
+
+    ours = autogroup_nice()
+    worker = start_worker(service_env(own_pg_url, redis_url, queue_name), "w-nice", tmp_path)
+    try:
+        pool = wait_for(lambda: children(worker.p.pid), 120, "the worker's pool process")
+        for pid in pool:
+            wait_for(lambda pid=pid: os.getpriority(os.PRIO_PROCESS, pid) == 10, 60, f"pool process {pid} at nice 10")
+            if ours is not None and Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1":
+                assert autogroup_nice(pid) == 10, worker.log()
+        assert os.getpriority(os.PRIO_PROCESS, worker.p.pid) == 0  # the main process only consumes messages
+        assert autogroup_nice() == ours
+    finally:
+        worker.stop()
+
+
 def test_a_worker_killed_mid_job_is_replaced_without_duplicates(
     stack: tuple[dict[str, str], httpx.Client], tmp_path: Path, own_pg_url: str
 ) -> None:
