@@ -88,7 +88,10 @@ def run_analysis(
     planner = {tag: planner_metrics(scenario, t.rho, t.v, t.q, t.queued_veh())
                for tag, t in (("uncontrolled", uncontrolled), ("controlled", controlled))}
     if observed and {"density", "speed", "flow"} <= observed.keys():
-        planner["observed"] = planner_metrics(scenario, observed["density"], observed["speed"], observed["flow"])
+        flow = observed["flow"]
+        if len(flow) == scenario.steps + 1:  # one row per state: rows 1..K, as the model's states 1..K
+            flow = flow[1:]
+        planner["observed"] = planner_metrics(scenario, observed["density"], observed["speed"], flow)
     windows = [w.as_dict() for w in run.windows]
     iters = [w["iterations"] for w in windows]
     measures = measures_of(scenario, uncontrolled, controlled)

@@ -79,7 +79,7 @@ def test_separate_npy_files_create_the_corridor_and_its_observed_scenario(
     assert corridor["length_km"] == pytest.approx(14 * 0.4)
     sc = client.get(f"/api/v1/scenarios/{corridor['scenario_id']}").json()
     assert sc["source"] == "observed" and sc["corridor_id"] == corridor["id"] and sc["name"] == "I-24 WB 8:00"
-    assert sc["steps"] == 40 and sc["n_segments"] == 14
+    assert sc["steps"] == 39 and sc["n_segments"] == 14  # 40 observed rows
     assert sc["observed"]["files"] == sorted(p.name for p in fields.iterdir())
     assert sc["observed"]["params"] == "params.json" and sc["observed"]["steps"] == 40
     # the scenario is the one `ccong run --observed` builds, and its observed fields are stored with it
@@ -106,7 +106,7 @@ def test_csv_files_and_a_zip_add_scenarios_to_an_existing_corridor(
     r = client.post(f"/api/v1/corridors/{small_corridor['id']}/scenarios",
                     files=[*csv_parts, params_part(SMALL / "params.json")])
     assert r.status_code == 201, r.text
-    assert r.json()["source"] == "observed" and r.json()["steps"] == 30
+    assert r.json()["source"] == "observed" and r.json()["steps"] == 29  # 30 observed rows
     assert not [w for w in r.json()["warnings"] if "differ" in w]
 
     # the I-24 day: a corridor from its files, then the zip (as field 'file', with a README) on it
@@ -246,8 +246,9 @@ def test_an_analysis_of_an_observed_scenario_has_the_observed_fields_and_panel(
     assert a["result"]["controllable_congestion"] == direct.summary["controllable_congestion"]
     metrics = a["result"]["planner_metrics"]
     assert set(metrics) == {"observed", "uncontrolled", "controlled"}
+    # the observed rows 1..T-1, as the model's states 1..T-1
     assert metrics["observed"] == pytest.approx(
-        planner_metrics(scenario, observed["density"], observed["speed"], observed["flow"]))
+        planner_metrics(scenario, observed["density"], observed["speed"], observed["flow"][1:]))
 
     # the time-space figure: observed | without control | with control, on one colour scale
     fig = client.get(f"/api/v1/analyses/{aid}/figures/time-space").json()

@@ -53,10 +53,10 @@ def test_parameter_file_round_trip_gives_the_same_fit(
     traj = simulate_observed(obs, back)
     assert np.allclose(traj.rho, res.simulated.rho)
     scenario, observed = scenario_from_fields(obs, back)
-    assert scenario.control_zone.first_segment == 2 and scenario.steps == obs.steps
+    assert scenario.control_zone.first_segment == 2 and scenario.steps == obs.steps - 1
     sim = simulate(scenario.params, scenario.initial_model_state, None, scenario.exogenous)
-    # the scenario runs one step more than the fit (T steps from row 0); on the common rows it is the fit
-    assert np.allclose(sim.rho[: obs.steps], traj.rho[: obs.steps])
+    # the scenario covers the observed rows (T - 1 steps from row 0): it is the fit
+    assert np.allclose(sim.rho, traj.rho)
     assert observed["speed"].shape == (obs.steps, obs.n_segments)
 
 

@@ -14,6 +14,7 @@ from ccong.io.errors import DataFormatError
 from ccong.io.metanet_calibration import clip_to_cfl, load_results_folder
 from ccong.io.observed import ObservedFields
 from ccong.io.params import CalibratedParams, OffRampFit, OnRampFit, load_params
+from ccong.model.simulate import simulate
 from ccong.scenario import SegmentParams
 
 from .conftest import TRUE
@@ -103,7 +104,9 @@ def test_ramp_series_of_t_or_t_minus_1_values_are_accepted_everywhere(
     assert np.allclose(a.rho, b.rho)  # the T-th value drives no observed transition
     for cp in (full, short):
         scenario, _ = scenario_from_fields(obs, cp)
-        assert scenario.steps == T
+        assert scenario.steps == T - 1  # T observed rows are T - 1 transitions
+        sim = simulate(scenario.params, scenario.initial_model_state, None, scenario.exogenous)
+        assert np.allclose(sim.rho, a.rho)
     bad = _params(obs.n_segments, [500.0] * (T - 2), [0.1])
     with pytest.raises(DataFormatError) as e:
         simulate_observed(obs, bad)
@@ -149,7 +152,7 @@ def test_first_step_starts_the_model_after_the_warm_up_with_series_counted_from_
     a, b = simulate_observed(obs, late), simulate_observed(observed_rows(obs, first, T), trimmed)
     assert np.allclose(a.rho, b.rho) and a.rho.shape[0] == T - first
     scenario, observed = scenario_from_fields(obs, late)
-    assert scenario.steps == T - first and observed["speed"].shape[0] == T - first
+    assert scenario.steps == T - first - 1 and observed["speed"].shape[0] == T - first
     assert warmup_rows(obs) == 0  # the synthetic day has no warm-up
     empty = observed_rows(obs, 0, T)
     empty.density_veh_km = empty.density_veh_km.copy()

@@ -23,11 +23,11 @@ def test_i24_scenario_with_hand_written_params() -> None:
     rho = np.load(I24 / "rho_hat.npy")
     v = np.load(I24 / "v_hat.npy")
     lanes = np.load(I24 / "lane_mapping.npy")
-    assert scenario.n_segments == 14 and scenario.steps == 360 and scenario.step_s == 10.0
+    assert scenario.n_segments == 14 and scenario.steps == 359 and scenario.step_s == 10.0
     assert (scenario.control_zone.first_segment, scenario.control_zone.last_segment) == (2, 13)
     assert [s.lanes for s in scenario.segments] == pytest.approx(lanes[1:15].tolist())
-    assert np.allclose(scenario.demand_veh_h, q[:, 0])
-    assert scenario.downstream != "free" and np.allclose(scenario.downstream, rho[:, 15] / lanes[15])
+    assert np.allclose(scenario.demand_veh_h, q[:-1, 0])  # 360 observed rows: 359 steps
+    assert scenario.downstream != "free" and np.allclose(scenario.downstream, rho[:-1, 15] / lanes[15])
     assert scenario.initial_state is not None
     assert np.allclose(scenario.initial_state.density_veh_km_lane, rho[0, 1:15] / lanes[1:15])
     assert np.allclose(scenario.initial_state.speed_kmh, v[0, 1:15])

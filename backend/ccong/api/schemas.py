@@ -140,7 +140,7 @@ class ScenarioOut(Out):
 class ScenarioDetail(ScenarioOut):
     scenario: dict[str, Any]
     observed: dict[str, Any] | None = Field(
-        default=None, description="an observed scenario: steps, segments and the files its observed fields came from")
+        default=None, description="an observed scenario: steps (its observed rows, one more than the scenario's steps), segments and the files its observed fields came from")
 
 
 # ---- analyses ----

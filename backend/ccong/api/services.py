@@ -162,7 +162,8 @@ def add_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str |
     """The scenario row and, for an observed day, its observed fields (in the caller's transaction)."""
     row = repo.add_scenario(scenario.name, source, scenario.model_dump(mode="json"), corridor_id)
     if observed is not None:
-        repo.add_observed(row.id, scenario.steps, scenario.n_segments, observed_fields_npz(observed), observed.meta)
+        rows = len(observed.fields["speed"])  # the observed rows: one more than the scenario's steps
+        repo.add_observed(row.id, rows, scenario.n_segments, observed_fields_npz(observed), observed.meta)
     return row
 
 

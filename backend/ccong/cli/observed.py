@@ -33,12 +33,10 @@ def simulate_observed_day(args: argparse.Namespace) -> int:
                                **report, "warnings": scenario.stability_warnings(),
                                "wall_s": time.perf_counter() - started}
     if args.out:
-        rows = obs.steps  # the fit's rows 0..T-1 (the scenario runs one step more)
         fields = state_fields("uncontrolled", traj)
-        fields.update({f"{k}_observed": v[:rows] for k, v in observed.items()})
+        fields.update({f"{k}_observed": v for k, v in observed.items()})
         res = AnalysisResult(summary=summary, windows=[], fields=fields,
-                             geometry=geometry_of(scenario),
-                             observed={k: v[:rows] for k, v in observed.items()})
+                             geometry=geometry_of(scenario), observed=observed)
         write_outputs(res, Path(args.out), args.units)
     if args.json:
         print(json.dumps(summary, default=float))

@@ -22,8 +22,9 @@ def scenario_from_observed(
     Modelled segments are the cells between the two boundary cells; the first cell's flow becomes the
     demand series, the last cell's density the downstream density series; the initial state is the
     observed first row; the first ``uncontrolled_segments`` (default 2) segments are left uncontrolled.
-    The observed dict holds ``speed`` (km/h), ``density`` (veh/km/lane) and ``flow`` (veh/h), each
-    (T, n) over the modelled segments.
+    The scenario runs T - 1 steps, so its states are the T observed rows. The observed dict holds
+    ``speed`` (km/h), ``density`` (veh/km/lane) and ``flow`` (veh/h), each (T, n) over the modelled
+    segments.
     """
     obs = load_observed(observed_dir)
     cp = load_params(params_path)
@@ -37,10 +38,13 @@ def scenario_from_fields(
         exo_day = _exogenous(obs, cp)  # ramp series count from the observed file's row 0
         obs = observed_day(obs, cp)
         p = _numeric_params(obs, cp)
-        exo = exo_day.window(cp.first_step, obs.steps)
+        # T observed rows are T - 1 transitions: the scenario covers what was observed and what was fitted,
+        # not one step more driven by boundary values held past the data (a fit on a stability edge
+        # diverged there)
+        exo = exo_day.window(cp.first_step, obs.steps - 1)
     except DataFormatError as e:
         raise DataFormatError(params_source, e.problem, e.fix, e.row, e.column) from e
-    n, T = obs.n_segments, obs.steps
+    n, T = obs.n_segments, obs.steps - 1
     segs = cp.segment_list(n)
     if cp.uncontrolled_segments >= n:
         raise DataFormatError(params_source, f"uncontrolled_segments = {cp.uncontrolled_segments} leaves no "
