@@ -1,4 +1,9 @@
-"""Typed dependencies: ``SessionDep``, ``SettingsDep``, ``AgencyDep``, ``RepoDep``, ``QueueDep``."""
+"""Typed dependencies: ``SessionDep``, ``SettingsDep``, ``AgencyDep``, ``RepoDep``, ``QueueDep``.
+
+FastAPI runs each sync dependency in a thread-pool hop of its own (a wake-up, a GIL hand-over and anyio's
+bookkeeping per hop). Those that only read the app's state are async (no hop), and ``RepoDep`` opens the
+session and resolves the caller's agency in one hop, so a read of an analysis takes two (the dependency
+and the route) instead of five."""
 
 from __future__ import annotations
 
@@ -17,7 +22,7 @@ from ccong.jobs.queue import JobQueue
 from ccong.settings import Settings
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings  # type: ignore[no-any-return]
 
 
@@ -29,7 +34,7 @@ def get_session(request: Request) -> Iterator[Session]:
         session.close()
 
 
-def get_queue(request: Request) -> JobQueue:
+async def get_queue(request: Request) -> JobQueue:
     return request.app.state.queue  # type: ignore[no-any-return]
 
 
@@ -49,12 +54,7 @@ bearer = HTTPBearer(auto_error=False, scheme_name="bearer", description="an agen
                     "Authorization: Bearer KEY (`ccong agency create NAME` prints one)")
 
 
-def get_agency_id(
-    request: Request,
-    settings: SettingsDep,
-    session: SessionDep,
-    _scheme: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)] = None,
-) -> str:
+def agency_of(request: Request, session: Session) -> str:
     """The caller's agency: the API key's, or the local agency when keys are not required."""
     authorization = request.headers.get("authorization")
     if authorization:
@@ -66,16 +66,32 @@ def get_agency_id(
             raise ApiError(401, "unknown or revoked API key. " + UNAUTHORIZED, "Authorization",
                            {"WWW-Authenticate": "Bearer"})
         return agency.id
-    if settings.require_keys:
+    if request.app.state.settings.require_keys:
         raise ApiError(401, UNAUTHORIZED, "Authorization", {"WWW-Authenticate": "Bearer"})
     return request.app.state.local_agency_id  # type: ignore[no-any-return]
+
+
+def get_agency_id(
+    request: Request,
+    session: SessionDep,
+    _scheme: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)] = None,
+) -> str:
+    return agency_of(request, session)
 
 
 AgencyDep = Annotated[str, Depends(get_agency_id)]
 
 
-def get_repo(session: SessionDep, agency_id: AgencyDep) -> Repo:
-    return Repo(session, agency_id)
+def get_repo(
+    request: Request,
+    _scheme: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)] = None,
+) -> Iterator[Repo]:
+    """The caller's tenant data: its session opened and its agency resolved in one thread-pool hop."""
+    session: Session = request.app.state.sessionmaker()
+    try:
+        yield Repo(session, agency_of(request, session))
+    finally:
+        session.close()
 
 
 RepoDep = Annotated[Repo, Depends(get_repo)]
