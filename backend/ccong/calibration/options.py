@@ -21,8 +21,8 @@ class CalibrationBounds:
     kappa_veh_km_lane: tuple[float, float] = (5.0, 60.0)
     rho_cr_veh_km_lane: tuple[float, float] = (15.0, 60.0)
     #: (90, 120) is what 11/30's data support (94-102 km/h are the 90th-99th percentiles of its speeds below
-    #: 12 veh/km/lane); with the observed error scale that fit meets the speed goal but its scenario
-    #: diverges (docs/formats.md), so the default stays the shipped fit's
+    #: 12 veh/km/lane); with the observed error scale that fit meets the speed goal but sits on bounds on
+    #: most segments and fails an MPC window (docs/formats.md), so the default stays the shipped fit's
     v_free_kmh: tuple[float, float] = (100.0, 140.0)
     alpha: tuple[float, float] = (1.0, 5.0)
     on_ramp_veh_h: tuple[float, float] = (0.0, 2500.0)
