@@ -43,7 +43,9 @@ services:
     build: .
     image: ccong:latest
     environment: *ccong-env
-    command: ["sh", "-c", "alembic upgrade head && exec ccong serve --host 0.0.0.0 --port 8000"]
+    # two API processes: with the solvers saturating the CPUs, reads kept p99 under 200 ms with two and not
+    # with one (bench/bench_load.py, docs/service.md)
+    command: ["sh", "-c", "alembic upgrade head && exec ccong serve --host 0.0.0.0 --port 8000 --workers ${CCONG_API_WORKERS:-2}"]
     ports:
       - "${CCONG_PORT:-8000}:8000"
     depends_on:

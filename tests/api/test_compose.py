@@ -34,4 +34,6 @@ def test_docker_compose_config_is_valid() -> None:
                           cwd=REPO).stdout
     assert "alembic upgrade head" in full
     assert "worker.celery_app" in full and "stop_grace_period" in full
+    # two API processes, and the solvers below the API in CPU weight (nice does not reach across containers)
+    assert "--workers" in full and "cpu_shares: 256" in full
     assert full.count("healthcheck") >= 4
