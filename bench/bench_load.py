@@ -17,7 +17,8 @@ agency and its key, then:
 
 Prints p50/p99 latency of reads, the error count (any answer other than 2xx/304 and the cap's 429, an upload
 answer other than the expected one, or a failed request; must be 0), analyses completed and the wall time.
-The solver workers run at nice +10 (worker/celery_app.py), below the API.
+The solver workers run at nice +10 and their sessions' autogroup at +10 too (worker/celery_app.py,
+ccong.jobs.priority), below the API; the API runs 2 processes (--api-workers), as docker-compose.yml does.
 """
 
 from __future__ import annotations
@@ -203,7 +204,8 @@ def main() -> int:
     ap.add_argument("--clients", type=int, default=20)
     ap.add_argument("--readers", type=int, default=4)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--api-workers", type=int, default=1, help="API processes (ccong serve --workers)")
+    ap.add_argument("--api-workers", type=int, default=2,
+                    help="API processes (ccong serve --workers); 2 as docker-compose.yml runs the API")
     ap.add_argument("--uploads", type=int, default=2, help="processes sending large uploads meanwhile")
     ap.add_argument("--pg-admin", default=os.environ.get("CCONG_TEST_PG_ADMIN",
                                                           "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
