@@ -1,5 +1,6 @@
-"""The window solver's profiles (issue 14): ``fast`` (the default) and ``baseline`` (before that issue) reach
-the same window optimum and the same controllable congestion; an unknown profile is refused by name."""
+"""The window solver's profiles (issue 14): ``fast`` (the default), ``baseline`` (before that issue) and
+``warm`` (the "previous" start from the previous window's shifted multipliers) reach the same window optimum
+and the same controllable congestion; an unknown profile is refused by name."""
 
 from __future__ import annotations
 
@@ -46,6 +47,27 @@ def test_profiles_give_the_same_controllable_congestion(monkeypatch: pytest.Monk
         assert summary["windows_failed"] == 0
         cc[name] = summary["controlled_delay_veh_h"]
     assert abs(cc["fast"] - cc["baseline"]) <= 1e-4 * max(abs(cc["baseline"]), 1.0)
+    assert abs(cc["warm"] - cc["fast"]) <= 1e-4 * max(abs(cc["fast"]), 1.0)
+
+
+def test_the_warm_profile_starts_from_the_previous_windows_multipliers(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(PROFILE_ENV, "warm")
+    casadi_backend._CACHE.clear()
+    run_analysis(synthetic_bottleneck(5500, 60), AnalysisOptions())
+    (_, _, windows), = casadi_backend._CACHE.values()
+    full = windows[40]  # the full-length windows carry multipliers to the next one
+    assert {profile for _, _, profile in full._solvers} == {"fast", "warm"}
+
+
+def test_shift_blocks_moves_each_block_by_whole_steps() -> None:
+    from ccong.optimize.casadi_backend import shift_blocks
+
+    a = np.arange(6.0).reshape((2, 3), order="F")  # 2 rows, steps 0..2: columns [0 1], [2 3], [4 5]
+    b = np.array([[10.0, 11.0]])
+    vec = np.concatenate([a.ravel(order="F"), b.ravel(order="F")])
+    out = shift_blocks(vec, [(2, 3), (1, 2)], 1)
+    assert out.tolist() == [2.0, 3.0, 4.0, 5.0, 4.0, 5.0, 11.0, 11.0]
+    assert shift_blocks(vec, [(2, 3), (1, 2)], 5).tolist() == [4.0, 5.0] * 3 + [11.0, 11.0]
 
 
 def test_the_profile_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:

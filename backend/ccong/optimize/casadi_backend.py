@@ -29,8 +29,23 @@ from ccong.optimize.formulation import (
     decision_steps,
     solve_in_rounds,
 )
-from ccong.optimize.ipopt import BLAS_THREADS, ipopt_options, objective_scale, profile_options, solver_profile
-from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolution, WindowStart, ipopt_solution
+from ccong.optimize.ipopt import (
+    BLAS_THREADS,
+    cold_profile,
+    ipopt_options,
+    objective_scale,
+    profile_options,
+    solver_profile,
+    warm_profile,
+)
+from ccong.optimize.window import (
+    SolverLimits,
+    WindowProblem,
+    WindowSolution,
+    WindowStart,
+    ipopt_solution,
+    outcome_of,
+)
 from ccong.optimize.window_controls import WindowControl, max_ramp_queue, window_controls
 from ccong.options import AnalysisOptions
 
@@ -151,6 +166,8 @@ class _BuiltWindow:
         measure = measure_of(options.measure)
         cost = measure.value(casadi_ops(), params, fields)
         g = [ca.vec(dyn)]
+        #: (rows, steps) of each block of g, flattened column-major (a column per step)
+        self.g_blocks: list[tuple[int, int]] = [(dyn.shape[0], k)]
         lbg_parts = [np.zeros(dyn.numel())]
         ubg_parts = [np.zeros(dyn.numel())]
         n_rows = rows.shape[0]
@@ -159,6 +176,7 @@ class _BuiltWindow:
             [dyn.numel() + t * n_rows + np.arange(n_cap) for t in range(kd)]).astype(int) if n_cap else np.zeros(0, int)
         if rows.numel():
             g.append(ca.vec(rows))
+            self.g_blocks.append((n_rows, kd))
             lbg_parts.append(np.tile(row_bounds[0], kd))
             ubg_parts.append(np.tile(row_bounds[1], kd))
         self.differences: list[tuple[WindowControl, bool, bool]] = []
@@ -168,12 +186,15 @@ class _BuiltWindow:
             if temporal:
                 before = ca.vertcat(prev.T, u_mat[:-1, :])
                 g.append(ca.reshape((u_mat - before).T, -1, 1))
+                self.g_blocks.append((c.size, kd))
             if spatial:
                 g.append(ca.reshape((u_mat[:, :-1] - u_mat[:, 1:]).T, -1, 1))
+                self.g_blocks.append((c.size - 1, kd))
             self.differences.append((c, temporal, spatial))
         self.fixed_lbg = np.concatenate(lbg_parts)
         self.fixed_ubg = np.concatenate(ubg_parts)
         z = ca.vertcat(ca.vec(z_rho), ca.vec(z_v), ca.vec(z_w), ca.vec(z_wr), *[ca.vec(x) for x in z_dec])
+        self.x_blocks: list[tuple[int, int]] = [(n, k), (n, k), (1, k), (r, k), *[(c.size, kd) for c in controls]]
         pvec = ca.vertcat(p_rho0, p_v0, p_w0, p_wr0, ca.vec(p_d), ca.vec(p_down), ca.vec(p_r), ca.vec(p_b),
                           ca.vec(p_rd), *p_prev, ca.vec(p_bind))
         self.nlp = {"x": z, "p": pvec, "f": cost, "g": ca.vertcat(*g)}
@@ -219,6 +240,7 @@ class CasadiWindowSolver:
         self.formulation = formulation
         self.eps = eps
         self.profile = solver_profile(profile)  # read once: CCONG_SOLVER_PROFILE, or the default
+        self._last: dict[str, Any] | None = None  # the warm profile's last window point
 
     def _window(self, problem: WindowProblem) -> _BuiltWindow:
         return _cached_window(problem.params, problem.options, problem.steps, self.eps, self.formulation)
@@ -265,7 +287,10 @@ class CasadiWindowSolver:
             decided = [c.start_decision(tr, start.plan, pattern) for c in bw.controls]
             x0 = lay.pack((tr.rho[1:], tr.v[1:], tr.w[1:], tr.ramp_queue[1:]), decided)
             args["x0"] = np.clip(x0, lbx, ubx)
-        solver = bw.solver(limits, self.profile)
+        warm = self._warm_point(problem, bw, start) if warm_profile(self.profile) and not binding else None
+        if warm is not None:
+            args["lam_x0"], args["lam_g0"] = warm
+        solver = bw.solver(limits, self.profile if warm is not None else cold_profile(self.profile))
         set_blas_threads(BLAS_THREADS[self.profile])
         t0 = time.perf_counter()
 
@@ -274,6 +299,8 @@ class CasadiWindowSolver:
             if point is not None:
                 args["x0"] = point
             out = solver(p=np.concatenate([p_fixed, used.ravel()]), **args)
+            if warm_profile(self.profile) and not binding:
+                self._remember(problem, float(out["f"]), dict(solver.stats()), out)
             lam = np.asarray(out["lam_g"]).ravel()[bw.cap_rows]
             lam_cap = lam.reshape(kd, m) if binding else np.zeros((kd, m))
             return Round(float(out["f"]), dict(solver.stats()), used, lam_cap, np.asarray(out["x"]).ravel())
@@ -284,6 +311,41 @@ class CasadiWindowSolver:
         states, decisions = lay.unpack(best.point)
         plan = {c.kind.input: c.plan_from_decision(x, k) for c, x in zip(bw.controls, decisions, strict=True)}
         return ipopt_solution(problem, stats, best.objective, seconds, states, plan)
+
+    def _remember(self, problem: WindowProblem, objective: float, stats: dict[str, Any], out: Any) -> None:
+        """Keep the best converged primal-dual point of the current window (by its smoothed objective)."""
+        if outcome_of(str(stats.get("return_status", ""))) not in ("optimal", "acceptable"):
+            return
+        kept = self._last
+        if kept is None or kept["t"] != problem.t_start or objective < kept["f"]:
+            self._last = {"t": problem.t_start, "k": problem.steps, "f": objective,
+                          "lam_x": np.asarray(out["lam_x"]).ravel(), "lam_g": np.asarray(out["lam_g"]).ravel()}
+
+    def _warm_point(self, problem: WindowProblem, bw: _BuiltWindow,
+                    start: WindowStart) -> tuple[np.ndarray, np.ndarray] | None:
+        """The previous window's multipliers shifted to this window, for its "previous" start only (the
+        other starts are other points, whose multipliers these are not)."""
+        kept = self._last
+        if start.name != "previous" or start.traj is None or kept is None or kept["k"] != problem.steps:
+            return None
+        shift = problem.t_start - kept["t"]
+        if shift <= 0:
+            return None
+        return shift_blocks(kept["lam_x"], bw.x_blocks, shift), shift_blocks(kept["lam_g"], bw.g_blocks, shift)
+
+
+def shift_blocks(vec: np.ndarray, blocks: list[tuple[int, int]], shift: int) -> np.ndarray:
+    """Shift each (rows, steps) block of a column-major vector ``shift`` steps earlier, repeating its last
+    step (as the cascade shifts the previous plan)."""
+    out, at = [], 0
+    for rows, cols in blocks:
+        m = vec[at : at + rows * cols].reshape((rows, cols), order="F")
+        at += rows * cols
+        if cols:
+            kept = m[:, min(shift, cols):]
+            m = np.hstack([kept, np.repeat(m[:, -1:], cols - kept.shape[1], axis=1)])
+        out.append(m.ravel(order="F"))
+    return np.concatenate(out) if out else vec[:0]
 
 
 _BLAS: dict[str, Any] = {}

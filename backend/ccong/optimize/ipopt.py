@@ -49,8 +49,9 @@ def ipopt_options(limits: SolverLimits, obj_scale: float = 1.0, prefix: str = ""
 
 #: the window solver's configurations (issue 14). ``baseline`` is the one before that issue (OpenBLAS's
 #: own thread count, IPOPT's default tolerance), kept so a benchmark can compare both in one process;
-#: ``fast`` is the default: see docs/engine.md, "Where the time goes"
-SOLVER_PROFILES: tuple[str, ...] = ("fast", "baseline")
+#: ``fast`` is the default; ``warm`` (``fast`` with a primal-dual warm start) a measured experiment, not
+#: adopted: see docs/engine.md, "Where the time goes"
+SOLVER_PROFILES: tuple[str, ...] = ("fast", "baseline", "warm")
 DEFAULT_SOLVER_PROFILE = "fast"
 PROFILE_ENV = "CCONG_SOLVER_PROFILE"
 
@@ -66,7 +67,21 @@ def solver_profile(name: str | None = None) -> str:
 def profile_options(profile: str, prefix: str = "") -> dict[str, Any]:
     """IPOPT options a profile changes from ``ipopt_options``."""
     extra: dict[str, Any] = {} if profile == "baseline" else dict(FAST_IPOPT_OPTIONS)
+    if profile == "warm":
+        extra.update(WARM_START_OPTIONS)
     return {prefix + k: v for k, v in extra.items()}
+
+
+def cold_profile(profile: str) -> str:
+    """The profile of the solves that have no multipliers to start from."""
+    return "fast" if profile == "warm" else profile
+
+
+def warm_profile(profile: str) -> bool:
+    """Whether a profile starts a window's "previous" start from the previous window's shifted
+    primal-dual point (``warm``: an experiment of issue 14, measured slower than ``fast`` on a full run
+    and kept selectable for the benchmark; docs/engine.md)."""
+    return profile == "warm"
 
 
 #: what ``fast`` sets (each measured in docs/engine.md, "Where the time goes")
@@ -74,4 +89,10 @@ FAST_IPOPT_OPTIONS: dict[str, Any] = {"tol": 1e-6}
 #: OpenBLAS threads under MUMPS per profile (None = the library's own choice, one per core): the KKT
 #: fronts are too small for a second thread to gain anything, and with two sweep workers on two cores
 #: it oversubscribes them (issue 14: 24.4 s at 99 % CPU with 1 thread, 28.1 s at 153 % with 2)
-BLAS_THREADS: dict[str, int | None] = {"fast": 1, "baseline": None}
+BLAS_THREADS: dict[str, int | None] = {"fast": 1, "baseline": None, "warm": 1}
+#: IPOPT's warm start from given multipliers: the barrier starts small and the point is pushed little off
+#: its bounds, so the shifted optimum is not thrown away (used only for the warm-started solves)
+WARM_START_OPTIONS: dict[str, Any] = {
+    "warm_start_init_point": "yes", "mu_init": 1e-4, "warm_start_bound_push": 1e-6,
+    "warm_start_slack_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+}
