@@ -6,7 +6,7 @@ and the identifiability of each parameter (the objective's change at +-2 %, or d
 
     .venv/bin/python bench/bench_calibration.py [OBSERVED_DIR] [--out PARAMS.json] [--error-scale observed]
         [--ramp-block-steps 1] [--boundary-average 1] [--first-step auto] [--skip holdout,constant-ramps,ident]
-        [--derivatives assembled|casadi|both]
+        [--derivatives assembled|casadi|both] [--bound NAME=LO:HI ...]
 
 The paper reports a TTS error of 2.3 % on this day; metanet-calibration's published fit has speed 25.7 %,
 density 27.9 % MAPE (its NLP's own states) and TTS 19 %; the goal is TTS <= 2.3 %, MAPE speed <= 20 %,
@@ -31,6 +31,7 @@ from ccong.calibrate import (
     fit_report,
     identifiability,
 )
+from ccong.calibration.options import CalibrationBounds, with_bounds
 from ccong.io.observed import load_observed
 from ccong.io.params import save_params
 
@@ -54,10 +55,12 @@ def main() -> None:
                     help="the NLP's Jacobian and Hessian assembled from one step's (default) or CasADi's own (the "
                     "baseline); both: the in-sample fit with each, and the ratio, in this run")
     ap.add_argument("--skip", default="", help="comma list of: holdout, constant-ramps, ident")
+    ap.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
+                    help="a bound, as ccong calibrate --bound (e.g. v_free_kmh=90:120 split_ratio=0:0.3: D)")
     args = ap.parse_args()
     skip = set(args.skip.split(",")) - {""}
     obs = load_observed(args.observed)
-    opts = CalibrationOptions()
+    opts = CalibrationOptions(bounds=with_bounds(CalibrationBounds(), args.bound))
     if args.error_scale:
         opts.error_scale = args.error_scale
     if args.ramp_block_steps:

@@ -78,6 +78,35 @@ def test_calibrate_cli_prints_one_json_object(
     assert scenario.n_segments == obs.n_segments
 
 
+def test_calibrate_cli_bounds_hold_and_bad_ones_are_refused_by_name(
+    synthetic: tuple[ObservedFields, dict[str, np.ndarray]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from ccong.io.params import load_params
+
+    obs, _ = synthetic
+    d = save_observed(obs, tmp_path / "day")
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    out = tmp_path / "params.json"
+    # the day's true v_free is 105 km/h: a range above it must bind, one on each segment
+    args = parser.parse_args(["calibrate", str(d), "--out", str(out), "--json", "--holdout", "0",
+                              "--bound", "v_free_kmh=110:120", "--bound", "split_ratio=0:0.3"])
+    assert args.func(args) == 0
+    fitted = load_params(out)
+    v_free = [s.v_free_kmh for s in fitted.segment_list(obs.n_segments)]
+    assert min(v_free) >= 110 - 1e-6 and max(v_free) <= 120 + 1e-6
+    assert max(max(o.split_ratio) for o in fitted.off_ramps) <= 0.3 + 1e-6
+    capsys.readouterr()
+    for bad, words in (("v_free=90:120", "NAME one of tau_s"), ("v_free_kmh=120:90", "LO below HI"),
+                       ("split_ratio=0:1.5", "within 0:1"), ("alpha", "NAME=LO:HI")):
+        out2 = tmp_path / "bad.json"
+        args = parser.parse_args(["calibrate", str(d), "--out", str(out2), "--bound", bad])
+        assert args.func(args) == 2
+        err = capsys.readouterr().err
+        assert words in err and bad in err, err
+        assert not out2.exists()
+
+
 def test_calibrate_cli_rejects_a_bad_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())

@@ -142,7 +142,8 @@ def _parameter_bounds(obs: ObservedFields, opt: CalibrationOptions) -> tuple[np.
     vf = PARAM_NAMES.index("v_free_kmh")
     cfl_kmh = 0.98 * obs.cell_km / (obs.step_s / 3600.0)
     upper[vf] = np.minimum(upper[vf], cfl_kmh)
-    lower[vf] = np.minimum(lower[vf], 0.9 * upper[vf])
+    # only where the CFL cap leaves no room above the given lower bound: a user's range stays as given
+    lower[vf] = np.where(lower[vf] >= upper[vf], 0.9 * upper[vf], lower[vf])
     v_obs = obs.speed_kmh[:, 1:-1]
     mid = {"tau_s": 20.0, "nu_km2_h": 20.0, "kappa_veh_km_lane": 30.0, "rho_cr_veh_km_lane": 30.0,
            "v_free_kmh": float(np.percentile(v_obs, 95)), "alpha": 1.5}

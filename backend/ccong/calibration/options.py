@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
+
+import numpy as np
 
 from ccong.scenario import SegmentParams
 
@@ -29,6 +31,40 @@ class CalibrationBounds:
     #: an explicit step empties a cell once v delta / (L (1 - beta)) > 1, at 44 km/h with beta 0.7; the NLP's
     #: outflow_limit keeps its trajectory clear of that, 0.3 here (with the observed scale) also the plant's
     split_ratio: tuple[float, float] = (0.0, 0.7)
+
+
+#: what a bound may not cross, whatever a user asks: below it the model is not METANET any more (a relaxation
+#: time or critical density of 0, a negative inflow) or a split above 1 sends more than the mainline carries
+BOUND_LIMITS: dict[str, tuple[float, float]] = {
+    "tau_s": (1.0, 600.0), "nu_km2_h": (0.0, 200.0), "kappa_veh_km_lane": (0.0, 200.0),
+    "rho_cr_veh_km_lane": (1.0, 150.0), "v_free_kmh": (10.0, 200.0), "alpha": (0.1, 10.0),
+    "on_ramp_veh_h": (0.0, 5000.0), "split_ratio": (0.0, 1.0),
+}
+
+
+def with_bounds(base: CalibrationBounds, specs: list[str]) -> CalibrationBounds:
+    """``base`` with each ``NAME=LO:HI`` of ``specs`` applied (``ccong calibrate --bound``). A wrong name,
+    an unreadable range, LO >= HI or a range outside what the model allows raises ValueError naming the
+    bound and the fix."""
+    values = {name: getattr(base, name) for name in BOUND_LIMITS}
+    for spec in specs:
+        name, eq, rng = spec.partition("=")
+        name = name.strip()
+        if not eq or name not in BOUND_LIMITS:
+            raise ValueError(f"--bound {spec!r}: give NAME=LO:HI with NAME one of {', '.join(BOUND_LIMITS)}")
+        lo_text, colon, hi_text = rng.partition(":")
+        try:
+            lo, hi = float(lo_text), float(hi_text)
+        except ValueError:
+            lo = hi = float("nan")
+        if not colon or not (np.isfinite(lo) and np.isfinite(hi)) or lo >= hi:
+            raise ValueError(f"--bound {spec!r}: give {name}=LO:HI with two numbers, LO below HI "
+                             f"(now {name}={values[name][0]:g}:{values[name][1]:g})")
+        floor, ceiling = BOUND_LIMITS[name]
+        if lo < floor or hi > ceiling:
+            raise ValueError(f"--bound {spec!r}: {name} must lie within {floor:g}:{ceiling:g}")
+        values[name] = (lo, hi)
+    return replace(base, **values)
 
 
 @dataclass

@@ -81,6 +81,9 @@ def register(subparsers: Subparsers) -> None:
     cal.add_argument("--holdout", type=float, default=2 / 3,
                      help="out of sample: fit the segment parameters on this share of the day and report the errors "
                           "on the rest (ramp series re-estimated there); 0 = no hold-out (default 2/3)")
+    cal.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
+                     help="a parameter's or ramp series' bounds, e.g. v_free_kmh=90:120 or split_ratio=0:0.3 "
+                     "(repeatable; names and defaults in docs/formats.md, Calibration)")
     cal.add_argument("--verbose", action="store_true", help="print IPOPT's iterations")
     cal.set_defaults(func=cmd_calibrate)
 
@@ -119,17 +122,23 @@ def cmd_fields(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from ccong.calibrate import CalibrationOptions, calibrate, calibrate_with_holdout
+    from ccong.calibration.options import CalibrationBounds, with_bounds
     from ccong.io.observed import load_observed
     from ccong.io.params import save_params
 
+    try:
+        bounds = with_bounds(CalibrationBounds(), args.bound)
+    except ValueError as e:
+        print(f"ccong calibrate: {e}", file=sys.stderr)
+        return 2
     try:
         obs = load_observed(args.observed)
     except DataFormatError as e:
         print(f"ccong calibrate: {e}", file=sys.stderr)
         return 2
     opts = CalibrationOptions(
-        max_wall_s=args.max_wall_s, print_level=5 if args.verbose else 0, weight_speed=args.weight_speed,
-        weight_density=args.weight_density, weight_tts=args.weight_tts,
+        bounds=bounds, max_wall_s=args.max_wall_s, print_level=5 if args.verbose else 0,
+        weight_speed=args.weight_speed, weight_density=args.weight_density, weight_tts=args.weight_tts,
     )
     if args.error_scale:
         opts.error_scale = args.error_scale
