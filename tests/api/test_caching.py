@@ -63,3 +63,25 @@ def test_the_cached_decision_chart_follows_finished_and_deleted_analyses(client:
     # an ended analysis's answer is served from its cached text and still reads as the same analysis
     a = client.get(f"/api/v1/analyses/{second}")
     assert a.json()["id"] == second and a.json()["status"] == "succeeded" and a.json()["result"]["steps"] == 20
+
+
+def test_a_list_serves_each_ended_analysis_as_its_own_get_does(client: TestClient, api_settings: Settings) -> None:
+    """The list builds an ended analysis's item once per ETag, the very text of its GET: the items equal the
+    GETs (result included) before and after the texts are cached; a queued one is built afresh."""
+    body = {"builtin": "synthetic-bottleneck", "steps": 20, "options": {"np": 10, "nc": 5}}
+    done = client.post("/api/v1/analyses", json=body).json()["id"]
+    assert run_job(done, api_settings.database_url, 1.0) == "succeeded"
+    queued = client.post("/api/v1/analyses", json=body | {"peak_demand_veh_h": 6000}).json()["id"]
+    first = client.get("/api/v1/analyses", params={"limit": 1000})  # builds the ended one's text
+    assert first.status_code == 200 and first.headers["content-type"].startswith("application/json")
+    again = client.get("/api/v1/analyses", params={"limit": 1000})  # serves it from the cache
+    assert again.content == first.content
+    page = again.json()
+    assert {"items", "total", "limit", "offset"} == set(page) and page["limit"] == 1000
+    items = {i["id"]: i for i in page["items"]}
+    assert items[done] == client.get(f"/api/v1/analyses/{done}").json()
+    assert items[done]["result"]["steps"] == 20
+    assert items[queued] == client.get(f"/api/v1/analyses/{queued}").json() and items[queued]["status"] == "queued"
+    assert page["total"] >= 2
+    only = client.get("/api/v1/analyses", params={"status": "succeeded", "limit": 1, "offset": 0}).json()
+    assert len(only["items"]) == 1 and only["items"][0]["status"] == "succeeded" and only["limit"] == 1

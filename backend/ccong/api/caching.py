@@ -59,6 +59,10 @@ class BytesCache:
         self._items: OrderedDict[Hashable, bytes] = OrderedDict()
         self._lock = threading.Lock()
 
+    def __contains__(self, key: Hashable) -> bool:
+        with self._lock:
+            return key in self._items
+
     def get_or_build(self, key: Hashable, build: Callable[[], bytes]) -> bytes:
         with self._lock:
             if key in self._items:
@@ -80,3 +84,8 @@ def ended_answer(tag: str, build: Callable[[], bytes]) -> bytes:
     changes, so every later reader (the dashboard polls, integrators re-read) gets the same bytes without
     validating and encoding the summary again. The caller has checked the tenant before asking."""
     return _ENDED.get_or_build(tag, build)
+
+
+def has_ended_answer(tag: str | None) -> bool:
+    """Whether the text of this version is kept (so its summary need not be read)."""
+    return tag is not None and tag in _ENDED

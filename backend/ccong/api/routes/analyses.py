@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Response
@@ -19,7 +20,7 @@ from ccong.api.schemas import (
     Units,
 )
 from ccong.api.stored_figures import FigureJson, analysis_figure
-from ccong.db.models import TERMINAL, AnalysisStatus
+from ccong.db.models import TERMINAL, Analysis, AnalysisStatus
 from ccong.scenario import Scenario
 
 router = APIRouter(tags=["analyses"])
@@ -81,11 +82,28 @@ def list_analyses(
     sweep_id: str | None = None,
     limit: int = Query(100, ge=1, le=1000),
     offset: int = Query(0, ge=0, le=1_000_000),
-) -> AnalysisList:
+) -> AnalysisList | Response:
+    """Each ended analysis is the very text its own GET serves (built once per ETag), so a list of 50
+    ended analyses reads and validates no summary again; the rest are built as before."""
     rows = repo.list_analyses(status, sweep_id, limit, offset)
-    summaries = repo.summaries([a.id for a in rows if a.status == AnalysisStatus.SUCCEEDED])
-    return AnalysisList(items=[services.analysis_out(a, summaries.get(a.id)) for a in rows],
-                        total=repo.count_analyses(status, sweep_id), limit=limit, offset=offset)
+    tags = {a.id: caching.etag(a) for a in rows}
+    summaries = repo.summaries([a.id for a in rows if a.status == AnalysisStatus.SUCCEEDED
+                                and not caching.has_ended_answer(tags[a.id])])
+
+    def text(a: Analysis) -> bytes:
+        summary = None
+        if a.status == AnalysisStatus.SUCCEEDED:  # a text evicted since the check above reads its own
+            summary = summaries[a.id] if a.id in summaries else repo.summaries([a.id]).get(a.id)
+        return services.analysis_out(a, summary).model_dump_json().encode()
+
+    def item(a: Analysis) -> bytes:
+        tag = tags[a.id]
+        return text(a) if tag is None else caching.ended_answer(tag, partial(text, a))
+
+    items = [item(a) for a in rows]
+    total = repo.count_analyses(status, sweep_id)
+    body = b'{"items":[%b],"total":%d,"limit":%d,"offset":%d}' % (b",".join(items), total, limit, offset)
+    return Response(body, media_type="application/json")
 
 
 @router.delete("/analyses/{analysis_id}", status_code=204, response_class=Response,
