@@ -43,8 +43,8 @@ services:
     build: .
     image: ccong:latest
     environment: *ccong-env
-    # two API processes: with the solvers saturating the CPUs, reads kept p99 under 200 ms with two and not
-    # with one (bench/bench_load.py, docs/service.md)
+    # two API processes: with the solvers saturating the CPUs, reads had a p99 of 145-223 ms (median 185)
+    # with two and 237 ms with one (bench/bench_load.py on 2 cores, docs/service.md)
     command: ["sh", "-c", "alembic upgrade head && exec ccong serve --host 0.0.0.0 --port 8000 --workers ${CCONG_API_WORKERS:-2}"]
     ports:
       - "${CCONG_PORT:-8000}:8000"
