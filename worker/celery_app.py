@@ -15,7 +15,7 @@ from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
 from celery.signals import worker_process_init, worker_ready, worker_shutdown
 
-from ccong.jobs.priority import lower_cpu_priority
+from ccong.jobs.priority import SOLVER_NICENESS, lower_cpu_priority
 from ccong.jobs.queue import TASK_NAME, CeleryQueue, celery_config
 from ccong.jobs.reaper import ReaperThread
 from ccong.jobs.runner import TimeLimit, run_job
@@ -29,9 +29,6 @@ if settings.broker_url is None:
         "CCONG_BROKER_URL is not set: the Celery worker needs a broker (e.g. CCONG_BROKER_URL=redis://127.0.0.1:6379/0). "
         "Without a broker, `ccong serve` runs the jobs itself"
     )
-
-#: how much lower than the API a solver process runs
-SOLVER_NICENESS = 10
 
 app = Celery("ccong")
 app.conf.update(celery_config(settings))

@@ -60,16 +60,21 @@ def test_parameter_file_round_trip_gives_the_same_fit(
     assert observed["speed"].shape == (obs.steps, obs.n_segments)
 
 
+def ccong(argv: list[str]) -> int:
+    """``ccong calibrate ...`` as the command line runs it; its exit status."""
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
 def test_calibrate_cli_prints_one_json_object(
     synthetic: tuple[ObservedFields, dict[str, np.ndarray]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     obs, _ = synthetic
     d = save_observed(obs, tmp_path / "day")
-    parser = argparse.ArgumentParser()
-    register(parser.add_subparsers())
     out = tmp_path / "params.json"
-    args = parser.parse_args(["calibrate", str(d), "--out", str(out), "--json"])
-    assert args.func(args) == 0
+    assert ccong(["calibrate", str(d), "--out", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     for key in ("tts_error", "mape_speed", "mape_density", "wall_s"):
         assert isinstance(summary[key], float)
@@ -85,13 +90,10 @@ def test_calibrate_cli_bounds_hold_and_bad_ones_are_refused_by_name(
 
     obs, _ = synthetic
     d = save_observed(obs, tmp_path / "day")
-    parser = argparse.ArgumentParser()
-    register(parser.add_subparsers())
     out = tmp_path / "params.json"
     # the day's true v_free is 105 km/h: a range above it must bind, one on each segment
-    args = parser.parse_args(["calibrate", str(d), "--out", str(out), "--json", "--holdout", "0",
-                              "--bound", "v_free_kmh=110:120", "--bound", "split_ratio=0:0.3"])
-    assert args.func(args) == 0
+    assert ccong(["calibrate", str(d), "--out", str(out), "--json", "--holdout", "0",
+                  "--bound", "v_free_kmh=110:120", "--bound", "split_ratio=0:0.3"]) == 0
     fitted = load_params(out)
     v_free = [s.v_free_kmh for s in fitted.segment_list(obs.n_segments)]
     assert min(v_free) >= 110 - 1e-6 and max(v_free) <= 120 + 1e-6
@@ -100,18 +102,14 @@ def test_calibrate_cli_bounds_hold_and_bad_ones_are_refused_by_name(
     for bad, words in (("v_free=90:120", "NAME one of tau_s"), ("v_free_kmh=120:90", "LO below HI"),
                        ("split_ratio=0:1.5", "within 0:1"), ("alpha", "NAME=LO:HI")):
         out2 = tmp_path / "bad.json"
-        args = parser.parse_args(["calibrate", str(d), "--out", str(out2), "--bound", bad])
-        assert args.func(args) == 2
+        assert ccong(["calibrate", str(d), "--out", str(out2), "--bound", bad]) == 2
         err = capsys.readouterr().err
         assert words in err and bad in err, err
         assert not out2.exists()
 
 
 def test_calibrate_cli_rejects_a_bad_directory(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    parser = argparse.ArgumentParser()
-    register(parser.add_subparsers())
-    args = parser.parse_args(["calibrate", str(tmp_path), "--out", str(tmp_path / "p.json")])
-    assert args.func(args) == 2
+    assert ccong(["calibrate", str(tmp_path), "--out", str(tmp_path / "p.json")]) == 2
     err = capsys.readouterr().err
     assert "q_hat" in err and "Fix:" in err
     assert not (tmp_path / "p.json").exists()

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
-
-import numpy as np
 
 from ccong.scenario import SegmentParams
 
@@ -57,7 +56,7 @@ def with_bounds(base: CalibrationBounds, specs: list[str]) -> CalibrationBounds:
             lo, hi = float(lo_text), float(hi_text)
         except ValueError:
             lo = hi = float("nan")
-        if not colon or not (np.isfinite(lo) and np.isfinite(hi)) or lo >= hi:
+        if not colon or not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
             raise ValueError(f"--bound {spec!r}: give {name}=LO:HI with two numbers, LO below HI "
                              f"(now {name}={values[name][0]:g}:{values[name][1]:g})")
         floor, ceiling = BOUND_LIMITS[name]

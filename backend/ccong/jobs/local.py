@@ -26,12 +26,14 @@ from sqlalchemy import select
 from ccong.db.models import Analysis, AnalysisStatus
 from ccong.db.session import session_scope
 from ccong.jobs import store
+from ccong.jobs.priority import SOLVER_NICENESS
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings
 
 log = logging.getLogger("ccong.jobs.local")
-#: how much lower than the API the solver processes run (os.nice increment)
-POOL_NICENESS = 10
+#: the embedded pool shares the API's session, so it is lowered by nice alone (not its autogroup: that
+#: would lower the API with it; ccong.jobs.priority)
+POOL_NICENESS = SOLVER_NICENESS
 #: how long a pool process may take to end after SIGTERM before it is killed
 STOP_GRACE_S = 5.0
 

@@ -21,6 +21,9 @@ from pathlib import Path
 
 log = logging.getLogger("ccong.jobs.priority")
 
+#: how much lower than the API the solver processes run (os.nice increment), Celery's and the embedded pool's
+SOLVER_NICENESS = 10
+
 AUTOGROUP_ENABLED = Path("/proc/sys/kernel/sched_autogroup_enabled")
 OWN_AUTOGROUP = Path("/proc/self/autogroup")
 

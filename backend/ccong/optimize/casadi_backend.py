@@ -287,7 +287,8 @@ class CasadiWindowSolver:
             decided = [c.start_decision(tr, start.plan, pattern) for c in bw.controls]
             x0 = lay.pack((tr.rho[1:], tr.v[1:], tr.w[1:], tr.ramp_queue[1:]), decided)
             args["x0"] = np.clip(x0, lbx, ubx)
-        warm = self._warm_point(problem, bw, start) if warm_profile(self.profile) and not binding else None
+        keeps_multipliers = warm_profile(self.profile) and not binding
+        warm = self._warm_point(problem, bw, start) if keeps_multipliers else None
         if warm is not None:
             args["lam_x0"], args["lam_g0"] = warm
         solver = bw.solver(limits, self.profile if warm is not None else cold_profile(self.profile))
@@ -299,11 +300,12 @@ class CasadiWindowSolver:
             if point is not None:
                 args["x0"] = point
             out = solver(p=np.concatenate([p_fixed, used.ravel()]), **args)
-            if warm_profile(self.profile) and not binding:
-                self._remember(problem, float(out["f"]), dict(solver.stats()), out)
+            solved = dict(solver.stats())
+            if keeps_multipliers:
+                self._remember(problem, float(out["f"]), solved, out)
             lam = np.asarray(out["lam_g"]).ravel()[bw.cap_rows]
             lam_cap = lam.reshape(kd, m) if binding else np.zeros((kd, m))
-            return Round(float(out["f"]), dict(solver.stats()), used, lam_cap, np.asarray(out["x"]).ravel())
+            return Round(float(out["f"]), solved, used, lam_cap, np.asarray(out["x"]).ravel())
 
         best, total_iter = solve_in_rounds(solve_once, binding)
         seconds = time.perf_counter() - t0
