@@ -42,21 +42,32 @@ def headers(tag: str | None) -> dict[str, str]:
 
 def not_modified(tag: str | None, if_none_match: str | None) -> Response | None:
     """The 304 when the caller already holds this version."""
-    if tag is None or not if_none_match:
+    if tag is None or not matches(tag, if_none_match):
         return None
+    return Response(status_code=304, headers=headers(tag))
+
+
+def matches(tag: str, if_none_match: str | None) -> bool:
+    """Whether ``If-None-Match`` names this tag (weak or strong) or any (``*``)."""
+    if not if_none_match:
+        return False
     sent = {t.strip().removeprefix("W/") for t in if_none_match.split(",")}
-    if tag in sent or "*" in sent:
-        return Response(status_code=304, headers=headers(tag))
-    return None
+    return tag in sent or "*" in sent
 
 
 class BytesCache:
     """A thread-safe LRU of answer texts: ``get_or_build(key, build)`` returns the cached bytes or builds,
-    keeps and returns them (the least recently used beyond ``size`` are dropped)."""
+    keeps and returns them (the least recently used beyond ``size`` are dropped).
+
+    One build per key at a time: readers who ask for a key while it is being built wait for that build
+    instead of starting their own. Under load every reader of the dashboard's home page asks for the new
+    decision chart in the same second after an analysis ends; N concurrent builds cost N times the CPU the
+    API shares with every other read. Should the build fail, one waiter builds in its place."""
 
     def __init__(self, size: int) -> None:
         self.size = size
         self._items: OrderedDict[Hashable, bytes] = OrderedDict()
+        self._building: dict[Hashable, threading.Event] = {}
         self._lock = threading.Lock()
 
     def __contains__(self, key: Hashable) -> bool:
@@ -64,16 +75,27 @@ class BytesCache:
             return key in self._items
 
     def get_or_build(self, key: Hashable, build: Callable[[], bytes]) -> bytes:
-        with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key]
-        body = build()  # outside the lock: a build may take a while (a figure)
-        with self._lock:
-            self._items[key] = body
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-        return body
+        while True:
+            with self._lock:
+                if key in self._items:
+                    self._items.move_to_end(key)
+                    return self._items[key]
+                running = self._building.get(key)
+                if running is None:
+                    running = self._building[key] = threading.Event()
+                    break
+            running.wait()  # another reader builds it; look again once it is done (or has failed)
+        try:
+            body = build()  # outside the lock: a build may take a while (a figure)
+            with self._lock:
+                self._items[key] = body
+                while len(self._items) > self.size:
+                    self._items.popitem(last=False)
+            return body
+        finally:
+            with self._lock:
+                del self._building[key]
+            running.set()
 
 
 _ENDED = BytesCache(1024)
