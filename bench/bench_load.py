@@ -10,8 +10,8 @@ agency and its key, then:
 - 20 client threads submit the analyses (built-in case, 20-40 steps, np 10, nc 5; a 429 is waited out
   with its Retry-After and counted apart: it is the per-agency cap working, not an error) and poll them;
 - reader threads fetch analyses, their time-space and speed-limit figures and the decision chart
-  until every analysis ended, as a client that caches would: an ended analysis or figure is asked again
-  with If-None-Match and answers 304;
+  until every analysis ended, as a client that caches would: an ended analysis, a figure or the decision
+  chart is asked again with If-None-Match and answers 304 while unchanged;
 - 2 upload processes (--uploads) keep sending large uploads meanwhile: a 15 MB segment table of 500,000 rows
   (refused: 422 before it is parsed) and an 8,640-step series with its segment table (a corridor, 201).
 
@@ -66,7 +66,8 @@ class Stats:
 
     def read(self, http: httpx.Client, path: str, tags: dict[str, tuple[str, httpx.Response]] | None = None
              ) -> httpx.Response | None:
-        """GET; with ``tags`` (this client's cache) an ended analysis or figure is revalidated (304)."""
+        """GET; with ``tags`` (this client's cache) what carries an ETag (an ended analysis, a figure, the decision
+        chart) is revalidated (304 while unchanged)."""
         cached = tags.get(path) if tags is not None else None
         headers = {"If-None-Match": cached[0]} if cached else {}
         t0 = time.perf_counter()
@@ -150,7 +151,7 @@ def reader_thread(base: str, key: str, stats: Stats, ids: list[str], lock: threa
                 aid = rng.choice(ids) if ids else None
             choice = rng.random()
             if aid is None or choice < 0.1:
-                stats.read(http, "/api/v1/decision-chart")
+                stats.read(http, "/api/v1/decision-chart", tags)  # as the dashboard's browser does: ETag
             elif choice < 0.2:
                 stats.read(http, "/api/v1/analyses?status=succeeded&limit=50")
             else:

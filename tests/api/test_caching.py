@@ -51,15 +51,25 @@ def test_the_cached_decision_chart_follows_finished_and_deleted_analyses(client:
     first = client.post("/api/v1/analyses", json=body | {"peak_demand_veh_h": 5600}).json()["id"]
     assert run_job(first, api_settings.database_url, 1.0) == "succeeded"
     assert first in _chart_ids(client)
-    before = client.get("/api/v1/decision-chart").content
-    assert client.get("/api/v1/decision-chart").content == before  # served again, unchanged
+    before = client.get("/api/v1/decision-chart")
+    assert client.get("/api/v1/decision-chart").content == before.content  # served again, unchanged
+    tag = before.headers["etag"]
+    assert "no-cache" in before.headers["cache-control"] and "private" in before.headers["cache-control"]
+    unchanged = client.get("/api/v1/decision-chart", headers={"If-None-Match": tag})
+    assert unchanged.status_code == 304 and unchanged.content == b""
+    assert client.get("/api/v1/decision-chart", params={"units": "us"}, headers={"If-None-Match": tag}
+                      ).status_code == 200  # the other units are another chart
     second = client.post("/api/v1/analyses", json=body | {"peak_demand_veh_h": 6000}).json()["id"]
     assert second not in _chart_ids(client)  # queued: not on the chart yet
     assert run_job(second, api_settings.database_url, 1.0) == "succeeded"
     assert {first, second} <= _chart_ids(client)
+    changed = client.get("/api/v1/decision-chart", headers={"If-None-Match": tag})
+    assert changed.status_code == 200 and changed.headers["etag"] != tag
     assert client.delete(f"/api/v1/analyses/{first}").status_code == 204
     ids = _chart_ids(client)
     assert first not in ids and second in ids
+    assert client.get("/api/v1/decision-chart", headers={"If-None-Match": changed.headers["etag"]}
+                      ).status_code == 200  # a deletion moves the tag too
     # an ended analysis's answer is served from its cached text and still reads as the same analysis
     a = client.get(f"/api/v1/analyses/{second}")
     assert a.json()["id"] == second and a.json()["status"] == "succeeded" and a.json()["result"]["steps"] == 20

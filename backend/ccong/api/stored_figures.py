@@ -9,6 +9,8 @@ decision chart is cached per (agency, units) until the agency's set of succeeded
 
 from __future__ import annotations
 
+import hashlib
+import threading
 from typing import Any
 
 from starlette.responses import Response
@@ -95,27 +97,52 @@ def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> bytes:
     return figures.as_text(figures.delay_bars(rows, units, x_key="value", parameter=sweep.parameter))
 
 
+#: each agency's decision-chart points by analysis id: a succeeded analysis's point never changes, so a
+#: rebuild reads the summaries of the analyses that ended since the last one only (None: not drawable)
+_POINTS: dict[str, dict[str, dict[str, Any] | None]] = {}
+_POINTS_LOCK = threading.Lock()
+
+
+def decision_point(a: Analysis, summary: dict[str, Any]) -> dict[str, Any] | None:
+    if summary.get("delay_per_vehicle_min") is None or summary.get("controllable_congestion") is None:
+        return None
+    return {
+        "id": a.id,
+        "label": a.label,
+        "sweep_id": a.sweep_id,
+        "delay_per_vehicle_min": summary.get("delay_per_vehicle_min"),
+        "controllable_congestion": summary.get("controllable_congestion"),
+        "controllers": summary.get("controllers"),  # issue 12: what deployable controllers realize
+        "interventions": summary.get("interventions"),  # issue 13: the chart groups by these two
+        "measure": summary.get("measure"),
+    }
+
+
 def decision_points(repo: Repo) -> list[dict[str, Any]]:
-    return [
-        {
-            "id": a.id,
-            "label": a.label,
-            "sweep_id": a.sweep_id,
-            "delay_per_vehicle_min": summary.get("delay_per_vehicle_min"),
-            "controllable_congestion": summary.get("controllable_congestion"),
-            "controllers": summary.get("controllers"),  # issue 12: what deployable controllers realize
-            "interventions": summary.get("interventions"),  # issue 13: the chart groups by these two
-            "measure": summary.get("measure"),
-        }
-        for a, summary in repo.finished_with_summary()
-        if summary.get("delay_per_vehicle_min") is not None and summary.get("controllable_congestion") is not None
-    ]
+    """The points of the agency's succeeded analyses, oldest first. Their ids are read every time (a
+    deleted analysis leaves the chart at once); the summaries only of those not seen before."""
+    ids = repo.succeeded_ids()
+    with _POINTS_LOCK:
+        known = dict(_POINTS.get(repo.agency_id, {}))
+    missing = [i for i in ids if i not in known]
+    if missing:
+        known.update((a.id, decision_point(a, summary)) for a, summary in repo.finished_with_summary(among=missing))
+    current = {i: known[i] for i in ids if i in known}
+    with _POINTS_LOCK:
+        _POINTS[repo.agency_id] = current
+    return [p for p in current.values() if p is not None]
 
 
-def decision_chart(repo: Repo, units: str) -> bytes:
+def decision_chart_tag(repo: Repo, units: str) -> tuple[tuple[str, ...], str]:
+    """The chart's cache key and ETag: both move whenever the agency's succeeded analyses change."""
+    key = ("decision-chart", repo.agency_id, units, *repo.finished_version())
+    return key, '"' + hashlib.sha256("|".join(key).encode()).hexdigest()[:32] + '"'
+
+
+def decision_chart(repo: Repo, units: str, key: tuple[str, ...] | None = None) -> bytes:
     """The agency's decision chart, rebuilt only when its succeeded analyses changed (one finished, one
     deleted): every reader of the dashboard's home page asks for it."""
     import ccong.figures as figures
 
-    key = ("decision-chart", repo.agency_id, units, *repo.finished_version())
+    key = key if key is not None else decision_chart_tag(repo, units)[0]
     return _FIGURES.get_or_build(key, lambda: figures.as_text(figures.decision_chart(decision_points(repo), units)))

@@ -305,15 +305,28 @@ class Repo:
         ).one()
         return str(count), last.isoformat() if last is not None else ""
 
-    def finished_with_summary(self, limit: int = 1000) -> Sequence[tuple[Analysis, dict[str, Any]]]:
-        rows = self.s.execute(
+    def finished_with_summary(self, limit: int = 1000, among: Sequence[str] | None = None
+                              ) -> Sequence[tuple[Analysis, dict[str, Any]]]:
+        """The agency's succeeded analyses with their summaries, oldest first (``among``: of these ids only)."""
+        query = (
             select(Analysis, AnalysisResultRow.summary)
             .join(AnalysisResultRow, AnalysisResultRow.analysis_id == Analysis.id)
             .where(Analysis.agency_id == self.agency_id, Analysis.status == AnalysisStatus.SUCCEEDED)
+        )
+        if among is not None:
+            query = query.where(Analysis.id.in_(among))
+        rows = self.s.execute(query.order_by(Analysis.created_at, Analysis.id).limit(limit)).all()
+        return [(r[0], r[1]) for r in rows]
+
+    def succeeded_ids(self, limit: int = 1000) -> list[str]:
+        """The ids of the agency's succeeded analyses, oldest first: what a cache of their (never changing)
+        summaries is checked against, without reading a summary."""
+        return list(self.s.scalars(
+            select(Analysis.id)
+            .where(Analysis.agency_id == self.agency_id, Analysis.status == AnalysisStatus.SUCCEEDED)
             .order_by(Analysis.created_at, Analysis.id)
             .limit(limit)
-        ).all()
-        return [(r[0], r[1]) for r in rows]
+        ))
 
     # ---- sweeps ----
     def add_sweep(

@@ -6,9 +6,10 @@ from typing import Any
 
 from fastapi import APIRouter, Response
 
+from ccong.api import caching
 from ccong.api.deps import RepoDep
 from ccong.api.schemas import Units
-from ccong.api.stored_figures import FigureJson, decision_chart
+from ccong.api.stored_figures import FigureJson, decision_chart, decision_chart_tag
 
 router = APIRouter(tags=["charts"])
 
@@ -18,7 +19,14 @@ router = APIRouter(tags=["charts"])
     response_model=dict[str, Any],
     summary="Congestion vs controllability over all finished analyses (plotly figure JSON)",
     description="x: delay per vehicle (min), y: controllable congestion; quadrants: no action needed / "
-    "deploy ATM / consider capacity.",
+    "deploy ATM / consider capacity. The answer carries an ETag that changes whenever an analysis succeeds "
+    "or is deleted: `If-None-Match` with it answers 304 while the chart is unchanged.",
+    responses={304: {"description": "the chart is unchanged since the ETag sent"}},
 )
-def get_decision_chart(repo: RepoDep, units: Units = "metric") -> dict[str, Any] | Response:
-    return FigureJson(decision_chart(repo, units))
+def get_decision_chart(repo: RepoDep, units: Units = "metric",
+                       if_none_match: caching.IfNoneMatch = None) -> dict[str, Any] | Response:
+    key, tag = decision_chart_tag(repo, units)
+    headers = {"ETag": tag, "Cache-Control": "private, no-cache", "Vary": "Authorization"}
+    if caching.matches(tag, if_none_match):
+        return Response(status_code=304, headers=headers)
+    return FigureJson(decision_chart(repo, units, key), headers=headers)
