@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event, inspect
+from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 
 
@@ -74,7 +76,37 @@ def make_engine(url: str) -> Engine:
         eng = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
         event.listen(eng, "connect", _sqlite_pragmas)
         return eng
-    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=20)
+    eng = create_engine(url, pool_size=10, max_overflow=20)
+    event.listen(eng, "checkin", _note_checkin)
+    event.listen(eng, "checkout", _ping_if_idle)
+    return eng
+
+
+#: a pooled connection unused for longer than this is tested before it is handed out
+PING_AFTER_IDLE_S = 10.0
+
+
+def _note_checkin(_dbapi_conn: Any, record: Any) -> None:
+    if record is not None:
+        record.info["checked_in_at"] = time.monotonic()
+
+
+def _ping_if_idle(dbapi_conn: Any, record: Any, _proxy: Any) -> None:
+    """checkout: ``pool_pre_ping`` without its round trip on every request. A connection back in the pool
+    within the last ``PING_AFTER_IDLE_S`` has just worked; one idle for longer (the server may have been
+    restarted or dropped it) is tested with ``SELECT 1``, and on failure the pool throws it away and opens
+    another (``DisconnectionError``: SQLAlchemy's documented pessimistic check). Under load the ping was
+    one of four round trips to PostgreSQL per read, each costing CPU on both sides of the loopback."""
+    last = record.info.get("checked_in_at")
+    if last is not None and time.monotonic() - last < PING_AFTER_IDLE_S:
+        return
+    try:
+        cur = dbapi_conn.cursor()
+        cur.execute("SELECT 1")
+        cur.close()
+        dbapi_conn.rollback()
+    except Exception as e:  # noqa: BLE001 -- any failure means the connection is unusable
+        raise DisconnectionError(f"pooled connection failed its ping: {e}") from e
 
 
 @lru_cache(maxsize=8)
