@@ -44,6 +44,10 @@ class Settings(BaseSettings):
         default=120.0, gt=0, description="a running job whose heartbeat is older than this lost its worker"
     )
     reaper_interval_s: float = Field(default=30.0, gt=0, description="how often the API looks for stale jobs")
+    gil_switch_interval_s: float = Field(
+        default=0.001, gt=0, le=0.1,
+        description="how long a thread of an API process may hold Python's lock while others wait for it, s "
+        "(Python's default 0.005): reads are short and wait behind the long ones (an upload's encoding)")
     max_attempts: int = Field(default=3, ge=1, le=20, description="runs of one analysis before it is failed")
     visibility_timeout_s: int = Field(
         default=6 * 3600,

@@ -8,6 +8,7 @@ process pool) and the stale-job reaper start. The dashboard (``frontend/``) is s
 from __future__ import annotations
 
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -76,6 +77,9 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
+    # Under load a read needs ~2 ms of CPU and waits behind requests that hold the interpreter for longer;
+    # with Python's 5 ms hand-over that wait is the tail (bench_load: p99 225-254 ms at 5 ms, 94 at 1 ms)
+    sys.setswitchinterval(settings.gil_switch_interval_s)
     local_agency_id = prepare_database(settings)
     app = FastAPI(
         title="ccong",
