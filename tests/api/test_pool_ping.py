@@ -1,14 +1,17 @@
 """Pooled PostgreSQL connections: one idle past ``PING_AFTER_IDLE_S`` is tested before use, so a connection
 the server dropped (a restart, an idle timeout) is replaced instead of failing the request; one back in the
-pool moments ago is handed out without the round trip."""
+pool moments ago is handed out without the round trip, and should the server have dropped it meanwhile the
+request answers 503 with Retry-After."""
 
 from __future__ import annotations
 
 import pytest
+from fastapi.testclient import TestClient
 from sqlalchemy import Engine, text
 from sqlalchemy.exc import OperationalError
 
 from ccong.db import session as sessions
+from ccong.settings import Settings
 
 pytestmark = pytest.mark.service
 
@@ -42,3 +45,21 @@ def test_a_connection_used_moments_ago_is_not_pinged(pg_url: str, monkeypatch: p
     with engine.connect() as c:
         assert c.execute(text("select 1")).scalar_one() == 1
     engine.dispose()
+
+
+def test_a_request_that_meets_a_dropped_connection_answers_503_and_the_next_one_works(
+        client: TestClient, api_settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Within the idle limit nothing pings: a request on a connection the server has just dropped answers
+    503 with Retry-After (never a 500), and the request sent again is served on a new connection."""
+    monkeypatch.setattr(sessions, "PING_AFTER_IDLE_S", 3600.0)
+    assert client.get("/api/v1/analyses").status_code == 200  # a pooled connection, used moments ago
+    killer = sessions.make_engine(api_settings.database_url)
+    with killer.connect() as k:
+        dropped = k.execute(text("select count(pg_terminate_backend(pid)) from pg_stat_activity "
+                                 "where datname = current_database() and pid <> pg_backend_pid()")).scalar_one()
+    killer.dispose()
+    assert dropped >= 1
+    failed = client.get("/api/v1/analyses")
+    assert failed.status_code == 503, failed.text
+    assert failed.headers["retry-after"] == "2" and failed.json()["errors"][0]["field"] == "database"
+    assert client.get("/api/v1/analyses").status_code == 200

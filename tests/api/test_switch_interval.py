@@ -1,6 +1,6 @@
 """An API process hands Python's interpreter lock over every ``gil_switch_interval_s`` (1 ms by default
 instead of Python's 5 ms): a short read no longer waits 5 ms at each hand-over behind a request that
-computes (bench_load's p99 fell from 225-254 ms to under 100)."""
+computes (bench_load's p50 fell from 38-45 ms to 18-35 ms)."""
 
 from __future__ import annotations
 

@@ -77,8 +77,9 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    # Under load a read needs ~2 ms of CPU and waits behind requests that hold the interpreter for longer;
-    # with Python's 5 ms hand-over that wait is the tail (bench_load: p99 225-254 ms at 5 ms, 94 at 1 ms)
+    # Under load a read needs ~2 ms of CPU and waited up to 5 ms (Python's hand-over) at each switch behind
+    # requests that compute; bench_load at 1 ms: p50 18-35 ms against 38-45, the 200 analyses in 198-278 s
+    # against 342-395 (docs/service.md)
     sys.setswitchinterval(settings.gil_switch_interval_s)
     local_agency_id = prepare_database(settings)
     app = FastAPI(

@@ -4,16 +4,22 @@ Every message names the field and says what to change."""
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ccong.api.jsonbody import JsonProblem
 from ccong.db.session import NulInText
+
+logger = logging.getLogger(__name__)
+#: seconds a client is asked to wait before sending a request again that met an unavailable database
+DATABASE_RETRY_AFTER_S = 2
 
 
 class ApiError(Exception):
@@ -104,6 +110,16 @@ def install(app: FastAPI) -> None:
     async def _json(_: Request, exc: JsonProblem) -> JSONResponse:
         return JSONResponse({"message": exc.message, "errors": [{"field": exc.field, "message": exc.message}]},
                             status_code=exc.status)
+
+    @app.exception_handler(OperationalError)
+    async def _database_unavailable(_: Request, exc: OperationalError) -> JSONResponse:
+        # the database went away (a restart drops every pooled connection; the pool replaces them on the
+        # next checkout) or refused for a while (a lock or statement timeout): the request may simply be sent
+        # again, so 503 with Retry-After, as declared on every operation, never a 500
+        logger.warning("database unavailable: %s", str(exc.orig or exc).splitlines()[0][:200])
+        message = "the database cannot be reached or is busy; send the request again after Retry-After seconds"
+        return JSONResponse({"message": message, "errors": [{"field": "database", "message": message}]},
+                            status_code=503, headers={"Retry-After": str(DATABASE_RETRY_AFTER_S)})
 
     @app.exception_handler(ArithmeticError)
     async def _arithmetic(_: Request, exc: ArithmeticError) -> JSONResponse:
