@@ -63,16 +63,3 @@ def test_a_request_that_meets_a_dropped_connection_answers_503_and_the_next_one_
     assert failed.status_code == 503, failed.text
     assert failed.headers["retry-after"] == "2" and failed.json()["errors"][0]["field"] == "database"
     assert client.get("/api/v1/analyses").status_code == 200
-
-
-def test_a_read_session_runs_each_statement_on_its_own(pg_url: str) -> None:
-    """GETs read through sessions without a transaction (no BEGIN and ROLLBACK round trips): two
-    statements see two transaction start times, where a usual session sees one."""
-    import time
-
-    for maker, separate in ((sessions.get_read_sessionmaker(pg_url), True), (sessions.get_sessionmaker(pg_url), False)):
-        with maker() as s:
-            first = s.execute(text("select now()")).scalar_one()
-            time.sleep(0.02)
-            second = s.execute(text("select now()")).scalar_one()
-        assert (second > first) is separate

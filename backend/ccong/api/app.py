@@ -24,7 +24,7 @@ from ccong.api.routes import admin, analyses, charts, corridors, evaluations, he
 from ccong.api.routes import webhooks as webhook_routes
 from ccong.db import migrate
 from ccong.db.repo import Agencies
-from ccong.db.session import get_engine, get_read_sessionmaker, get_sessionmaker
+from ccong.db.session import get_engine, get_sessionmaker
 from ccong.jobs import store
 from ccong.jobs.queue import make_queue
 from ccong.jobs.reaper import ReaperThread
@@ -94,7 +94,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = get_engine(settings.database_url)
     app.state.sessionmaker = get_sessionmaker(settings.database_url)
-    app.state.read_sessionmaker = get_read_sessionmaker(settings.database_url)
     app.state.local_agency_id = local_agency_id
     errors.install(app)
     guard.install_log_record_ids()

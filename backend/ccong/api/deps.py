@@ -86,10 +86,8 @@ def get_repo(
     request: Request,
     _scheme: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)] = None,
 ) -> Iterator[Repo]:
-    """The caller's tenant data: its session opened and its agency resolved in one thread-pool hop. A GET
-    or HEAD gets a session without a transaction (``db.session.get_read_sessionmaker``)."""
-    reads_only = request.method in ("GET", "HEAD")
-    session: Session = (request.app.state.read_sessionmaker if reads_only else request.app.state.sessionmaker)()
+    """The caller's tenant data: its session opened and its agency resolved in one thread-pool hop."""
+    session: Session = request.app.state.sessionmaker()
     try:
         yield Repo(session, agency_of(request, session))
     finally:

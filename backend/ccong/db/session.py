@@ -121,19 +121,6 @@ def get_sessionmaker(url: str) -> sessionmaker[Session]:
     return maker
 
 
-@lru_cache(maxsize=8)
-def get_read_sessionmaker(url: str) -> sessionmaker[Session]:
-    """Sessions for requests that only read. On PostgreSQL each statement runs in autocommit: a read's
-    transaction cost two round trips of its own (BEGIN, and the ROLLBACK when the session closed) beside its
-    one or two queries, and under read committed its statements saw a snapshot each anyway. On SQLite: the
-    usual sessions."""
-    if url.startswith("sqlite"):
-        return get_sessionmaker(url)
-    maker = sessionmaker(bind=get_engine(url).execution_options(isolation_level="AUTOCOMMIT"), expire_on_commit=False)
-    event.listen(maker, "before_flush", _refuse_nul)
-    return maker
-
-
 @contextmanager
 def session_scope(url: str) -> Iterator[Session]:
     """A session that commits on success and rolls back on error."""
