@@ -68,12 +68,18 @@ def ccong(argv: list[str]) -> int:
     return int(args.func(args))
 
 
-def test_calibrate_cli_prints_one_json_object(
-    synthetic: tuple[ObservedFields, dict[str, np.ndarray]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+@pytest.fixture()
+def saved_day(synthetic: tuple[ObservedFields, dict[str, np.ndarray]], tmp_path: Path
+              ) -> tuple[ObservedFields, Path, Path]:
+    """The synthetic day saved as a directory, and where its calibrated parameters go."""
     obs, _ = synthetic
-    d = save_observed(obs, tmp_path / "day")
-    out = tmp_path / "params.json"
+    return obs, save_observed(obs, tmp_path / "day"), tmp_path / "params.json"
+
+
+def test_calibrate_cli_prints_one_json_object(
+    saved_day: tuple[ObservedFields, Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    obs, d, out = saved_day
     assert ccong(["calibrate", str(d), "--out", str(out), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     for key in ("tts_error", "mape_speed", "mape_density", "wall_s"):
@@ -84,13 +90,11 @@ def test_calibrate_cli_prints_one_json_object(
 
 
 def test_calibrate_cli_bounds_hold_and_bad_ones_are_refused_by_name(
-    synthetic: tuple[ObservedFields, dict[str, np.ndarray]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    saved_day: tuple[ObservedFields, Path, Path], capsys: pytest.CaptureFixture[str]
 ) -> None:
     from ccong.io.params import load_params
 
-    obs, _ = synthetic
-    d = save_observed(obs, tmp_path / "day")
-    out = tmp_path / "params.json"
+    obs, d, out = saved_day
     # the day's true v_free is 105 km/h: a range above it must bind, one on each segment
     assert ccong(["calibrate", str(d), "--out", str(out), "--json", "--holdout", "0",
                   "--bound", "v_free_kmh=110:120", "--bound", "split_ratio=0:0.3"]) == 0
@@ -101,7 +105,7 @@ def test_calibrate_cli_bounds_hold_and_bad_ones_are_refused_by_name(
     capsys.readouterr()
     for bad, words in (("v_free=90:120", "NAME one of tau_s"), ("v_free_kmh=120:90", "LO below HI"),
                        ("split_ratio=0:1.5", "within 0:1"), ("alpha", "NAME=LO:HI")):
-        out2 = tmp_path / "bad.json"
+        out2 = out.parent / "bad.json"
         assert ccong(["calibrate", str(d), "--out", str(out2), "--bound", bad]) == 2
         err = capsys.readouterr().err
         assert words in err and bad in err, err

@@ -40,6 +40,11 @@ def headers(tag: str | None) -> dict[str, str]:
     return {"ETag": tag, "Cache-Control": IMMUTABLE, "Vary": "Authorization"}
 
 
+def revalidated_headers(tag: str) -> dict[str, str]:
+    """For what changes now and then (the decision chart): the tag, and every use revalidated with it."""
+    return {"ETag": tag, "Cache-Control": "private, no-cache", "Vary": "Authorization"}
+
+
 def not_modified(tag: str | None, if_none_match: str | None) -> Response | None:
     """The 304 when the caller already holds this version."""
     if tag is None or not matches(tag, if_none_match):

@@ -139,10 +139,9 @@ def decision_chart_tag(repo: Repo, units: str) -> tuple[tuple[str, ...], str]:
     return key, '"' + hashlib.sha256("|".join(key).encode()).hexdigest()[:32] + '"'
 
 
-def decision_chart(repo: Repo, units: str, key: tuple[str, ...] | None = None) -> bytes:
-    """The agency's decision chart, rebuilt only when its succeeded analyses changed (one finished, one
-    deleted): every reader of the dashboard's home page asks for it."""
+def decision_chart(repo: Repo, units: str, key: tuple[str, ...]) -> bytes:
+    """The agency's decision chart under ``key`` (:func:`decision_chart_tag`), rebuilt only when its succeeded
+    analyses changed (one finished, one deleted): every reader of the dashboard's home page asks for it."""
     import ccong.figures as figures
 
-    key = key if key is not None else decision_chart_tag(repo, units)[0]
     return _FIGURES.get_or_build(key, lambda: figures.as_text(figures.decision_chart(decision_points(repo), units)))

@@ -26,7 +26,7 @@ router = APIRouter(tags=["charts"])
 def get_decision_chart(repo: RepoDep, units: Units = "metric",
                        if_none_match: caching.IfNoneMatch = None) -> dict[str, Any] | Response:
     key, tag = decision_chart_tag(repo, units)
-    headers = {"ETag": tag, "Cache-Control": "private, no-cache", "Vary": "Authorization"}
+    headers = caching.revalidated_headers(tag)
     if caching.matches(tag, if_none_match):
         return Response(status_code=304, headers=headers)
     return FigureJson(decision_chart(repo, units, key), headers=headers)
