@@ -37,6 +37,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+import psycopg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_service_sweep import drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
@@ -191,6 +192,17 @@ def upload_process(base: str, key: str, done: Any, out: Any) -> None:
     out.put((counts, errors))
 
 
+def database_sessions(admin: str, url: str) -> int:
+    """Connections ever opened to the bench's database (pg_stat_database.sessions, PostgreSQL 14+)."""
+    from bench_service_sweep import _libpq
+    from sqlalchemy.engine import make_url
+
+    with psycopg.connect(_libpq(admin), autocommit=True) as conn:
+        row = conn.execute("SELECT sessions FROM pg_stat_database WHERE datname = %s",
+                           (make_url(url).database,)).fetchone()
+    return int(row[0]) if row and row[0] is not None else 0
+
+
 def count_status(base: str, key: str) -> dict[str, int]:
     counts: dict[str, int] = {}
     with httpx.Client(base_url=base, timeout=60, headers={"Authorization": f"Bearer {key}"}) as http:
@@ -211,6 +223,8 @@ def main() -> int:
     ap.add_argument("--pg-admin", default=os.environ.get("CCONG_TEST_PG_ADMIN",
                                                           "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
     ap.add_argument("--redis", default=os.environ.get("CCONG_BENCH_REDIS", "redis://127.0.0.1:6379/12"))
+    ap.add_argument("--db-pool-size", type=int, default=None,
+                    help="CCONG_DB_POOL_SIZE of the API processes (default: the service's, 40; 10 was it before)")
     ap.add_argument("--timeout", type=float, default=1800)
     args = ap.parse_args()
 
@@ -220,6 +234,8 @@ def main() -> int:
     env = {k: v for k, v in os.environ.items() if not k.startswith("CCONG_")}
     env.update(CCONG_DATABASE_URL=url, CCONG_BROKER_URL=args.redis, CCONG_QUEUE_NAME=queue, PYTHONUNBUFFERED="1",
                CCONG_RETRY_AFTER_S="3")
+    if args.db_pool_size is not None:
+        env["CCONG_DB_POOL_SIZE"] = str(args.db_pool_size)
     procs = []
     try:
         from ccong.db.repo import Agencies
@@ -253,6 +269,7 @@ def main() -> int:
         done = threading.Event()
         per = [args.analyses // args.clients + (1 if i < args.analyses % args.clients else 0)
                for i in range(args.clients)]
+        sessions_before = database_sessions(args.pg_admin, url)
         t0 = time.perf_counter()
         clients = [threading.Thread(target=client_thread, args=(base, key, n, i, stats, ids, lock))
                    for i, n in enumerate(per)]
@@ -280,6 +297,7 @@ def main() -> int:
         for p in uploaders:
             p.join(timeout=30)
         wall = time.perf_counter() - t0
+        sessions_opened = database_sessions(args.pg_admin, url) - sessions_before
         counts = count_status(base, key)
         lat = np.asarray(stats.read_ms)
         print(f"topology: ccong serve --workers {args.api_workers} (PostgreSQL + Redis) with {args.workers} celery "
@@ -299,6 +317,8 @@ def main() -> int:
                   f"p99 {np.percentile(part, 99):.1f} ms, max {part.max():.1f} ms")
         print(f"of them 304 (If-None-Match on an ended analysis or figure) {stats.revalidated}")
         print(f"large uploads meanwhile ({args.uploads} processes): {dict(sorted(stats.uploads.items()))} by status")
+        print(f"PostgreSQL connections opened during the run {sessions_opened} ({sessions_opened / wall:.2f} per s; "
+              f"pool size {args.db_pool_size or 'default'})")
         print(f"errors {len(stats.errors)}; 429 (per-agency cap, retried after Retry-After) {stats.throttled}")
         print(f"wall {wall:.1f} s; {counts['succeeded'] / wall * 3600:.0f} analyses per hour")
         for e in stats.errors[:10]:

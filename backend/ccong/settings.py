@@ -86,6 +86,12 @@ class Settings(BaseSettings):
     db_retry_s: float = Field(
         default=60.0, ge=0, description="a job retries a write this long while the database is unreachable"
     )
+    db_pool_size: int = Field(
+        default=40, ge=1, le=1000,  # = ccong.db.session.DEFAULT_POOL_SIZE (this module imports no database code)
+        description="PostgreSQL connections each API process keeps open (beyond them up to 10 more are opened and "
+        "closed while all are in use); the default, 40, is how many requests a process runs at once. Mind the "
+        "server's max_connections: API processes x this, plus 2 per worker",
+    )
     local_workers: int = Field(default=1, ge=1, le=64, description="processes of the embedded job pool")
     queue_name: str = Field(default="ccong", description="Celery queue of the analyses")
     frontend_dir: Path | None = Field(

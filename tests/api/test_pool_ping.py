@@ -5,6 +5,8 @@ request answers 503 with Retry-After."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, text
@@ -63,3 +65,69 @@ def test_a_request_that_meets_a_dropped_connection_answers_503_and_the_next_one_
     assert failed.status_code == 503, failed.text
     assert failed.headers["retry-after"] == "2" and failed.json()["errors"][0]["field"] == "database"
     assert client.get("/api/v1/analyses").status_code == 200
+
+
+def _connections_and_pings(engine: Engine) -> dict[str, int]:
+    """Counts the connections the engine opens and the pings (``SELECT 1`` on the driver's own cursor,
+    which SQLAlchemy's statement events do not see)."""
+    from sqlalchemy import event
+
+    seen = {"connects": 0, "pings": 0}
+
+    class CountingCursor:
+        def __init__(self, cursor: Any) -> None:
+            self._cursor = cursor
+
+        def execute(self, sql: Any, *args: Any, **kw: Any) -> Any:
+            if str(sql).strip().lower() == "select 1":
+                seen["pings"] += 1
+            return self._cursor.execute(sql, *args, **kw)
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self._cursor, name)
+
+    def connected(dbapi_conn: Any, _record: Any) -> None:
+        seen["connects"] += 1
+        cursor = dbapi_conn.cursor
+        dbapi_conn.cursor = lambda *a, **kw: CountingCursor(cursor(*a, **kw))
+
+    event.listen(engine, "connect", connected)
+    return seen
+
+
+def test_a_burst_of_concurrent_requests_reuses_the_connections_it_opened(pg_url: str) -> None:
+    """The API's pool holds as many connections as it runs requests at once: a second burst of 15
+    concurrent sessions opens none (with the former pool of 10, 5 overflow connections were closed after
+    each burst and opened again for the next: a backend fork and a login on a request's path)."""
+    engine = sessions.make_engine(pg_url)
+    seen = _connections_and_pings(engine)
+    for _ in range(2):
+        held = [engine.connect() for _ in range(15)]
+        for c in held:
+            c.exec_driver_sql("select pg_backend_pid()")
+        for c in held:
+            c.close()
+    assert seen["connects"] == 15
+    engine.dispose()
+
+
+def test_a_connection_just_opened_is_not_pinged(pg_url: str) -> None:
+    """A new connection has just logged in: its first use needs no ``SELECT 1`` (it did, before: it had no
+    check-in time)."""
+    engine = sessions.make_engine(pg_url)
+    seen = _connections_and_pings(engine)
+    with engine.connect() as c:
+        c.exec_driver_sql("select pg_backend_pid()")
+    assert seen == {"connects": 1, "pings": 0}
+    engine.dispose()
+
+
+def test_the_api_pool_size_is_a_setting(api_settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:
+    from ccong.api.app import create_app
+
+    monkeypatch.setattr(sessions, "PING_AFTER_IDLE_S", 0.0)  # the tests above dropped this database's connections
+    app = create_app(api_settings.model_copy(update={"db_pool_size": 7}))
+    assert app.state.engine.pool.size() == 7
+    app.state.engine.dispose()
+    with pytest.raises(ValueError, match="db_pool_size"):
+        Settings(database_url=api_settings.database_url, db_pool_size=0)

@@ -40,7 +40,7 @@ def prepare_database(settings: Settings) -> str:
         migrate.upgrade(settings.database_url, settings.migrations_dir)
     else:
         migrate.check(settings.database_url, settings.migrations_dir)
-    sm: sessionmaker[Session] = get_sessionmaker(settings.database_url)
+    sm: sessionmaker[Session] = get_sessionmaker(settings.database_url, settings.db_pool_size)
     with sm() as s:
         agency_id = Agencies(s).get_or_create(settings.local_agency).id
         s.commit()
@@ -92,8 +92,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         generate_unique_id_function=lambda route: route.name,  # short operationIds: create_analysis, ...
     )
     app.state.settings = settings
-    app.state.engine = get_engine(settings.database_url)
-    app.state.sessionmaker = get_sessionmaker(settings.database_url)
+    app.state.engine = get_engine(settings.database_url, settings.db_pool_size)
+    app.state.sessionmaker = get_sessionmaker(settings.database_url, settings.db_pool_size)
     app.state.local_agency_id = local_agency_id
     errors.install(app)
     guard.install_log_record_ids()

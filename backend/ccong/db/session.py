@@ -71,12 +71,22 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.close()
 
 
-def make_engine(url: str) -> Engine:
+#: connections a process keeps open (PostgreSQL): as many as the API runs sync routes at once (anyio's
+#: thread limiter, 40), so that no request opens one. With 10, the load bench's API processes held 11 at
+#: a time and opened and closed an overflow connection about twice a second (a backend fork and a login
+#: each, on a read's path)
+DEFAULT_POOL_SIZE = 40
+#: connections beyond the pool while it is exhausted, closed again on return
+MAX_OVERFLOW = 10
+
+
+def make_engine(url: str, pool_size: int = DEFAULT_POOL_SIZE) -> Engine:
     if url.startswith("sqlite"):
         eng = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
         event.listen(eng, "connect", _sqlite_pragmas)
         return eng
-    eng = create_engine(url, pool_size=10, max_overflow=20)
+    eng = create_engine(url, pool_size=pool_size, max_overflow=MAX_OVERFLOW)
+    event.listen(eng, "connect", _note_checkin)  # a connection just opened works: no ping on its first use
     event.listen(eng, "checkin", _note_checkin)
     event.listen(eng, "checkout", _ping_if_idle)
     return eng
@@ -110,13 +120,13 @@ def _ping_if_idle(dbapi_conn: Any, record: Any, _proxy: Any) -> None:
 
 
 @lru_cache(maxsize=8)
-def get_engine(url: str) -> Engine:
-    return make_engine(url)
+def get_engine(url: str, pool_size: int = DEFAULT_POOL_SIZE) -> Engine:
+    return make_engine(url, pool_size)
 
 
 @lru_cache(maxsize=8)
-def get_sessionmaker(url: str) -> sessionmaker[Session]:
-    maker = sessionmaker(bind=get_engine(url), expire_on_commit=False)
+def get_sessionmaker(url: str, pool_size: int = DEFAULT_POOL_SIZE) -> sessionmaker[Session]:
+    maker = sessionmaker(bind=get_engine(url, pool_size), expire_on_commit=False)
     event.listen(maker, "before_flush", _refuse_nul)
     return maker
 
