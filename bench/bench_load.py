@@ -328,8 +328,8 @@ def main() -> int:
     finally:
         for child in multiprocessing.active_children():  # the upload processes, if the run broke off
             child.terminate()
-        for p in procs:
-            stop(p)
+        for proc in procs:
+            stop(proc)
         drop_database(args.pg_admin, url)
 
 
