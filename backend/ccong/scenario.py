@@ -256,6 +256,29 @@ class Scenario(BaseModel):
                 f"(> {ANTICIPATION_NUMBER_LIMIT}): the explicit update may oscillate; lower nu_km2_h, "
                 "raise kappa_veh_km_lane or tau_s, or use a shorter step_s"
             )
+        out += self._off_ramp_cfl_warnings(a)
+        return out
+
+    def _off_ramp_cfl_warnings(self, a: ScenarioArrays) -> list[str]:
+        """A cell with an off-ramp sends v delta / (L (1 - beta)) of its content a step (the mainline's
+        q / (1 - beta)), so its CFL speed is (1 - beta) L / delta, below the plain L / delta that segments are
+        checked against. Where v_free exceeds it, free-flowing traffic (what speed limits upstream can
+        produce even where the uncontrolled day is jammed) empties the cell: negative densities in the exact
+        model and windows whose plans cannot be evaluated."""
+        out: list[str] = []
+        if not a.split_ratio.size:
+            return out
+        worst_split = a.split_ratio.max(axis=0)
+        courant = a.v_free_kmh * self.step_h / a.length_km / np.maximum(1.0 - worst_split, 1e-9)
+        for i in np.flatnonzero(courant > 1.0 + 1e-9):
+            limit = (1.0 - a.v_free_kmh[i] * self.step_h / a.length_km[i])
+            out.append(
+                f"segments[{i}]: off-ramp split_ratio up to {worst_split[i]:.2f} with v_free_kmh = "
+                f"{a.v_free_kmh[i]:g}: a free-flowing step sends {courant[i]:.2f} of the cell's content (the CFL "
+                f"condition with an off-ramp needs <= 1), so the exact model can empty it once traffic there runs "
+                f"free; keep the split below {max(limit, 0.0):.2f} or v_free_kmh below "
+                f"{(1.0 - worst_split[i]) * a.length_km[i] / self.step_h:.0f} there, or use longer segments"
+            )
         return out
 
 

@@ -148,3 +148,27 @@ def test_a_fit_after_warm_up_rows_writes_series_counted_from_row_0(
     assert np.isfinite(ident["objective"]) and ident["objective"] > 0
     assert ident["errors"]["mape_speed"] == pytest.approx(res.mape_speed, rel=1e-9)
     assert any(r is not None for d in ident["parameters"].values() for r in d["all"])
+
+
+def test_an_off_ramp_cell_keeps_its_cfl_margin_at_its_free_speed(
+        synthetic: tuple[ObservedFields, dict[str, np.ndarray]]) -> None:
+    """With v_free held at 125-130 km/h an off-ramp cell may not also lose 0.15 of its flow: free-flowing
+    traffic would send v_free delta / (L (1 - beta)) > 0.9 of its content a step (the exact model empties a
+    cell above 1), whatever speeds the fitted day had there. The synthetic day's split is 0.15, which the
+    fit took before at any v_free."""
+    from dataclasses import replace
+
+    from ccong.calibration.options import with_bounds
+
+    obs, _ = synthetic
+    opts = CalibrationOptions()
+    opts = replace(opts, bounds=with_bounds(opts.bounds, ["v_free_kmh=125:130"]))
+    res = calibrate(obs, opts)
+    seg = res.params.off_ramps[0].segment
+    v_free = res.params.segment_list(obs.n_segments)[seg].v_free_kmh
+    courant = v_free * obs.step_s / 3600.0 / obs.cell_km
+    split = np.asarray(res.params.off_ramps[0].split_ratio)
+    assert courant / (1.0 - split.max()) <= opts.outflow_limit + 1e-6
+    assert split.max() < 0.1  # the data's 0.15 does not fit beside that free speed
+    scenario, _ = scenario_from_fields(obs, res.params)
+    assert not [w for w in scenario.stability_warnings() if "off-ramp" in w]

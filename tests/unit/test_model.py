@@ -123,3 +123,15 @@ def test_freeflow_time_counts_the_segments_each_vehicle_drives() -> None:
         d * per_seg[:6].sum() + (d + r) * per_seg[6:13].sum() + 0.9 * (d + r) * per_seg[13:].sum()
     )
     assert freeflow_tts_veh_h(p, exo) == pytest.approx(float(expected), rel=1e-12)
+
+
+def test_an_off_ramp_that_breaks_the_cfl_condition_at_free_speed_is_warned_of() -> None:
+    """At an off-ramp a step sends q / (1 - beta) out of the cell: with 400 m, 10 s and v_free 120 km/h a
+    split above 0.17 lets free-flowing traffic empty the cell (negative density in the exact model)."""
+    s = synthetic_bottleneck(5000, steps=60)
+    data = s.model_dump()
+    data["off_ramps"] = [{"segment": 12, "split_ratio": [0.1] * 60}]
+    assert Scenario.model_validate(data).stability_warnings() == []
+    data["off_ramps"] = [{"segment": 12, "split_ratio": [0.1] * 59 + [0.3]}]
+    (warning,) = Scenario.model_validate(data).stability_warnings()
+    assert "segments[12]" in warning and "0.30" in warning and "1.19" in warning and "below 0.17" in warning

@@ -282,6 +282,14 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
         courant = obs.step_s / 3600.0 / obs.cell_km
         g.append(ca.vec(V * courant + opt.outflow_limit * b_full))
         bounds_g.append((np.full(n * K, -np.inf), np.full(n * K, opt.outflow_limit)))
+        if n_off:
+            # the same at each off-ramp cell's free speed, the fastest its traffic goes once speed limits
+            # clear a jam: the fitted trajectory's speeds say nothing of a controlled run's (a fit whose split
+            # of 0.24 sat beside v_free 120 km/h emptied that cell, 1.2 of its content a step, in an MPC
+            # window of 11/30 when the limits upstream let it run free)
+            v_free = theta[[PARAM_NAMES.index("v_free_kmh") * n + i for i in off_idx]]
+            g.append(ca.vec(ca.repmat(v_free * courant, 1, nb) + opt.outflow_limit * B_off))
+            bounds_g.append((np.full(n_off * nb, -np.inf), np.full(n_off * nb, opt.outflow_limit)))
 
     lower, upper, start = _parameter_bounds(obs, opt)
     if opt.data_start and opt.start_segments is None and opt.fixed_segments is None:
