@@ -14,6 +14,9 @@ x-ccong-env: &ccong-env
 services:
   postgres:
     image: postgres:15
+    # each API process keeps up to CCONG_DB_POOL_SIZE (40) + 10 connections, each worker 2: the default 100
+    # would be one busy API pair's whole allowance
+    command: ["postgres", "-c", "max_connections=200"]
     environment:
       POSTGRES_USER: ccong
       POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:-ccong}
