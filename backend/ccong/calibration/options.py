@@ -21,15 +21,15 @@ class CalibrationBounds:
     nu_km2_h: tuple[float, float] = (5.0, 60.0)
     kappa_veh_km_lane: tuple[float, float] = (5.0, 60.0)
     rho_cr_veh_km_lane: tuple[float, float] = (15.0, 60.0)
-    #: (90, 120) is what 11/30's data support (94-102 km/h are the 90th-99th percentiles of its speeds below
-    #: 12 veh/km/lane); with the observed error scale that fit meets the speed goal but sits on bounds on
-    #: most segments and fails an MPC window (docs/formats.md), so the default stays the shipped fit's
-    v_free_kmh: tuple[float, float] = (100.0, 140.0)
+    #: (90, 120) is what 11/30's data support: 94-102 km/h are the 90th-99th percentiles of its speeds below
+    #: 12 veh/km/lane; the former (100, 140) held the fit above what free traffic on that day drove
+    v_free_kmh: tuple[float, float] = (90.0, 120.0)
     alpha: tuple[float, float] = (1.0, 5.0)
     on_ramp_veh_h: tuple[float, float] = (0.0, 2500.0)
-    #: an explicit step empties a cell once v delta / (L (1 - beta)) > 1, at 44 km/h with beta 0.7; the NLP's
-    #: outflow_limit keeps its trajectory clear of that, 0.3 here (with the observed scale) also the plant's
-    split_ratio: tuple[float, float] = (0.0, 0.7)
+    #: an explicit step empties a cell once v delta / (L (1 - beta)) > 1: at v_free 90 km/h with beta above
+    #: 0.375; the NLP's outflow rows keep every off-ramp cell below 0.9 of that at its free speed too (a split
+    #: of 0.3 beside v_free up to 91 km/h); the fits with 0.7 had spent the split on shaping the jam
+    split_ratio: tuple[float, float] = (0.0, 0.3)
 
 
 #: what a bound may not cross, whatever a user asks: below it the model is not METANET any more (a relaxation
@@ -73,7 +73,8 @@ class CalibrationOptions:
     weight_density: float = 1.0
     #: "max": errors divided by the largest observed value (absolute errors; slow cells weigh little);
     #: "observed": divided by each observed value (floored), a smooth stand-in for the MAPE reported
-    error_scale: Literal["max", "observed"] = "max"
+    #: (the default: the MAPE goal is what a planner reads; "max" fitted speeds to 26-27 % on 11/30, "observed" 18.6 %)
+    error_scale: Literal["max", "observed"] = "observed"
     speed_floor_kmh: float = 10.0
     density_floor_veh_km_lane: float = 5.0
     #: parameters fitted as one corridor-wide value instead of one per segment
