@@ -73,8 +73,8 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
 
 #: connections a process keeps open (PostgreSQL): as many as the API runs sync routes at once (anyio's
 #: thread limiter, 40), so that no request opens one. With 10, the load bench's API processes held 11 at
-#: a time and opened and closed an overflow connection about twice a second (a backend fork and a login
-#: each, on a read's path)
+#: a time and opened and closed an overflow connection 0.66 times a second (209 in a run; a backend fork
+#: and a login each, on a read's path)
 DEFAULT_POOL_SIZE = 40
 #: connections beyond the pool while it is exhausted, closed again on return
 MAX_OVERFLOW = 10
