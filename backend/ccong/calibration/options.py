@@ -79,10 +79,8 @@ class CalibrationOptions:
     density_floor_veh_km_lane: float = 5.0
     #: parameters fitted as one corridor-wide value instead of one per segment
     shared_params: tuple[str, ...] = ()
-    #: the ramp series are piecewise constant over this many steps (1 = one value per step). 3 (30 s): on I-24
-    #: 11/30 the same errors as per-step series (speed 18.5 % against 18.6 %) in 410 IPOPT iterations instead of
-    #: 971, with a third of the unobserved inputs free to absorb the misfit; 6 (1 min) missed the goal (22.5 %)
-    ramp_block_steps: int = 3
+    #: the ramp series are piecewise constant over this many steps (1 = one value per step)
+    ramp_block_steps: int = 1
     #: observed rows skipped as the data's warm-up: "auto" (:func:`warmup_rows`) or a number of rows
     first_step: int | Literal["auto"] = "auto"
     #: moving-average window (steps) over both boundary series (1 = raw; metanet-calibration uses 2)
