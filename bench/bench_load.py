@@ -40,7 +40,7 @@ import numpy as np
 import psycopg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_service_sweep import drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
+from bench_service_sweep import _libpq, drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
 
 
 def read_kind(path: str) -> str:
@@ -194,7 +194,6 @@ def upload_process(base: str, key: str, done: Any, out: Any) -> None:
 
 def database_sessions(admin: str, url: str) -> int:
     """Connections ever opened to the bench's database (pg_stat_database.sessions, PostgreSQL 14+)."""
-    from bench_service_sweep import _libpq
     from sqlalchemy.engine import make_url
 
     with psycopg.connect(_libpq(admin), autocommit=True) as conn:

@@ -271,7 +271,7 @@ class Scenario(BaseModel):
         worst_split = a.split_ratio.max(axis=0)
         courant = a.v_free_kmh * self.step_h / a.length_km / np.maximum(1.0 - worst_split, 1e-9)
         for i in np.flatnonzero(courant > 1.0 + 1e-9):
-            limit = (1.0 - a.v_free_kmh[i] * self.step_h / a.length_km[i])
+            limit = 1.0 - a.v_free_kmh[i] * self.step_h / a.length_km[i]
             out.append(
                 f"segments[{i}]: off-ramp split_ratio up to {worst_split[i]:.2f} with v_free_kmh = "
                 f"{a.v_free_kmh[i]:g}: a free-flowing step sends {courant[i]:.2f} of the cell's content (the CFL "

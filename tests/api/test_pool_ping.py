@@ -126,8 +126,11 @@ def test_the_api_pool_size_is_a_setting(api_settings: Settings, monkeypatch: pyt
     from ccong.api.app import create_app
 
     monkeypatch.setattr(sessions, "PING_AFTER_IDLE_S", 0.0)  # the tests above dropped this database's connections
+    url = api_settings.database_url
+    monkeypatch.setitem(sessions._POOL_SIZES, url, sessions._POOL_SIZES.get(url, sessions.DEFAULT_POOL_SIZE))
     app = create_app(api_settings.model_copy(update={"db_pool_size": 7}))
     assert app.state.engine.pool.size() == 7
+    assert sessions.get_engine(url) is app.state.engine  # the process's job store and reaper share that pool
     app.state.engine.dispose()
     with pytest.raises(ValueError, match="db_pool_size"):
         Settings(database_url=api_settings.database_url, db_pool_size=0)

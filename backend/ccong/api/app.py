@@ -24,7 +24,7 @@ from ccong.api.routes import admin, analyses, charts, corridors, evaluations, he
 from ccong.api.routes import webhooks as webhook_routes
 from ccong.db import migrate
 from ccong.db.repo import Agencies
-from ccong.db.session import get_engine, get_sessionmaker
+from ccong.db.session import get_engine, get_sessionmaker, use_pool_size
 from ccong.jobs import store
 from ccong.jobs.queue import make_queue
 from ccong.jobs.reaper import ReaperThread
@@ -40,7 +40,7 @@ def prepare_database(settings: Settings) -> str:
         migrate.upgrade(settings.database_url, settings.migrations_dir)
     else:
         migrate.check(settings.database_url, settings.migrations_dir)
-    sm: sessionmaker[Session] = get_sessionmaker(settings.database_url, settings.db_pool_size)
+    sm: sessionmaker[Session] = get_sessionmaker(settings.database_url)
     with sm() as s:
         agency_id = Agencies(s).get_or_create(settings.local_agency).id
         s.commit()
@@ -81,6 +81,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # requests that compute; bench_load at 1 ms: p50 18-35 ms against 38-45, the 200 analyses in 198-278 s
     # against 342-395 (docs/service.md)
     sys.setswitchinterval(settings.gil_switch_interval_s)
+    use_pool_size(settings.database_url, settings.db_pool_size)  # the reaper and job store share the pool
     local_agency_id = prepare_database(settings)
     app = FastAPI(
         title="ccong",
@@ -92,8 +93,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         generate_unique_id_function=lambda route: route.name,  # short operationIds: create_analysis, ...
     )
     app.state.settings = settings
-    app.state.engine = get_engine(settings.database_url, settings.db_pool_size)
-    app.state.sessionmaker = get_sessionmaker(settings.database_url, settings.db_pool_size)
+    app.state.engine = get_engine(settings.database_url)
+    app.state.sessionmaker = get_sessionmaker(settings.database_url)
     app.state.local_agency_id = local_agency_id
     errors.install(app)
     guard.install_log_record_ids()

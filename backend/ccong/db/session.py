@@ -119,14 +119,33 @@ def _ping_if_idle(dbapi_conn: Any, record: Any, _proxy: Any) -> None:
         raise DisconnectionError(f"pooled connection failed its ping: {e}") from e
 
 
+#: the pool size each database URL's engine gets in this process (:func:`use_pool_size`), so that every user
+#: of one URL in a process (the API's requests, its reaper and job store) shares one pool of the size set
+_POOL_SIZES: dict[str, int] = {}
+
+
+def use_pool_size(url: str, pool_size: int) -> None:
+    """Give ``url``'s engine in this process ``pool_size`` connections (the API's ``CCONG_DB_POOL_SIZE``); call it
+    before the engine is first used."""
+    _POOL_SIZES[url] = pool_size
+
+
+def get_engine(url: str) -> Engine:
+    return _engine(url, _POOL_SIZES.get(url, DEFAULT_POOL_SIZE))
+
+
 @lru_cache(maxsize=8)
-def get_engine(url: str, pool_size: int = DEFAULT_POOL_SIZE) -> Engine:
+def _engine(url: str, pool_size: int) -> Engine:
     return make_engine(url, pool_size)
 
 
+def get_sessionmaker(url: str) -> sessionmaker[Session]:
+    return _sessionmaker(get_engine(url))
+
+
 @lru_cache(maxsize=8)
-def get_sessionmaker(url: str, pool_size: int = DEFAULT_POOL_SIZE) -> sessionmaker[Session]:
-    maker = sessionmaker(bind=get_engine(url, pool_size), expire_on_commit=False)
+def _sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    maker = sessionmaker(bind=engine, expire_on_commit=False)
     event.listen(maker, "before_flush", _refuse_nul)
     return maker
 
