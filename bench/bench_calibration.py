@@ -6,7 +6,7 @@ and the identifiability of each parameter (the objective's change at +-2 %, or d
 
     .venv/bin/python bench/bench_calibration.py [OBSERVED_DIR] [--out PARAMS.json] [--error-scale observed]
         [--ramp-block-steps 1] [--boundary-average 1] [--first-step auto] [--skip holdout,constant-ramps,ident]
-        [--derivatives assembled|casadi|both] [--bound NAME=LO:HI ...]
+        [--derivatives assembled|casadi|both] [--solver fast|baseline|both] [--bound NAME=LO:HI ...]
 
 The paper reports a TTS error of 2.3 % on this day; metanet-calibration's published fit has speed 25.7 %,
 density 27.9 % MAPE (its NLP's own states) and TTS 19 %; the goal is TTS <= 2.3 %, MAPE speed <= 20 %,
@@ -54,6 +54,10 @@ def main() -> None:
     ap.add_argument("--derivatives", choices=["assembled", "casadi", "both"], default="assembled",
                     help="the NLP's Jacobian and Hessian assembled from one step's (default) or CasADi's own (the "
                     "baseline); both: the in-sample fit with each, and the ratio, in this run")
+    ap.add_argument("--solver", choices=["fast", "baseline", "both"], default="fast",
+                    help="IPOPT's path (CalibrationOptions.solver): fast (the default: Gauss-Newton Hessian, monotone "
+                    "barrier, outflow limit as speed bounds) or baseline (before); both: the in-sample fit with each, "
+                    "baseline first, and the ratio, in this run")
     ap.add_argument("--skip", default="", help="comma list of: holdout, constant-ramps, ident")
     ap.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
                     help="a bound, as ccong calibrate --bound (e.g. v_free_kmh=90:120 split_ratio=0:0.3: D)")
@@ -85,6 +89,19 @@ def main() -> None:
               f"{timing['casadi'][1] / timing['assembled'][1]:.2f}x CPU")
     else:
         opts.derivatives = args.derivatives
+    if args.solver == "both":
+        timing = {}
+        for name in ("baseline", "fast"):  # baseline first: fast keeps freed memory for the rest of the process
+            c0 = time.process_time()
+            fit = calibrate(obs, replace(opts, solver=name))
+            timing[name] = (fit.wall_s, time.process_time() - c0)
+            print(f"solver {name:8s}: wall {fit.wall_s:6.1f} s, CPU {timing[name][1]:6.1f} s, {fit.iterations} IPOPT "
+                  f"iterations ({fit.solver_status}), objective {fit.extra['objective']:.6g}; TTS error "
+                  f"{pct(fit.tts_error)}  MAPE speed {pct(fit.mape_speed)}  MAPE density {pct(fit.mape_density)}")
+        print(f"fast solver against the baseline: {timing['baseline'][0] / timing['fast'][0]:.2f}x wall, "
+              f"{timing['baseline'][1] / timing['fast'][1]:.2f}x CPU")
+    else:
+        opts.solver = args.solver
     cpu0 = time.process_time()
     res = calibrate_with_holdout(obs, opts) if "holdout" not in skip else calibrate(obs, opts)
     cpu_fit = time.process_time() - cpu0

@@ -28,7 +28,6 @@ from ccong.calibration.nlp import (
     fundamental_diagram_start,
     parameters_on_bounds,
     ramp_start,
-    solve_nlp,
     unpack,
 )
 from ccong.calibration.observed_model import (
@@ -46,6 +45,7 @@ from ccong.calibration.observed_model import (
     warmup_rows,
 )
 from ccong.calibration.options import CAPACITY, PARAM_NAMES, RHO_MAX, CalibrationBounds, CalibrationOptions
+from ccong.calibration.solve import solve_nlp
 from ccong.io.errors import DataFormatError
 from ccong.io.observed import ObservedFields
 from ccong.io.observed_scenario import scenario_from_fields, scenario_from_observed
@@ -88,7 +88,8 @@ class CalibrationResult:
             "iterations": self.iterations,
             "first_step": self.params.first_step,
         }
-        out.update({k: v for k, v in self.extra.items() if k.startswith("holdout_") or k == "on_bounds"})
+        out.update({k: v for k, v in self.extra.items()
+                    if k.startswith("holdout_") or k in ("on_bounds", "solver", "barrier")})
         return out
 
 
@@ -118,7 +119,8 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
     iters = int(stats.get("iter_count", -1))
     on_bounds = parameters_on_bounds(problem, cp) if opt.fixed_segments is None else {}
     cp.fit = {**errs, "tts_nlp_veh_h": tts_nlp, "max_density_drift_veh_km_lane": drift, "wall_s": wall,
-              "solver_status": status, "iterations": iters, "objective": stats["objective"], "on_bounds": on_bounds}
+              "solver_status": status, "iterations": iters, "objective": stats["objective"], "on_bounds": on_bounds,
+              "solver": opt.solver, "barrier": stats.get("barrier", "")}
     cp.source = {"observed": obs.source, "cells": obs.cells, "steps": full.steps, "cell_km": obs.cell_km,
                  "step_s": obs.step_s}
     if first:  # the file's ramp series count from the observed file's row 0; the warm-up rows, which the
@@ -134,7 +136,8 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         tts_observed_veh_h=errs["tts_observed_veh_h"], tts_simulated_veh_h=errs["tts_simulated_veh_h"],
         wall_s=wall, solver_status=status, iterations=iters, simulated=traj,
         extra={"objective": stats["objective"], "tts_nlp_veh_h": tts_nlp, "max_density_drift_veh_km_lane": drift,
-               "on_bounds": on_bounds, "problem": problem, "x": xs},
+               "on_bounds": on_bounds, "problem": problem, "x": xs, "solver": opt.solver,
+               "barrier": stats.get("barrier", "")},
     )
 
 

@@ -85,8 +85,13 @@ def test_calibrate_cli_prints_one_json_object(
     for key in ("tts_error", "mape_speed", "mape_density", "wall_s"):
         assert isinstance(summary[key], float)
     assert summary["tts_error"] < 1e-3
+    assert summary["solver"] == "fast" and summary["barrier"]
     scenario, _ = scenario_from_observed(d, out)
     assert scenario.n_segments == obs.n_segments
+    assert ccong(["calibrate", str(d), "--out", str(out), "--json", "--holdout", "0", "--solver", "baseline"]) == 0
+    baseline = json.loads(capsys.readouterr().out)
+    assert baseline["solver"] == "baseline" and baseline["barrier"] == "adaptive"
+    assert baseline["tts_error"] < 1e-3
 
 
 def test_calibrate_cli_bounds_hold_and_bad_ones_are_refused_by_name(

@@ -1,7 +1,7 @@
 """The calibration NLP (CasADi + IPOPT): the states at every step are decision variables, the METANET update
 :func:`ccong.model.metanet.step` (the one source of the equations, smoothed ops) links consecutive steps
-as equality constraints; :func:`build_nlp` -> :func:`solve_nlp` -> :func:`unpack` over a named
-:class:`VariableLayout`."""
+as equality constraints; :func:`build_nlp` -> :func:`ccong.calibration.solve.solve_nlp` -> :func:`unpack`
+over a named :class:`VariableLayout`."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ccong.calibration.observed_model import _boundaries, moving_average
-from ccong.calibration.options import CAPACITY, PARAM_NAMES, RHO_MAX, CalibrationOptions
+from ccong.calibration.options import CAPACITY, PARAM_NAMES, RHO_MAX, SOLVER_SETTINGS, CalibrationOptions
 from ccong.io.observed import ObservedFields
 from ccong.io.params import CalibratedParams, OffRampFit, OnRampFit
 from ccong.model.metanet import Params, State, StepExogenous, step
@@ -100,6 +100,12 @@ class CalibrationNLP:
     #: (``calibration.derivatives``); None: CasADi's own
     jac_g: Any = None
     hess_lag: Any = None
+    #: the Gauss-Newton Hessian (the objective's and the anticipation rows' only), for solver "fast"
+    hess_gauss_newton: Any = None
+
+
+#: the speed variables' upper bound (km/h), where no outflow limit is tighter
+V_MAX = 200.0
 
 
 def _step_function(obs: ObservedFields, rho_max: float, capacity: float) -> Any:
@@ -199,6 +205,7 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
 
     n, K = obs.n_segments, obs.steps - 1
     b = opt.bounds
+    settings = SOLVER_SETTINGS[opt.solver]
     on_idx = tuple(i - 1 for i in range(1, obs.cells - 1) if obs.on_ramp[i])
     off_idx = tuple(i - 1 for i in range(1, obs.cells - 1) if obs.off_ramp[i])
     shared = set(opt.shared_params) if opt.fixed_segments is None else set()
@@ -280,8 +287,12 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
         # the content, stays below 1; the NLP's trajectory keeps a margin, so that the exact plant, which
         # drifts a little from it, does not empty a cell (linear in v and beta: v delta / L + c beta <= c)
         courant = obs.step_s / 3600.0 / obs.cell_km
-        g.append(ca.vec(V * courant + opt.outflow_limit * b_full))
-        bounds_g.append((np.full(n * K, -np.inf), np.full(n * K, opt.outflow_limit)))
+        # with settings.outflow_as_speed_bounds a cell without an off-ramp gets the limit as a bound on its
+        # speeds (v_max below) instead of rows: 4224 of 4928 rows and their slacks fewer on 11/30
+        row_cells = list(off_idx) if settings.outflow_as_speed_bounds else list(range(n))
+        if row_cells:
+            g.append(ca.vec(V[row_cells, :] * courant + opt.outflow_limit * b_full[row_cells, :]))
+            bounds_g.append((np.full(len(row_cells) * K, -np.inf), np.full(len(row_cells) * K, opt.outflow_limit)))
         if n_off:
             # the same at each off-ramp cell's free speed, the fastest its traffic goes once speed limits
             # clear a jam: the fitted trajectory's speeds say nothing of a controlled run's (a fit whose split
@@ -312,21 +323,31 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
     lbx = np.concatenate([pack(lower, np.max), np.full(m, 1e-3), np.full(m, 0.5), np.zeros(K),
                           np.full(n_on * nb, b.on_ramp_veh_h[0] / 1000.0), np.full(n_off * nb, b.split_ratio[0]),
                           [0.0]])
-    ubx = np.concatenate([pack(upper, np.min), np.full(m, RHO_MAX), np.full(m, 200.0), np.full(K, np.inf),
+    v_max = np.full((K, n), V_MAX)
+    if opt.outflow_limit is not None and settings.outflow_as_speed_bounds:
+        v_max[:, [i for i in range(n) if i not in off_idx]] = min(
+            V_MAX, opt.outflow_limit * obs.cell_km * 3600.0 / obs.step_s)
+    ubx = np.concatenate([pack(upper, np.min), np.full(m, RHO_MAX), v_max.ravel(), np.full(K, np.inf),
                           np.full(n_on * nb, b.on_ramp_veh_h[1] / 1000.0), np.full(n_off * nb, b.split_ratio[1]),
                           [np.inf]])
     x0 = np.concatenate([pack(start, np.median), np.minimum(k_obs[1:], RHO_MAX).ravel(), v_obs[1:].ravel(),
                          np.zeros(K), r0_blocks.T.ravel(), b0_blocks.T.ravel(), [tts_obs]])
     x0 = np.clip(x0, lbx, ubx)
-    jac_g = hess_lag = None
+    jac_g = hess_lag = hess_gn = None
+    rows = [len(lo) for lo, _ in bounds_g]
+    antic = slice(sum(rows[:4]), sum(rows[:5])) if opt.anticipation_limit is not None and \
+        opt.fixed_segments is None else None
     if opt.derivatives == "assembled":
-        rows = [len(lo) for lo, _ in bounds_g]
-        antic = slice(sum(rows[:4]), sum(rows[:5])) if opt.anticipation_limit is not None and \
-            opt.fixed_segments is None else None
         step_inputs = (rho_prev, v_prev, w_prev, theta, ca.DM(demand[:K]).T, ca.DM(down[:K]).T, r_full, b_full)
-        jac_g, hess_lag = _assembled_derivatives(x, obj, ca.vertcat(*g), antic, step_fn, step_inputs, layout)
+        jac_g, hess_lag, hess_gn = _assembled_derivatives(x, obj, ca.vertcat(*g), antic, step_fn, step_inputs,
+                                                          layout)
+    if settings.hessian != "gauss-newton":
+        hess_gn = None
+    elif hess_gn is None:  # derivatives="casadi": the objective's Hessian from CasADi as well
+        hess_gn = _gauss_newton_hessian(x, obj, ca.vertcat(*g), antic)
     return CalibrationNLP(
         nlp={"x": x, "f": obj, "g": ca.vertcat(*g)}, x0=x0, lbx=lbx, ubx=ubx, jac_g=jac_g, hess_lag=hess_lag,
+        hess_gauss_newton=hess_gn,
         lbg=np.concatenate([lo for lo, _ in bounds_g]), ubg=np.concatenate([hi for _, hi in bounds_g]),
         layout=layout, lower=lower, upper=upper,
     )
@@ -360,11 +381,38 @@ def step_variables(layout: VariableLayout) -> tuple[np.ndarray, np.ndarray]:
     return index, scale
 
 
+def _objective_hessian(x: Any, obj: Any, g: Any, antic: slice | None, xs: Any = None, g_sx: Any = None) -> Any:
+    """SX Function (x, lam_f, lam_g) -> the upper triangle of the Hessian of lam_f f + the anticipation rows'
+    part of lam_g g: the Lagrangian's Hessian without the dynamics rows' curvature (``xs``, ``g_sx``: x and g
+    expanded to SX already)."""
+    import casadi as ca
+
+    if xs is None:
+        xs = ca.SX.sym("x", x.shape[0])
+        g_sx = ca.Function("g", [x], [g]).expand()(xs)
+    lam_f_sx, lam_g_sx = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
+    obj_sx = ca.Function("f", [x], [obj]).expand()(xs)
+    rest = lam_f_sx * obj_sx + (ca.dot(lam_g_sx[antic], g_sx[antic]) if antic is not None else 0)
+    return ca.Function("rest_hess", [xs, lam_f_sx, lam_g_sx], [ca.triu(ca.hessian(rest, xs)[0])])
+
+
+def _gauss_newton_hessian(x: Any, obj: Any, g: Any, antic: slice | None) -> Any:
+    """``nlp_hess_l`` of the Gauss-Newton variant with CasADi's own derivatives (``derivatives="casadi"``)."""
+    import casadi as ca
+
+    lam_f, lam_g, p = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0]), ca.MX.sym("p", 0)
+    rest_h = _objective_hessian(x, obj, g, antic)
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [rest_h(x, lam_f, lam_g)],
+                       ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+
 def _assembled_derivatives(x: Any, obj: Any, g: Any, antic: slice | None, step_fn: Any,
-                           step_inputs: tuple[Any, ...], layout: VariableLayout) -> tuple[Any, Any]:
-    """(``nlp_jac_g``, ``nlp_hess_l``): the constraint Jacobian and the upper triangle of the Lagrangian's
-    Hessian, assembled from one step's (``calibration.derivatives``); the dynamics rows are g's first
-    2 n K + K, the rest (TTS, anticipation, outflow) and the objective get CasADi's own derivatives."""
+                           step_inputs: tuple[Any, ...], layout: VariableLayout) -> tuple[Any, Any, Any]:
+    """(``nlp_jac_g``, ``nlp_hess_l``, the Gauss-Newton ``nlp_hess_l``): the constraint Jacobian and the
+    upper triangle of the Lagrangian's Hessian, assembled from one step's (``calibration.derivatives``); the
+    dynamics rows are g's first 2 n K + K, the rest (TTS, anticipation, outflow) and the objective get
+    CasADi's own derivatives. The Gauss-Newton Hessian leaves out the dynamics rows' curvature (the
+    objective's and the anticipation rows' only)."""
     import casadi as ca
 
     from ccong.calibration.derivatives import assembly_matrix, jacobian_assembly, step_hessian, step_jacobian
@@ -390,45 +438,17 @@ def _assembled_derivatives(x: Any, obj: Any, g: Any, antic: slice | None, step_f
     jac_g = ca.Function("nlp_jac_g", [x, p], [ca.Function("g", [xs], [g_sx])(x), ca.vertcat(jac_dyn, jac_rest)],
                         ["x", "p"], ["g", "jac_g_x"])
 
+    # the objective (quadratic) and the anticipation rows (parameters only): small, CasADi's own Hessian
+    rest = _objective_hessian(x, obj, g, antic, xs, g_sx)(x, lam_f, lam_g)
     h, local = step_hessian(step_fn, n)
     m, pattern = assembly_matrix(local, index, scale, layout.size)
     lam_rho = ca.reshape(lam_g[: n * K], n, K)
     lam_v = ca.reshape(lam_g[n * K : 2 * n * K], n, K)
     lam_w = ca.reshape(lam_g[2 * n * K : dyn], 1, K)
     dynamics = ca.MX(pattern, ca.mtimes(ca.DM(m), ca.vec(h.map(K)(*step_inputs, lam_rho, lam_v, lam_w))))
-    # the objective (quadratic) and the anticipation rows (parameters only): small, CasADi's own Hessian
-    lam_f_sx, lam_g_sx = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
-    obj_sx = ca.Function("f", [x], [obj]).expand()(xs)
-    rest = lam_f_sx * obj_sx + (ca.dot(lam_g_sx[antic], g_sx[antic]) if antic is not None else 0)
-    rest_h = ca.Function("rest_hess", [xs, lam_f_sx, lam_g_sx], [ca.triu(ca.hessian(rest, xs)[0])])
-    hess_lag = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [rest_h(x, lam_f, lam_g) + dynamics],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-    return jac_g, hess_lag
-
-
-def solve_nlp(problem: CalibrationNLP, opt: CalibrationOptions) -> tuple[np.ndarray, dict[str, Any]]:
-    """IPOPT with the engine's options (optimize/ipopt.py: MUMPS, adaptive barrier, exact Hessian,
-    no bound relaxation) and the calibration's tolerances and limits. Returns the solution and stats."""
-    import casadi as ca
-
-    from ccong.optimize.casadi_backend import set_blas_threads
-    from ccong.optimize.ipopt import BLAS_THREADS, ipopt_options, solver_profile
-    from ccong.optimize.window import SolverLimits
-
-    ipopt = ipopt_options(SolverLimits(max_iter=opt.max_iter, max_cpu_s=10 * opt.max_wall_s))
-    ipopt.update({"tol": opt.tol, "acceptable_tol": opt.acceptable_tol, "acceptable_iter": opt.acceptable_iter,
-                  "max_wall_time": opt.max_wall_s, "print_level": opt.print_level})
-    options: dict[str, Any] = {"expand": True, "ipopt": ipopt, "print_time": False}
-    if problem.jac_g is not None:
-        options.update(jac_g=problem.jac_g, hess_lag=problem.hess_lag)
-    solver = ca.nlpsol("calibration", "ipopt", problem.nlp, options)
-    # a second OpenBLAS thread spins beside MUMPS's fronts here (CPU 20 s against 10 s for 30 iterations on
-    # 11/30, the same wall time): one thread, as in the MPC windows' profile
-    set_blas_threads(BLAS_THREADS[solver_profile()])
-    sol = solver(x0=problem.x0, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg)
-    stats = dict(solver.stats())
-    stats["objective"] = float(sol["f"])
-    return np.asarray(sol["x"]).ravel(), stats
+    hess_lag, hess_gn = (ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hessian], ["x", "p", "lam_f", "lam_g"],
+                                     ["triu_hess_gamma_x_x"]) for hessian in (rest + dynamics, rest))
+    return jac_g, hess_lag, hess_gn
 
 
 def unpack(obs: ObservedFields, problem: CalibrationNLP, xs: np.ndarray, opt: CalibrationOptions) -> CalibratedParams:

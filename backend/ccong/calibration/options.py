@@ -17,7 +17,10 @@ CAPACITY = 2400.0
 class CalibrationBounds:
     """Bounds of the fitted parameters (per segment) and ramp series."""
 
-    tau_s: tuple[float, float] = (10.0, 60.0)
+    #: 15 s keeps delta / tau <= 2/3: at 10 s (= the step) the speed update has no memory of its own, and an
+    #: MPC window of 11/30 whose jagged limits met a near-empty corridor set speeds swinging 0 <-> 113 km/h
+    #: from one step to the next until a cell emptied (the fit with 10 s had tau there on 8 of 14 segments)
+    tau_s: tuple[float, float] = (15.0, 60.0)
     nu_km2_h: tuple[float, float] = (5.0, 60.0)
     kappa_veh_km_lane: tuple[float, float] = (5.0, 60.0)
     rho_cr_veh_km_lane: tuple[float, float] = (15.0, 60.0)
@@ -106,6 +109,12 @@ class CalibrationOptions:
     #: (calibration.derivatives); "casadi": CasADi's own (the baseline: 84 s of colouring on 11/30); the same
     #: matrices
     derivatives: Literal["assembled", "casadi"] = "assembled"
+    #: "fast" (the default): a Gauss-Newton Hessian, a monotone barrier from mu 0.01, the outflow limit as a
+    #: bound on the speeds of cells without an off-ramp, and freed memory kept for the next factorisation;
+    #: "baseline": the exact Hessian, the adaptive barrier, the outflow limit as rows (before issue 14's
+    #: calibration work; kept so a benchmark can compare the two in one run). The same NLP and the same
+    #: optimality conditions; only IPOPT's path to them changes (see SOLVER_SETTINGS)
+    solver: Literal["fast", "baseline"] = "fast"
     max_iter: int = 3000
     max_wall_s: float = 540.0
     tol: float = 1e-6
@@ -115,3 +124,33 @@ class CalibrationOptions:
     uncontrolled_segments: int = 2
 
 
+@dataclass(frozen=True)
+class SolverSettings:
+    """How IPOPT goes about the calibration NLP (``CalibrationOptions.solver``)."""
+
+    #: "exact": the Lagrangian's Hessian; "gauss-newton": the objective's alone (a least-squares fit's
+    #: Hessian without the dynamics' curvature, positive semidefinite): on 11/30 the exact one needed a
+    #: regularised factorisation at nearly every iteration, and took smaller steps for it
+    hessian: Literal["exact", "gauss-newton"]
+    #: IPOPT's mu_strategy and, for "monotone", its mu_init: the adaptive rule drove mu to 1e-8 within 25
+    #: iterations and then crawled along the bounds (971 iterations on 11/30; 287 monotone from 0.01)
+    mu_strategy: Literal["adaptive", "monotone"]
+    mu_init: float
+    #: each step's outflow limit as a bound on the speed of a cell without an off-ramp instead of a row (the
+    #: same feasible set; 4224 of 4928 rows and their slacks fewer on 11/30)
+    outflow_as_speed_bounds: bool
+    #: IPOPT's acceptable_obj_change_tol: an "acceptable" point (acceptable_tol for acceptable_iter
+    #: iterations) must also have stopped moving the objective by more than this share per iteration. The
+    #: Gauss-Newton steps shrink the dual infeasibility before the objective settles: on 11/30 with the ramp
+    #: series held constant, IPOPT stopped at iteration 37 with the objective still falling 7e-4 a step, and
+    #: that point diverged on the exact model (None: IPOPT's default, no such test)
+    acceptable_obj_change_tol: float | None
+    #: glibc keeps freed memory for the next allocation instead of returning it (MUMPS allocates its fronts
+    #: anew at every factorisation: 13 s of system time in a 98 s fit)
+    keep_freed_memory: bool
+
+
+SOLVER_SETTINGS: dict[str, SolverSettings] = {
+    "fast": SolverSettings("gauss-newton", "monotone", 0.01, True, 1e-5, True),
+    "baseline": SolverSettings("exact", "adaptive", 0.1, False, None, False),
+}

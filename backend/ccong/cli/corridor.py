@@ -84,6 +84,9 @@ def register(subparsers: Subparsers) -> None:
     cal.add_argument("--bound", action="append", default=[], metavar="NAME=LO:HI",
                      help="a parameter's or ramp series' bounds, e.g. v_free_kmh=90:120 or split_ratio=0:0.3 "
                      "(repeatable; names and defaults in docs/formats.md, Calibration)")
+    cal.add_argument("--solver", choices=["fast", "baseline"], default="fast",
+                     help="IPOPT's path to the fit: fast (default: Gauss-Newton Hessian, monotone barrier) or "
+                     "baseline (exact Hessian, adaptive barrier; the configuration before, ~5-8x slower)")
     cal.add_argument("--verbose", action="store_true", help="print IPOPT's iterations")
     cal.set_defaults(func=cmd_calibrate)
 
@@ -139,6 +142,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     opts = CalibrationOptions(
         bounds=bounds, max_wall_s=args.max_wall_s, print_level=5 if args.verbose else 0,
         weight_speed=args.weight_speed, weight_density=args.weight_density, weight_tts=args.weight_tts,
+        solver=args.solver,
     )
     if args.error_scale:
         opts.error_scale = args.error_scale
