@@ -17,10 +17,11 @@ CAPACITY = 2400.0
 class CalibrationBounds:
     """Bounds of the fitted parameters (per segment) and ramp series."""
 
-    #: 15 s keeps delta / tau <= 2/3: at 10 s (= the step) the speed update has no memory of its own, and an
-    #: MPC window of 11/30 whose jagged limits met a near-empty corridor set speeds swinging 0 <-> 113 km/h
-    #: from one step to the next until a cell emptied (the fit with 10 s had tau there on 8 of 14 segments)
-    tau_s: tuple[float, float] = (15.0, 60.0)
+    #: 20 s keeps delta / tau <= 1/2 (METANET's usual values are 18-20 s). At 10 s (= the step) the speed
+    #: update keeps nothing of its last value: an MPC window of 11/30 whose jagged limits met a near-empty
+    #: corridor swung speeds between 0 and 133 km/h from one step to the next until a cell emptied; at 15 s
+    #: U_min = 70 km/h left 8 of 71 windows without a converged plan; at 20 s none
+    tau_s: tuple[float, float] = (20.0, 60.0)
     nu_km2_h: tuple[float, float] = (5.0, 60.0)
     kappa_veh_km_lane: tuple[float, float] = (5.0, 60.0)
     rho_cr_veh_km_lane: tuple[float, float] = (15.0, 60.0)
