@@ -90,7 +90,7 @@ def test_calibrate_cli_prints_one_json_object(
     assert scenario.n_segments == obs.n_segments
     assert ccong(["calibrate", str(d), "--out", str(out), "--json", "--holdout", "0", "--solver", "baseline"]) == 0
     baseline = json.loads(capsys.readouterr().out)
-    assert baseline["solver"] == "baseline" and baseline["barrier"] == "adaptive"
+    assert baseline["solver"] == "baseline" and baseline["barrier"] == f"adaptive/exact/{baseline['iterations']}"
     assert baseline["tts_error"] < 1e-3
 
 

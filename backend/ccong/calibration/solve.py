@@ -22,9 +22,10 @@ CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 MONOTONE_PROBE_ITER = 60
 #: Gauss-Newton iterations before the exact Hessian takes over from their point. Gauss-Newton steps stall
 #: where the residuals are large (11/30 with the ramp series held constant: no convergence in 2857
-#: iterations, against 159 with the exact Hessian); the day's own fit converged in 209 (tau >= 10 s) and
-#: 285 (tau >= 15 s) Gauss-Newton iterations, and with tau >= 20 s the exact Hessian finished it in 2 after 400
-GAUSS_NEWTON_ITER = 400
+#: iterations, against 159 with the exact Hessian), and near the optimum they creep: 11/30's default fit
+#: reached the same optimum (objective 0.102166, parameters equal to 1e-7) with a hand-over after 120, 200
+#: or 400 iterations, in 145, 203 and 402 iterations and 23.9, 30.2 and 50.0 s
+GAUSS_NEWTON_ITER = 120
 _WARM_START = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9, "warm_start_bound_frac": 1e-9,
                "warm_start_slack_bound_push": 1e-9, "warm_start_slack_bound_frac": 1e-9,
                "warm_start_mult_bound_push": 1e-9}
