@@ -62,7 +62,9 @@ def run(job: dict[str, Any]) -> dict[str, Any]:
         # the realizable share of the bound: the delay the controller removes over the delay the best plan
         # found removes (same uncontrolled run, so the ratio of the two controllable congestions)
         row[f"{name}_cc"] = c["controllable_congestion"]
-        row[f"{name}_share_of_bound"] = c["controllable_congestion"] / b["best"] if b["best"] > 1e-9 else None
+        # a controller whose limits diverged the model has no CC (null, with its error): no share either
+        cc = c["controllable_congestion"]
+        row[f"{name}_share_of_bound"] = cc / b["best"] if cc is not None and b["best"] > 1e-9 else None
     return row
 
 
