@@ -20,6 +20,7 @@ import json
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -40,6 +41,21 @@ DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "i24-westbou
 
 def pct(x: float) -> str:
     return f"{100 * x:5.1f} %"
+
+
+def compare(obs: Any, opts: CalibrationOptions, field: str, values: tuple[str, str], label: str) -> None:
+    """The in-sample fit with ``opts.<field>`` set to each of ``values``, in this order, and the ratio of the
+    first's wall and CPU time to the second's."""
+    timing = {}
+    for value in values:
+        c0 = time.process_time()
+        fit = calibrate(obs, replace(opts, **{field: value}))
+        timing[value] = (fit.wall_s, time.process_time() - c0)
+        print(f"{field} {value:9s}: wall {fit.wall_s:6.1f} s, CPU {timing[value][1]:6.1f} s, {fit.iterations} IPOPT "
+              f"iterations ({fit.solver_status}), objective {fit.extra['objective']:.6g}; TTS error "
+              f"{pct(fit.tts_error)}  MAPE speed {pct(fit.mape_speed)}  MAPE density {pct(fit.mape_density)}")
+    first, second = (timing[v] for v in values)
+    print(f"{label}: {first[0] / second[0]:.2f}x wall, {first[1] / second[1]:.2f}x CPU")
 
 
 def main() -> None:
@@ -77,29 +93,11 @@ def main() -> None:
         opts.weight_tts = args.weight_tts
 
     if args.derivatives == "both":
-        timing = {}
-        for d in ("casadi", "assembled"):
-            c0 = time.process_time()
-            fit = calibrate(obs, replace(opts, derivatives=d))
-            timing[d] = (fit.wall_s, time.process_time() - c0)
-            print(f"derivatives {d:9s}: wall {fit.wall_s:6.1f} s, CPU {timing[d][1]:6.1f} s, {fit.iterations} IPOPT "
-                  f"iterations, objective {fit.extra['objective']:.6g}; TTS error {pct(fit.tts_error)}  MAPE speed "
-                  f"{pct(fit.mape_speed)}  MAPE density {pct(fit.mape_density)}")
-        print(f"assembled derivatives against CasADi's: {timing['casadi'][0] / timing['assembled'][0]:.2f}x wall, "
-              f"{timing['casadi'][1] / timing['assembled'][1]:.2f}x CPU")
+        compare(obs, opts, "derivatives", ("casadi", "assembled"), "assembled derivatives against CasADi's")
     else:
         opts.derivatives = args.derivatives
-    if args.solver == "both":
-        timing = {}
-        for name in ("baseline", "fast"):  # baseline first: fast keeps freed memory for the rest of the process
-            c0 = time.process_time()
-            fit = calibrate(obs, replace(opts, solver=name))
-            timing[name] = (fit.wall_s, time.process_time() - c0)
-            print(f"solver {name:8s}: wall {fit.wall_s:6.1f} s, CPU {timing[name][1]:6.1f} s, {fit.iterations} IPOPT "
-                  f"iterations ({fit.solver_status}), objective {fit.extra['objective']:.6g}; TTS error "
-                  f"{pct(fit.tts_error)}  MAPE speed {pct(fit.mape_speed)}  MAPE density {pct(fit.mape_density)}")
-        print(f"fast solver against the baseline: {timing['baseline'][0] / timing['fast'][0]:.2f}x wall, "
-              f"{timing['baseline'][1] / timing['fast'][1]:.2f}x CPU")
+    if args.solver == "both":  # baseline first: fast keeps freed memory for the rest of the process
+        compare(obs, opts, "solver", ("baseline", "fast"), "fast solver against the baseline")
     else:
         opts.solver = args.solver
     cpu0 = time.process_time()
