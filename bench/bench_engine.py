@@ -2,7 +2,8 @@
 
 Each configuration runs in its own child process (so its peak RSS is its own and no NLP cache is shared),
 interleaved over ``--repeats``; medians are printed. Per run: wall and CPU seconds, per-window solve time
-(median, max), IPOPT iterations (median, max), windows that needed a fallback start or failed, solves
+and IPOPT iterations (median, max) of the windows solved, windows left unsolved by the free-flow screen
+(``fast`` only), windows that needed a fallback start or failed, solves
 stopped by a limit, controllable congestion and peak RSS. Then the ratio of each profile to ``baseline``
 (today's configuration before issue 14) and of casadi to pyomo.
 
@@ -31,6 +32,7 @@ def child(args: argparse.Namespace) -> None:
     os.environ["CCONG_SOLVER_PROFILE"] = args.profile
     from ccong.builtin import synthetic_bottleneck
     from ccong.engine import run_analysis
+    from ccong.optimize.mpc import FREE_FLOW_STATUS
     from ccong.options import AnalysisOptions, ConstraintOptions
 
     constraints = ConstraintOptions(
@@ -44,12 +46,14 @@ def child(args: argparse.Namespace) -> None:
     result = run_analysis(scenario, opts)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     w = result.windows
-    secs = np.array([x["seconds"] for x in w])
-    its = np.array([x["iterations"] for x in w])
+    solved = [x for x in w if x["status"] != FREE_FLOW_STATUS] or w  # the free-flow screen solves none
+    secs = np.array([x["seconds"] for x in solved])
+    its = np.array([x["iterations"] for x in solved])
     s = result.summary
     print(json.dumps({
         "backend": args.backend, "profile": args.profile, "formulation": s.get("formulation", opts.resolved_formulation),
-        "peak": args.peak, "steps": args.steps, "windows": len(w), "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+        "peak": args.peak, "steps": args.steps, "windows": len(w), "windows_free_flow": len(w) - len(solved),
+        "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
         "window_s_median": round(float(np.median(secs)), 3), "window_s_max": round(float(secs.max()), 3),
         "iterations_median": float(np.median(its)), "iterations_max": int(its.max()),
         "windows_fallback": s["windows_fallback"], "windows_failed": s["windows_failed"],

@@ -21,6 +21,7 @@ from ccong.model.ops import EXACT
 from ccong.model.simulate import Trajectory
 from ccong.optimize.constraints import violations
 from ccong.optimize.full_horizon import FullHorizonResult, full_horizon_optimum
+from ccong.optimize.mpc import FREE_FLOW_STATUS
 from ccong.optimize.window import WindowSolver
 from ccong.optimize.window_controls import max_ramp_queue
 from ccong.options import AnalysisOptions
@@ -93,7 +94,8 @@ def run_analysis(
             flow = flow[1:]
         planner["observed"] = planner_metrics(scenario, observed["density"], observed["speed"], flow)
     windows = [w.as_dict() for w in run.windows]
-    iters = [w["iterations"] for w in windows]
+    solved = [w for w in windows if w["status"] != FREE_FLOW_STATUS]
+    iters = [w["iterations"] for w in solved]  # of the windows solved (the free-flow screen solves none)
     measures = measures_of(scenario, uncontrolled, controlled)
     bound, full_traj = bound_report(scenario, options, run, measures, full)
     summary: dict[str, Any] = {
@@ -111,10 +113,11 @@ def run_analysis(
         "windows": len(windows),
         "windows_failed": run.windows_failed,
         "windows_fallback": sum(1 for w in run.windows if w.starts_tried > 1),
+        "windows_free_flow": len(windows) - len(solved),
         "iterations_median": float(np.median(iters)) if iters else 0.0,
         "iterations_max": int(max(iters)) if iters else 0,
-        "window_seconds_median": float(np.median([w["seconds"] for w in windows])) if windows else 0.0,
-        "window_seconds_max": float(max(w["seconds"] for w in windows)) if windows else 0.0,
+        "window_seconds_median": float(np.median([w["seconds"] for w in solved])) if solved else 0.0,
+        "window_seconds_max": float(max(w["seconds"] for w in solved)) if solved else 0.0,
         "active_limit_share": float(np.mean([w["active_share"] for w in windows])) if windows else 0.0,
         "backend": options.backend,
         "formulation": options.resolved_formulation,

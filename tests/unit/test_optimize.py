@@ -11,7 +11,7 @@ from ccong.model import simulate
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.constraints import violations
-from ccong.optimize.mpc import run_mpc
+from ccong.optimize.mpc import FREE_FLOW_STATUS, run_mpc
 from ccong.optimize.pyomo_backend import PyomoWindowSolver
 from ccong.optimize.window import SolverLimits, WindowProblem, WindowStart, make_start, window_objective_exact
 from ccong.options import AnalysisOptions, ConstraintOptions
@@ -87,7 +87,9 @@ def test_fallback_cascade_runs_when_the_first_start_fails() -> None:
 
     run = run_mpc(s.params, s.initial_model_state, s.exogenous, CasadiWindowSolver(), AnalysisOptions(),
                   n_p=10, n_c=5, first_start_hook=poison)
-    for w in run.windows:
+    solved = [w for w in run.windows if w.status != FREE_FLOW_STATUS]  # the free-flow screen solves none
+    assert len(solved) >= 10
+    for w in solved:
         assert w.attempts[0]["outcome"] != "optimal"
         assert w.starts_tried >= 2
         assert w.succeeded

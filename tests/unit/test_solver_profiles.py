@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fixtures.scenarios import jammed
 
 from ccong.builtin import synthetic_bottleneck
 from ccong.engine import run_analysis
@@ -38,7 +39,7 @@ def test_profiles_reach_the_same_window_optimum() -> None:
 
 
 def test_profiles_give_the_same_controllable_congestion(monkeypatch: pytest.MonkeyPatch) -> None:
-    scenario = synthetic_bottleneck(5500, 60)
+    scenario = jammed(steps=60, t0=100)  # windows in the jam: the free-flow screen leaves them to the solver
     cc = {}
     for name in SOLVER_PROFILES:
         monkeypatch.setenv(PROFILE_ENV, name)
@@ -53,7 +54,7 @@ def test_profiles_give_the_same_controllable_congestion(monkeypatch: pytest.Monk
 def test_the_warm_profile_starts_from_the_previous_windows_multipliers(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(PROFILE_ENV, "warm")
     casadi_backend._CACHE.clear()
-    run_analysis(synthetic_bottleneck(5500, 60), AnalysisOptions())
+    run_analysis(jammed(steps=60, t0=100), AnalysisOptions())
     (_, _, windows), = casadi_backend._CACHE.values()
     full = windows[40]  # the full-length windows carry multipliers to the next one
     assert {profile for _, _, profile in full._solvers} == {"fast", "warm"}

@@ -90,6 +90,8 @@ FAST_IPOPT_OPTIONS: dict[str, Any] = {"tol": 1e-6}
 #: fronts are too small for a second thread to gain anything, and with two sweep workers on two cores
 #: it oversubscribes them (issue 14: 24.4 s at 99 % CPU with 1 thread, 28.1 s at 153 % with 2)
 BLAS_THREADS: dict[str, int | None] = {"fast": 1, "baseline": None, "warm": 1}
+#: whether a profile leaves unsolved a window that stays in free flow under no control (``mpc.free_flow_window``)
+SCREENS_FREE_FLOW: dict[str, bool] = {"fast": True, "baseline": False, "warm": True}
 #: IPOPT's warm start from given multipliers: the barrier starts small and the point is pushed little off
 #: its bounds, so the shifted optimum is not thrown away (used only for the warm-started solves)
 WARM_START_OPTIONS: dict[str, Any] = {

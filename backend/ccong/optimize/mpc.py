@@ -18,9 +18,11 @@ import numpy as np
 
 from ccong.controls import interventions_of
 from ccong.model.metanet import SPEED_LIMIT, Params, State
+from ccong.model.ops import EXACT
 from ccong.model.simulate import Exogenous, simulate
-from ccong.optimize.feasibility import Plan, plan_violates
+from ccong.optimize.feasibility import Plan, feasible_plan, plan_violates
 from ccong.optimize.formulation import free_speed
+from ccong.optimize.ipopt import SCREENS_FREE_FLOW, solver_profile
 from ccong.optimize.relaxed_start import needs_relaxed_start, relaxed_start
 from ccong.optimize.starts import LEAST_CONTROL_START, NO_CONTROL_START, cascade
 from ccong.optimize.window import (
@@ -29,6 +31,7 @@ from ccong.optimize.window import (
     WindowSolution,
     WindowSolver,
     WindowStart,
+    objective_of,
     window_objective_exact,
 )
 from ccong.options import AnalysisOptions
@@ -43,6 +46,9 @@ TTS_RELATIVE_TOLERANCE = 1e-5
 #: (hold H = 1: Np = 2) picking the tie's controlled side window after window built a jam no window saw
 #: (measured: CC -383 % at peak 5500)
 CONTROL_GAIN_MIN = 1e-6
+#: a queue (veh) at or below this is none, for the free-flow screen
+FREE_FLOW_QUEUE_VEH = 1e-6
+FREE_FLOW_STATUS = "free flow under no control"
 
 
 @dataclass
@@ -157,6 +163,10 @@ def _solve_window(
     relaxed_solver: WindowSolver | None = None,
 ) -> tuple[Plan, WindowRecord]:
     """Solve one window down the cascade; return the plan to apply and the window's record."""
+    if screens_free_flow(solver, problem):
+        screened = _free_flow_record(problem, index)
+        if screened is not None:
+            return screened
     candidates = list(cascade(problem, previous, n_c))
     if first_start_hook is not None:
         candidates[0] = first_start_hook(candidates[0])
@@ -207,6 +217,55 @@ def _solve_window(
         window_tts_veh_h=best.value,
         active_share=0.0,
         attempts=attempts,
+    )
+
+
+def screens_free_flow(solver: WindowSolver, problem: WindowProblem) -> bool:
+    """Whether this window may be screened (``free_flow_window``): the solver's profile screens, the measure
+    is delay (TTS: slowing free traffic can lower an emission, never delay) and no control has an
+    operational rule (under which the least-control plan is itself shaped by the past)."""
+    profile = getattr(solver, "profile", None) or solver_profile()
+    if not SCREENS_FREE_FLOW.get(profile, False) or problem.options.measure != "tts":
+        return False
+    return not any(kind.rules(problem.options).any for kind in problem.controls)
+
+
+def free_flow_window(problem: WindowProblem, plan: Plan) -> tuple[bool, float, float]:
+    """Whether the window stays in free flow under ``plan`` (no control) on the exact model: every segment
+    below its critical density at every step, the downstream boundary too (congestion entering from
+    downstream), and no queue at the origin or at an on-ramp. Returns that, the largest density over
+    critical density, and the window's TTS under the plan.
+
+    Such a window has no delay that control could remove within its horizon: a limit or a metering rate
+    in free flow only holds vehicles back. This is measured, not proved for every corridor: on the
+    29-peak synthetic sweep and on I-24 11/30 every window that met it had the least-control plan applied
+    after its solve, and no window whose solved plan was applied met it. On I-24 20 windows were below
+    critical density on every segment and still gained from control: all had the downstream boundary at
+    1.0-1.8 times critical (docs/engine.md, "Where the time goes")."""
+    p = problem.params
+    traj = simulate(p, problem.start, plan, problem.exo)
+    rho_cr = np.broadcast_to(np.asarray(p.rho_cr, dtype=float), (p.n,))
+    ratio = float(max(np.max(traj.rho / rho_cr), np.max(problem.exo.rho_downstream, initial=0.0) / rho_cr[-1]))
+    queues = float(max(np.max(traj.w), np.max(traj.ramp_queue, initial=0.0)))
+    tts = float(objective_of(problem).value(EXACT, p, traj))
+    return ratio < 1.0 and queues <= FREE_FLOW_QUEUE_VEH and bool(np.isfinite(tts)), ratio, tts
+
+
+def _free_flow_record(problem: WindowProblem, index: int) -> tuple[Plan, WindowRecord] | None:
+    """The least-control plan and its record, without a solve, when the window stays in free flow under it."""
+    t0 = time.perf_counter()
+    plan = feasible_plan(problem, problem.no_control())
+    free, ratio, tts = free_flow_window(problem, plan)
+    if not free:
+        return None
+    seconds = time.perf_counter() - t0
+    name = LEAST_CONTROL_START if SPEED_LIMIT in plan else NO_CONTROL_START
+    return plan, WindowRecord(
+        index=index, t_start=problem.t_start, steps=problem.steps, status=FREE_FLOW_STATUS, outcome="optimal",
+        iterations=0, seconds=seconds, start=f"{name} (free flow under no control: not solved)", starts_tried=0,
+        succeeded=True, window_tts_veh_h=tts, active_share=0.0,
+        attempts=[{"screen": FREE_FLOW_STATUS, "max_density_ratio": round(ratio, 6), "seconds": round(seconds, 4),
+                   "outcome": "optimal", "iterations": 0}],
     )
 
 

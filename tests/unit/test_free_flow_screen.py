@@ -1,0 +1,85 @@
+"""The free-flow screen (issue 14): a window that stays below critical density with no queue under no
+control is not solved (fast profile); the least-control plan is applied, as the solve would have."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ccong.builtin import synthetic_bottleneck
+from ccong.engine import run_analysis
+from ccong.model import simulate
+from ccong.model.metanet import SPEED_LIMIT
+from ccong.optimize import casadi_backend
+from ccong.optimize.casadi_backend import CasadiWindowSolver
+from ccong.optimize.feasibility import feasible_plan
+from ccong.optimize.ipopt import PROFILE_ENV
+from ccong.optimize.mpc import _solve_window, free_flow_window, screens_free_flow
+from ccong.optimize.window import SolverLimits, WindowProblem
+from ccong.options import AnalysisOptions, ConstraintOptions
+
+
+def _window(t0: int, options: AnalysisOptions | None = None, steps: int = 40) -> WindowProblem:
+    s = synthetic_bottleneck(5500)
+    traj = simulate(s.params, s.initial_model_state, None, s.exogenous)
+    return WindowProblem(s.params, traj.state(t0), s.exogenous.window(t0, steps), t0, None,
+                         options or AnalysisOptions())
+
+
+def _solve(problem: WindowProblem, profile: str) -> tuple[dict[str, np.ndarray], object]:
+    plan, record = _solve_window(problem, CasadiWindowSolver(profile=profile), None, 5, 1, SolverLimits(), 0,
+                                 None, None)
+    return plan, record
+
+
+def test_a_free_flow_window_is_not_solved_and_gets_what_the_solve_applies() -> None:
+    problem = _window(0)
+    free, ratio, _ = free_flow_window(problem, feasible_plan(problem, problem.no_control()))
+    assert free and ratio < 1.0
+    plan, record = _solve(problem, "fast")
+    assert record.iterations == 0 and record.starts_tried == 0 and record.succeeded  # type: ignore[attr-defined]
+    assert "free flow" in record.start  # type: ignore[attr-defined]
+    solved_plan, solved = _solve(problem, "baseline")  # the baseline profile solves it down the cascade
+    assert solved.iterations > 0  # type: ignore[attr-defined]
+    assert "const-150" in solved.start  # type: ignore[attr-defined]  # and applies no control as well
+    np.testing.assert_allclose(plan[SPEED_LIMIT], solved_plan[SPEED_LIMIT])
+
+
+def test_a_window_that_jams_under_no_control_is_solved_and_controlled() -> None:
+    problem = _window(100)
+    free, ratio, _ = free_flow_window(problem, feasible_plan(problem, problem.no_control()))
+    assert not free and ratio > 1.0
+    plan, record = _solve(problem, "fast")
+    assert record.iterations > 0  # type: ignore[attr-defined]
+    assert "const-150" not in record.start  # type: ignore[attr-defined]
+    assert np.min(plan[SPEED_LIMIT]) < 149.0
+
+
+@pytest.mark.parametrize("options", [
+    AnalysisOptions(measure="co2"),  # slowing free traffic can lower an emission
+    AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=10.0)),
+    AnalysisOptions(constraints=ConstraintOptions(hold_steps=5)),
+])
+def test_the_screen_is_off_where_free_flow_does_not_settle_the_window(options: AnalysisOptions) -> None:
+    assert not screens_free_flow(CasadiWindowSolver(profile="fast"), _window(0, options))
+    assert screens_free_flow(CasadiWindowSolver(profile="fast"), _window(0))
+    assert not screens_free_flow(CasadiWindowSolver(profile="baseline"), _window(0))
+
+
+def test_a_run_with_the_screen_gives_the_baseline_controllable_congestion(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Peak 5500's first 200 steps: free flow, then the jam forms; the screened windows are the free ones."""
+    scenario = synthetic_bottleneck(5500, 200)
+    summaries = {}
+    for name in ("fast", "baseline"):
+        monkeypatch.setenv(PROFILE_ENV, name)
+        casadi_backend._CACHE.clear()
+        result = run_analysis(scenario, AnalysisOptions())
+        summaries[name] = (result.summary, result.windows)
+    fast, fast_windows = summaries["fast"]
+    base, _ = summaries["baseline"]
+    screened = [w for w in fast_windows if "free flow" in w["start"]]
+    assert 0 < len(screened) < len(fast_windows)
+    assert fast["windows_free_flow"] == len(screened) and base["windows_free_flow"] == 0
+    assert all(w["iterations"] == 0 for w in screened)
+    assert fast["windows_failed"] == 0 == base["windows_failed"]
+    assert fast["controllable_congestion"] == pytest.approx(base["controllable_congestion"], abs=1e-4)
