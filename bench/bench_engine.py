@@ -25,14 +25,11 @@ import sys
 import time
 from typing import Any
 
-import numpy as np
-
 
 def child(args: argparse.Namespace) -> None:
     os.environ["CCONG_SOLVER_PROFILE"] = args.profile
     from ccong.builtin import synthetic_bottleneck
     from ccong.engine import run_analysis
-    from ccong.optimize.mpc import FREE_FLOW_STATUS
     from ccong.options import AnalysisOptions, ConstraintOptions
 
     constraints = ConstraintOptions(
@@ -46,16 +43,13 @@ def child(args: argparse.Namespace) -> None:
     result = run_analysis(scenario, opts)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     w = result.windows
-    solved = [x for x in w if x["status"] != FREE_FLOW_STATUS] or w  # the free-flow screen solves none
-    secs = np.array([x["seconds"] for x in solved])
-    its = np.array([x["iterations"] for x in solved])
-    s = result.summary
+    s = result.summary  # its iteration and per-window time figures are those of the windows solved
     print(json.dumps({
         "backend": args.backend, "profile": args.profile, "formulation": s.get("formulation", opts.resolved_formulation),
-        "peak": args.peak, "steps": args.steps, "windows": len(w), "windows_free_flow": len(w) - len(solved),
+        "peak": args.peak, "steps": args.steps, "windows": len(w), "windows_free_flow": s["windows_free_flow"],
         "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
-        "window_s_median": round(float(np.median(secs)), 3), "window_s_max": round(float(secs.max()), 3),
-        "iterations_median": float(np.median(its)), "iterations_max": int(its.max()),
+        "window_s_median": round(s["window_seconds_median"], 3), "window_s_max": round(s["window_seconds_max"], 3),
+        "iterations_median": s["iterations_median"], "iterations_max": s["iterations_max"],
         "windows_fallback": s["windows_fallback"], "windows_failed": s["windows_failed"],
         "solves_stopped_by_limit": sum(1 for x in w for a in x["attempts"] if a["outcome"] == "limit"),
         "controllable_congestion": round(float(s["controllable_congestion"]), 6),

@@ -71,13 +71,18 @@ def solve_nlp(problem: CalibrationNLP, opt: CalibrationOptions) -> tuple[np.ndar
     if stats["return_status"] != "Maximum_Iterations_Exceeded" or mu[-1] >= settings.mu_init:
         sol, stats = run({"mu_strategy": "adaptive"}, "exact", opt.max_iter - used)
         return sol["x"], stats
+
+    def resume(with_hessian: str, up_to: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The monotone barrier again from the last phase's point, at the mu it stopped at, until ``up_to``
+        iterations in all."""
+        last_mu = float(stats["iterations"]["mu"][-1])
+        return run({**monotone, **_WARM_START, "mu_init": last_mu}, with_hessian, up_to - used, sol)
+
     cap = GAUSS_NEWTON_ITER if hessian == "gauss-newton" else opt.max_iter
-    sol, stats = run({**monotone, **_WARM_START, "mu_init": float(mu[-1])}, hessian, min(cap, opt.max_iter) - used,
-                     sol)
+    sol, stats = resume(hessian, min(cap, opt.max_iter))
     if _finished(stats, used, opt) or hessian == "exact" or stats["return_status"] == "Maximum_WallTime_Exceeded":
         return sol["x"], stats
-    mu = stats["iterations"]["mu"]
-    sol, stats = run({**monotone, **_WARM_START, "mu_init": float(mu[-1])}, "exact", opt.max_iter - used, sol)
+    sol, stats = resume("exact", opt.max_iter)
     return sol["x"], stats
 
 
