@@ -14,7 +14,7 @@ from ccong.optimize import casadi_backend
 from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.feasibility import feasible_plan
 from ccong.optimize.ipopt import PROFILE_ENV
-from ccong.optimize.mpc import _solve_window, free_flow_window, screens_free_flow
+from ccong.optimize.mpc import _solve_window, free_flow_window, rules_shape_least_control, screens_free_flow
 from ccong.optimize.window import SolverLimits, WindowProblem
 from ccong.options import AnalysisOptions, ConstraintOptions
 
@@ -55,15 +55,44 @@ def test_a_window_that_jams_under_no_control_is_solved_and_controlled() -> None:
     assert np.min(plan[SPEED_LIMIT]) < 149.0
 
 
-@pytest.mark.parametrize("options", [
-    AnalysisOptions(measure="co2"),  # slowing free traffic can lower an emission
-    AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=10.0)),
-    AnalysisOptions(constraints=ConstraintOptions(hold_steps=5)),
-])
-def test_the_screen_is_off_where_free_flow_does_not_settle_the_window(options: AnalysisOptions) -> None:
-    assert not screens_free_flow(CasadiWindowSolver(profile="fast"), _window(0, options))
+def test_the_screen_is_off_for_an_emission_measure_and_in_the_baseline_profile() -> None:
+    co2 = _window(0, AnalysisOptions(measure="co2"))  # slowing free traffic can lower an emission
+    assert not screens_free_flow(CasadiWindowSolver(profile="fast"), co2)
     assert screens_free_flow(CasadiWindowSolver(profile="fast"), _window(0))
     assert not screens_free_flow(CasadiWindowSolver(profile="baseline"), _window(0))
+
+
+RULES = [ConstraintOptions(max_temporal_step_kmh=10.0), ConstraintOptions(hold_steps=5),
+         ConstraintOptions(max_spatial_step_kmh=5.0, max_temporal_step_kmh=25.0)]
+
+
+@pytest.mark.parametrize("rules", RULES)
+def test_under_rules_a_free_window_is_screened_when_no_control_is_feasible(rules: ConstraintOptions) -> None:
+    """No limit before the window (or every limit at 150): the no-control plan obeys the rules, so the
+    constrained window, whose feasible set is the unconstrained one's cut down, has the same optimum."""
+    options = AnalysisOptions(constraints=rules)
+    at_max = {SPEED_LIMIT: np.full(synthetic_bottleneck(5500).params.n_controlled, 150.0)}
+    for before in (None, at_max):
+        problem = _window(0, options)
+        problem.previous = before
+        plan, record = _solve(problem, "fast")
+        assert record.iterations == 0 and "free flow" in record.start  # type: ignore[attr-defined]
+        np.testing.assert_array_equal(plan[SPEED_LIMIT], 150.0)
+        assert not rules_shape_least_control(problem, plan)
+
+
+@pytest.mark.parametrize("rules", RULES)
+def test_under_rules_a_window_whose_past_limits_still_bind_is_solved(rules: ConstraintOptions) -> None:
+    """A limit of 60 km/h just before the window: the temporal bound ramps it up, and a hold block begun
+    under it keeps it, so the least-control plan is shaped by the past and the window is solved."""
+    options = AnalysisOptions(constraints=rules)
+    problem = _window(2, options)  # step 2: inside the hold block that began at step 0
+    problem.previous = {SPEED_LIMIT: np.full(problem.params.n_controlled, 60.0)}
+    least = feasible_plan(problem, problem.no_control())
+    assert rules_shape_least_control(problem, least)
+    assert free_flow_window(problem, least)[0]  # free flow, yet not screened
+    _, record = _solve(problem, "fast")
+    assert record.iterations > 0 and "free flow" not in record.start  # type: ignore[attr-defined]
 
 
 def test_a_run_with_the_screen_gives_the_baseline_controllable_congestion(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -221,13 +221,20 @@ def _solve_window(
 
 
 def screens_free_flow(solver: WindowSolver, problem: WindowProblem) -> bool:
-    """Whether this window may be screened (``free_flow_window``): the solver's profile screens, the measure
-    is delay (TTS: slowing free traffic can lower an emission, never delay) and no control has an
-    operational rule (under which the least-control plan is itself shaped by the past)."""
+    """Whether this window may be screened (``free_flow_window``): the solver's profile screens and the
+    measure is delay (TTS: slowing free traffic can lower an emission, never delay). Operational rules are
+    judged per window by ``_free_flow_record``."""
     profile = getattr(solver, "profile", None) or solver_profile()
-    if not SCREENS_FREE_FLOW.get(profile, False) or problem.options.measure != "tts":
-        return False
-    return not any(kind.rules(problem.options).any for kind in problem.controls)
+    return bool(SCREENS_FREE_FLOW.get(profile, False)) and problem.options.measure == "tts"
+
+
+def rules_shape_least_control(problem: WindowProblem, plan: Plan) -> bool:
+    """Whether the operational rules hold the least-control plan below the no-control values (a temporal
+    bound still ramping a limit up from the past, a hold block begun under control). Where they do not, the
+    no-control plan is feasible, so the constrained window has the unconstrained one's optimum whenever
+    that is the no-control plan: its feasible set is smaller and still holds it."""
+    neutral = problem.no_control()
+    return any(not np.allclose(plan[name], neutral[name], rtol=0.0, atol=1e-9) for name in neutral)
 
 
 def free_flow_window(problem: WindowProblem, plan: Plan) -> tuple[bool, float, float]:
@@ -255,6 +262,8 @@ def _free_flow_record(problem: WindowProblem, index: int) -> tuple[Plan, WindowR
     """The least-control plan and its record, without a solve, when the window stays in free flow under it."""
     t0 = time.perf_counter()
     plan = feasible_plan(problem, problem.no_control())
+    if rules_shape_least_control(problem, plan):
+        return None
     free, ratio, tts = free_flow_window(problem, plan)
     if not free:
         return None
