@@ -112,3 +112,26 @@ def test_a_run_with_the_screen_gives_the_baseline_controllable_congestion(monkey
     assert all(w["iterations"] == 0 for w in screened)
     assert fast["windows_failed"] == 0 == base["windows_failed"]
     assert fast["controllable_congestion"] == pytest.approx(base["controllable_congestion"], abs=1e-4)
+
+
+def test_a_constrained_run_screens_the_free_windows_and_applies_what_the_baseline_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The first 60 steps of peak 5500 under S_spat 5, S_temp 25: the screened windows get the limits the
+    baseline's binding-set solves apply there, and the run the same CC."""
+    scenario = synthetic_bottleneck(5500, 60)
+    options = AnalysisOptions(constraints=ConstraintOptions(max_spatial_step_kmh=5.0, max_temporal_step_kmh=25.0))
+    runs = {}
+    for name in ("fast", "baseline"):
+        monkeypatch.setenv(PROFILE_ENV, name)
+        casadi_backend._CACHE.clear()
+        runs[name] = run_analysis(scenario, options)
+    fast, base = runs["fast"], runs["baseline"]
+    screened = [w for w in fast.windows if "free flow" in w["start"]]
+    assert screened and fast.summary["windows_free_flow"] == len(screened)
+    assert base.summary["windows_free_flow"] == 0 and all(w["iterations"] > 0 for w in base.windows)
+    for w in screened:
+        rows = slice(w["t_start"], w["t_start"] + 5)
+        np.testing.assert_allclose(fast.fields["speed_limits"][rows], base.fields["speed_limits"][rows], atol=1e-6)
+    assert fast.summary["windows_failed"] == 0 == base.summary["windows_failed"]
+    assert fast.summary["controllable_congestion"] == pytest.approx(base.summary["controllable_congestion"], abs=1e-6)
