@@ -120,3 +120,24 @@ def test_a_myopic_horizon_does_not_pay_for_ties_with_control() -> None:
     s = run_analysis(jammed(steps=120, t0=60), AnalysisOptions(constraints=ConstraintOptions(hold_steps=1))).summary
     assert (s["np"], s["nc"]) == (2, 1)
     assert s["controllable_congestion"] >= -1e-6
+
+
+def test_a_relaxed_start_that_stops_traffic_gets_a_floor_until_its_simulation_is_finite() -> None:
+    """Peak 5500, S_spat 5, S_temp 25, from the uncontrolled state at step 150: the relaxed optimum posts
+    ~0 km/h on a segment, the spatial rule spreads it (0, 0, ..., 4, 9 km/h) and the smoothed model's speeds
+    go negative under that plan; the lowest floor that keeps it finite is used. At step 100 no floor is
+    needed, and the start is the made-feasible relaxed optimum itself."""
+    s = synthetic_bottleneck(5500)
+    traj = simulate(s.params, s.initial_model_state, None, s.exogenous)
+    options = AnalysisOptions(constraints=ConstraintOptions(max_spatial_step_kmh=5.0, max_temporal_step_kmh=25.0))
+    solver = CasadiWindowSolver("cap-inequality")
+    floors = {}
+    for t0 in (100, 150):
+        problem = WindowProblem(s.params, traj.state(t0), s.exogenous.window(t0, 40), t0, None, options)
+        start, record = relaxed_start(problem, solver, make_start(problem, "const-150", problem.no_control()),
+                                      SolverLimits())
+        assert start is not None and start.traj is not None
+        assert np.isfinite(start.traj.v).all() and np.isfinite(start.traj.rho).all()
+        assert not violations(options.constraints, start.plan[SPEED_LIMIT], t_offset=t0)
+        floors[t0] = record["floor_kmh"]
+    assert floors[100] == 0.0 and floors[150] > 0.0

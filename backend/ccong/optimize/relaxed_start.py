@@ -22,6 +22,11 @@ from ccong.optimize.formulation import BINDING_TOL_KMH, free_speed
 from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolver, WindowStart, make_start
 from ccong.options import ConstraintOptions
 
+#: floors (km/h) under the relaxed optimum's limits, tried in turn until the start plan's simulation stays
+#: finite: with U_min = 0 the relaxed window may stop traffic on one segment (d ~ 0), and the spatial
+#: rule then spreads ~0 km/h limits over its neighbours, under which METANET's speeds go negative
+START_FLOORS_KMH = (0.0, 10.0, 20.0, 40.0)
+
 
 def needs_relaxed_start(c: ConstraintOptions) -> bool:
     return has_temporal_rows(c) or has_spatial_rows(c)
@@ -46,9 +51,19 @@ def relaxed_start(
     if not sol.converged or sol.rho is None or not sol.finite:
         return None, record
     plan = dict(sol.plan)
-    if SPEED_LIMIT in plan:
-        free = free_speed(problem.params, sol.rho[:-1])
-        # a limit that does not bind may be anything above V(rho), so lowering it costs nothing
-        posted = np.where(sol.u < free - BINDING_TOL_KMH, sol.u, np.nan)
-        plan[SPEED_LIMIT] = make_feasible(c, posted, problem.t_start, problem.u_prev)
-    return make_start(problem, "relaxed-feasible", feasible_plan(problem, plan)), record
+    if SPEED_LIMIT not in plan:
+        return make_start(problem, "relaxed-feasible", feasible_plan(problem, plan)), record
+    free = free_speed(problem.params, sol.rho[:-1])
+    # a limit that does not bind may be anything above V(rho), so lowering it costs nothing
+    posted = np.where(sol.u < free - BINDING_TOL_KMH, sol.u, np.nan)
+    for floor in START_FLOORS_KMH:
+        plan[SPEED_LIMIT] = make_feasible(c, np.maximum(posted, floor), problem.t_start, problem.u_prev)
+        start = make_start(problem, "relaxed-feasible", feasible_plan(problem, plan))
+        if _finite(start):
+            break
+    record["floor_kmh"] = floor
+    return start, record
+
+
+def _finite(start: WindowStart) -> bool:
+    return start.traj is not None and bool(np.isfinite(start.traj.rho).all() and np.isfinite(start.traj.v).all())
