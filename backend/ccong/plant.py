@@ -39,7 +39,7 @@ def simulate_plan(scenario: Scenario, plan: Plan | np.ndarray | None) -> Traject
         plan = {SPEED_LIMIT: plan}
     with np.errstate(invalid="ignore", over="ignore"):
         traj = simulate(scenario.params, scenario.initial_model_state, plan, scenario.exogenous)
-    if not (np.all(np.isfinite(traj.rho)) and np.all(np.isfinite(traj.v))) or traj.rho.min() < -1e-9:
+    if not traj.finite or traj.rho.min() < -1e-9:
         bad = int(np.argmax(~np.isfinite(traj.rho).all(axis=1) | (traj.rho.min(axis=1) < -1e-9)))
         hints = "; ".join(scenario.stability_warnings()) or (
             "check the parameters (nu_km2_h, kappa_veh_km_lane, tau_s) and the step against the segment length")

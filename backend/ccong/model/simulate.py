@@ -63,6 +63,11 @@ class Trajectory:
             self.q_ramp = np.zeros((len(self.q_origin), 0))
 
     @property
+    def finite(self) -> bool:
+        """Whether every density and speed is a number (a diverged METANET update leaves NaN or inf)."""
+        return bool(np.isfinite(self.rho).all() and np.isfinite(self.v).all())
+
+    @property
     def steps(self) -> int:
         return len(self.q_origin)
 

@@ -58,12 +58,9 @@ def relaxed_start(
     posted = np.where(sol.u < free - BINDING_TOL_KMH, sol.u, np.nan)
     for floor in START_FLOORS_KMH:
         plan[SPEED_LIMIT] = make_feasible(c, np.maximum(posted, floor), problem.t_start, problem.u_prev)
-        start = make_start(problem, "relaxed-feasible", feasible_plan(problem, plan))
-        if _finite(start):
+        with np.errstate(invalid="ignore", over="ignore"):  # a diverging start is expected here, and handled
+            start = make_start(problem, "relaxed-feasible", feasible_plan(problem, plan))
+        if start.traj is not None and start.traj.finite:
             break
     record["floor_kmh"] = floor
     return start, record
-
-
-def _finite(start: WindowStart) -> bool:
-    return start.traj is not None and bool(np.isfinite(start.traj.rho).all() and np.isfinite(start.traj.v).all())
