@@ -192,6 +192,15 @@ def test_unknown_ids_answer_404(client: TestClient) -> None:
     assert r.status_code == 404 and r.json()["errors"][0]["field"] == "scenario_id"
 
 
+def test_a_mistyped_path_names_itself_and_the_resources(client: TestClient) -> None:
+    for path in ("/api/v1/", "/api/v1/analysis", "/api/v2/analyses"):
+        r = client.get(path)
+        assert r.status_code == 404, path
+        body = r.json()
+        assert body["errors"][0]["field"] == "path"
+        assert path in body["message"] and "/api/v1/analyses" in body["message"] and "/docs" in body["message"]
+
+
 def test_another_agency_sees_nothing(client: TestClient, other_client: TestClient) -> None:
     corridor = client.post("/api/v1/corridors", json=corridor_body()).json()
     sc = client.post(f"/api/v1/corridors/{corridor['id']}/scenarios", json=series_body()).json()

@@ -20,6 +20,9 @@ from ccong.db.session import NulInText
 logger = logging.getLogger(__name__)
 #: seconds a client is asked to wait before sending a request again that met an unavailable database
 DATABASE_RETRY_AFTER_S = 2
+#: what a mistyped path's 404 points to (the routers under /api/v1)
+API_RESOURCES = ("/api/v1/corridors, /api/v1/scenarios/{id}, /api/v1/analyses, /api/v1/sweeps, "
+                 "/api/v1/decision-chart and /api/v1/stations/fields")
 
 
 class ApiError(Exception):
@@ -130,11 +133,12 @@ def install(app: FastAPI) -> None:
                             status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         field = "body"
         if exc.status_code == 404 and message == "Not Found":
-            message = "no such endpoint; the API is under /api/v1 (see /docs)"
+            message = (f"no endpoint at {request.url.path}; the API's resources are {API_RESOURCES} "
+                       "(every endpoint, with its fields, at /docs)")
             field = "path"
         if exc.status_code == 405:
             message = f"method not allowed here: {message}"
