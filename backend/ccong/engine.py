@@ -21,7 +21,7 @@ from ccong.model.ops import EXACT
 from ccong.model.simulate import Trajectory
 from ccong.optimize.constraints import violations
 from ccong.optimize.full_horizon import FullHorizonResult, full_horizon_optimum
-from ccong.optimize.mpc import FREE_FLOW_STATUS
+from ccong.optimize.mpc import FREE_FLOW_STATUS, MpcRun
 from ccong.optimize.window import WindowSolver
 from ccong.optimize.window_controls import max_ramp_queue
 from ccong.options import AnalysisOptions
@@ -44,6 +44,21 @@ def make_solver(backend: str, formulation: str = "cap-inequality") -> WindowSolv
 
         return PyomoWindowSolver(formulation)
     raise ValueError(f"backend = {backend!r} is unknown; use 'casadi' or 'pyomo'")
+
+
+def _failed_window_notes(run: MpcRun) -> list[str]:
+    """What a planner should read into windows where no start succeeded: a solver that converged nowhere
+    differs from a converged optimum that re-simulated a hair worse than a start plan on the exact model."""
+    notes = []
+    if run.windows_unconverged:
+        notes.append(f"{run.windows_unconverged} window(s) found no converged plan; the best feasible start was "
+                     "applied")
+    gap = run.kept_start_gap_max
+    if run.windows_kept_start and gap is not None:
+        notes.append(f"in {run.windows_kept_start} window(s) the NLP converged, but its optimum re-simulated on "
+                     f"the exact model up to {100 * gap:.2g} % worse than the best start plan (the smoothed model's "
+                     "mismatch); the best feasible plan seen was applied")
+    return notes
 
 
 def run_analysis(
@@ -84,8 +99,7 @@ def run_analysis(
                      "the result is the best of those that ran (raise max_total_s for all)")
     if metrics.congested and metrics.controllable_congestion < 0:
         notes.append("the controlled run is slower than the uncontrolled one: the MPC found no useful control")
-    if run.windows_failed:
-        notes.append(f"{run.windows_failed} window(s) found no converged plan; the best feasible start was applied")
+    notes += _failed_window_notes(run)
     planner = {tag: planner_metrics(scenario, t.rho, t.v, t.q, t.queued_veh())
                for tag, t in (("uncontrolled", uncontrolled), ("controlled", controlled))}
     if observed and {"density", "speed", "flow"} <= observed.keys():
@@ -112,6 +126,9 @@ def run_analysis(
         "ramps": ramps_of(scenario, options),
         "windows": len(windows),
         "windows_failed": run.windows_failed,
+        "windows_unconverged": run.windows_unconverged,
+        "windows_kept_start": run.windows_kept_start,
+        "kept_start_gap_max": run.kept_start_gap_max,
         "windows_fallback": sum(1 for w in run.windows if w.starts_tried > 1),
         "windows_free_flow": len(windows) - len(solved),
         "iterations_median": float(np.median(iters)) if iters else 0.0,

@@ -127,7 +127,15 @@ class ResultSummary(_Open):
     vehicles: Num = Field(default=None, description="vehicles of the period's demand")
     congested: bool | None = None
     windows: int | None = Field(default=None, description="MPC windows solved")
-    windows_failed: int | None = None
+    windows_failed: int | None = Field(default=None, description="windows where no start succeeded (no solve "
+                                       "beat the best start plan): windows_unconverged + windows_kept_start")
+    windows_unconverged: int | None = Field(default=None, description="windows where no solve converged to a "
+                                            "feasible plan; the best feasible start was applied")
+    windows_kept_start: int | None = Field(default=None, description="windows whose solves converged but "
+                                           "re-simulated worse than the best start plan, which was applied")
+    kept_start_gap_max: Num = Field(default=None, description="the largest relative excess of such a window's "
+                                    "best converged plan over its kept start (the smoothed model's mismatch); "
+                                    "null when none")
     backend: str | None = None
     formulation: str | None = None
     np: int | None = None

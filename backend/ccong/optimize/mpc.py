@@ -66,6 +66,19 @@ class WindowRecord:
     window_tts_veh_h: float  # the window's objective measure (TTS unless another measure is optimised)
     active_share: float  # share of applied segment-steps where the limit binds
     attempts: list[dict[str, Any]] = field(default_factory=list)
+    #: where no start succeeded: how much worse than the best start plan the best converged solve's plan
+    #: re-simulated (relative; None when no solve converged to a feasible plan, or when one succeeded)
+    kept_start_gap: float | None = None
+
+    @property
+    def unconverged(self) -> bool:
+        """No solve of this window converged to a plan of the exact model that obeys the rules."""
+        return not self.succeeded and self.kept_start_gap is None
+
+    @property
+    def kept_start(self) -> bool:
+        """Solves converged, but none re-simulated as good as the best start plan, which was applied."""
+        return not self.succeeded and self.kept_start_gap is not None
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -84,7 +97,21 @@ class MpcRun:
 
     @property
     def windows_failed(self) -> int:
+        """Windows where no start succeeded (``unconverged`` ones and ``kept_start`` ones)."""
         return sum(not w.succeeded for w in self.windows)
+
+    @property
+    def windows_unconverged(self) -> int:
+        return sum(w.unconverged for w in self.windows)
+
+    @property
+    def windows_kept_start(self) -> int:
+        return sum(w.kept_start for w in self.windows)
+
+    @property
+    def kept_start_gap_max(self) -> float | None:
+        gaps = [w.kept_start_gap for w in self.windows if w.kept_start_gap is not None]
+        return max(gaps) if gaps else None
 
 
 def _active_share(p: Params, rho: np.ndarray, plan: Plan, tol_kmh: float = 1.0) -> float:
@@ -183,11 +210,14 @@ def _solve_window(
     best = _best_start(candidates, start_plans)
     bar = best.value
     successes = 0
+    best_converged = np.inf  # the exact value of the best plan a converged solve gave
     for start in candidates:
         sol = solver.solve(problem, start, limits)
         value = window_objective_exact(problem, sol.plan) if sol.finite else np.inf
         feasible = bool(np.isfinite(value)) and not plan_violates(problem, sol.plan)
         success = sol.converged and feasible and value <= bar * (1 + TTS_RELATIVE_TOLERANCE)
+        if sol.converged and feasible:
+            best_converged = min(best_converged, value)
         attempts.append({"start": start.name, "outcome": sol.outcome, "iterations": sol.iterations,
                          "seconds": round(sol.seconds, 4), "window_tts_veh_h": value, "success": success})
         if feasible and value < best.value:
@@ -217,7 +247,14 @@ def _solve_window(
         window_tts_veh_h=best.value,
         active_share=0.0,
         attempts=attempts,
+        kept_start_gap=_kept_start_gap(successes, best_converged, bar),
     )
+
+
+def _kept_start_gap(successes: int, best_converged: float, bar: float) -> float | None:
+    if successes or not np.isfinite(best_converged) or not np.isfinite(bar) or bar <= 0:
+        return None
+    return float(best_converged / bar - 1.0)
 
 
 def screens_free_flow(solver: WindowSolver, problem: WindowProblem) -> bool:

@@ -43,14 +43,15 @@ export function summaryRows(summary, prefix = '') {
   return out;
 }
 
-const MPC_KEYS = new Set(['windows', 'windows_failed', 'windows_fallback', 'windows_free_flow', 'iterations_median', 'iterations_max',
+const MPC_KEYS = new Set(['windows', 'windows_failed', 'windows_unconverged', 'windows_kept_start', 'kept_start_gap_max', 'windows_fallback', 'windows_free_flow', 'iterations_median', 'iterations_max',
   'window_seconds_median', 'window_seconds_max', 'active_limit_share', 'backend', 'np', 'nc', 'starts', 'steps', 'step_s', 'wall_s']);
 const LABELS = {
   uncontrolled_tts_veh_h: 'total time spent, no control', controlled_tts_veh_h: 'total time spent, with speed limits',
   freeflow_tts_veh_h: 'total time spent at free flow', uncontrolled_delay_veh_h: 'delay, no control',
   controlled_delay_veh_h: 'delay, with speed limits', controllable_congestion: 'controllable congestion',
   delay_per_vehicle_min: 'delay per vehicle, no control', tt_reduced_per_vehicle_min: 'travel time saved per vehicle',
-  vehicles: 'vehicles served', congested: 'congested', windows: 'MPC windows', windows_failed: 'windows without a converged plan',
+  vehicles: 'vehicles served', congested: 'congested', windows: 'MPC windows', windows_failed: 'windows where no solve beat its start plan', windows_unconverged: 'windows without a converged plan',
+  windows_kept_start: 'windows that kept their start plan (converged, no better)', kept_start_gap_max: 'largest excess of a converged optimum over its kept start (relative)',
   windows_fallback: 'windows that needed a second start', windows_free_flow: 'windows in free flow without control (not solved)',
   iterations_median: 'IPOPT iterations, median (windows solved)', iterations_max: 'IPOPT iterations, most',
   window_seconds_median: 'solve time per window, median', window_seconds_max: 'solve time per window, longest',
