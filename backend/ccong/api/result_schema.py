@@ -132,7 +132,8 @@ class ResultSummary(_Open):
     windows_unconverged: int | None = Field(default=None, description="windows where no solve converged to a "
                                             "feasible plan; the best feasible start was applied")
     windows_kept_start: int | None = Field(default=None, description="windows whose solves converged but "
-                                           "re-simulated worse than the best start plan, which was applied")
+                                           "re-simulated worse than the best start plan; the best feasible plan seen "
+                                           "(as a rule that start) was applied")
     kept_start_gap_max: Num = Field(default=None, description="the largest relative excess of such a window's "
                                     "best converged plan over its kept start (the smoothed model's mismatch); "
                                     "null when none")

@@ -77,7 +77,8 @@ class WindowRecord:
 
     @property
     def kept_start(self) -> bool:
-        """Solves converged, but none re-simulated as good as the best start plan, which was applied."""
+        """Solves converged, but none re-simulated as good as the best start plan (the best feasible plan seen,
+        as a rule that start, was applied)."""
         return not self.succeeded and self.kept_start_gap is not None
 
     def as_dict(self) -> dict[str, Any]:
