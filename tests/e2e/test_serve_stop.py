@@ -56,3 +56,5 @@ def test_a_stop_ends_the_pool_and_hands_the_running_analysis_back(tmp_path: Path
     assert "service stopped" in error, error
     log = server.log()
     assert "Traceback" not in log, log
+    # the pools' queues were released before the server exited (their semaphores were not left to the tracker)
+    assert "leaked semaphore" not in log, log

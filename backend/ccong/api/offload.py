@@ -37,6 +37,8 @@ PROCESS_BYTES = 64 * 1024
 #: the processes, one per kind of work: "uploads" (parsing) and "figures" (built from stored results), so
 #: that a reader waiting for a figure does not queue behind a large upload's parse
 LANES = ("uploads", "figures")
+#: how long a parsing or figure process may take to end after SIGTERM before it is killed
+STOP_GRACE_S = 5.0
 _lock = threading.Lock()
 _pools: dict[str, ProcessPoolExecutor] = {}
 
@@ -107,10 +109,7 @@ def close() -> None:
     with _lock:
         pools = list(_pools.values())
         _pools.clear()
+    from ccong.jobs.local import stop_pool
+
     for pool in pools:
-        processes = list((getattr(pool, "_processes", None) or {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in processes:
-            if proc.is_alive():
-                proc.terminate()
-            proc.join(5.0)
+        stop_pool(pool, STOP_GRACE_S)

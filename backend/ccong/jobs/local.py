@@ -36,6 +36,8 @@ log = logging.getLogger("ccong.jobs.local")
 POOL_NICENESS = SOLVER_NICENESS
 #: how long a pool process may take to end after SIGTERM before it is killed
 STOP_GRACE_S = 5.0
+#: how long a stop waits for a pool's manager thread once its processes have ended
+MANAGER_JOIN_S = 5.0
 
 
 def _pool_process_init(server_pid: int, niceness: int = POOL_NICENESS) -> None:
@@ -55,6 +57,28 @@ def _pool_process_init(server_pid: int, niceness: int = POOL_NICENESS) -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, name="ccong-parent-watch", daemon=True).start()
+
+
+def stop_pool(pool: ProcessPoolExecutor, grace_s: float) -> list[Any]:
+    """Cancel what has not started, end the pool's processes (SIGTERM, SIGKILL after ``grace_s``) and wait
+    for the pool's manager thread: its queues hold semaphores, and a server that exits before the thread
+    has released them leaves them to the resource tracker, which warns of "leaked semaphore objects".
+    Returns the processes it ended."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    manager = getattr(pool, "_executor_manager_thread", None)  # shutdown(wait=False) drops the pool's reference
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    deadline = time.monotonic() + grace_s
+    for proc in processes:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5.0)
+    if manager is not None:
+        manager.join(MANAGER_JOIN_S)
+    return processes
 
 
 class LocalQueue:
@@ -113,17 +137,7 @@ class LocalQueue:
         self._closed = True
         with self._lock:  # before the pool breaks: its futures' callbacks then empty the set
             running = set(self._pending)
-        processes = list((getattr(self.pool, "_processes", None) or {}).values())
-        self.pool.shutdown(wait=False, cancel_futures=True)  # jobs not started stay queued in the database
-        for proc in processes:
-            if proc.is_alive():
-                proc.terminate()
-        deadline = time.monotonic() + STOP_GRACE_S
-        for proc in processes:
-            proc.join(max(0.0, deadline - time.monotonic()))
-            if proc.is_alive():
-                proc.kill()
-                proc.join(5.0)
+        processes = stop_pool(self.pool, STOP_GRACE_S)  # jobs not started stay queued in the database
         workers = {f"{socket.gethostname()}:{proc.pid}" for proc in processes}
         for analysis_id in sorted(running):
             try:
