@@ -20,9 +20,6 @@ from ccong.db.session import NulInText
 logger = logging.getLogger(__name__)
 #: seconds a client is asked to wait before sending a request again that met an unavailable database
 DATABASE_RETRY_AFTER_S = 2
-#: what a mistyped path's 404 points to (the routers under /api/v1)
-API_RESOURCES = ("/api/v1/corridors, /api/v1/scenarios/{id}, /api/v1/analyses, /api/v1/sweeps, "
-                 "/api/v1/decision-chart and /api/v1/stations/fields")
 
 
 class ApiError(Exception):
@@ -83,6 +80,13 @@ def validation_response(items: list[dict[str, str]], status: int = 422) -> JSONR
     return JSONResponse({"message": f"invalid request: {head}{more}", "errors": items}, status_code=status)
 
 
+def _resources(app: FastAPI) -> str:
+    """The API's resources (/api/v1/corridors, ...), from the route table the guard reads
+    (``app.state.routes``), so the list cannot go stale."""
+    paths = (info.path for info in getattr(app.state, "routes", []))
+    return ", ".join(sorted({"/".join(p.split("/")[:4]) for p in paths if p.startswith("/api/")}))
+
+
 def install(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
@@ -137,7 +141,7 @@ def install(app: FastAPI) -> None:
         message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         field = "body"
         if exc.status_code == 404 and message == "Not Found":
-            message = (f"no endpoint at {request.url.path}; the API's resources are {API_RESOURCES} "
+            message = (f"no endpoint at {request.url.path}; the API's resources are {_resources(app)} "
                        "(every endpoint, with its fields, at /docs)")
             field = "path"
         if exc.status_code == 405:
