@@ -6,11 +6,13 @@ local process pool), no API keys.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from pathlib import Path
+from typing import Annotated, Any
 
 from pydantic import Field, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 #: the repository root when ccong is installed from a checkout (editable install or the Docker image)
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -106,10 +108,35 @@ class Settings(BaseSettings):
         "admin API is off (403). Send it as Authorization: Bearer KEY",
     )
 
-    @field_validator("broker_url")
+    webhook_allow: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="hosts (names, as callback URLs spell them), addresses and CIDR networks that webhooks may "
+        "reach although they are not globally routable, comma-separated (e.g. 127.0.0.1,hooks.internal,"
+        "10.20.0.0/16); empty (the default) = only globally routable addresses. `ccong serve` says when it is set",
+    )
+    webhook_proxy: str | None = Field(
+        default=None,
+        description="send every webhook through this HTTP proxy (http://host:port); unset = direct. The "
+        "environment's HTTP(S)_PROXY variables are never used for webhooks",
+    )
+
+    @field_validator("broker_url", "webhook_proxy")
     @classmethod
     def _empty_is_none(cls, v: str | None) -> str | None:
         return v or None
+
+    @field_validator("webhook_allow", mode="before")
+    @classmethod
+    def _allow_list(cls, v: Any) -> list[str]:
+        items = v.replace(",", " ").split() if isinstance(v, str) else [str(x).strip() for x in v or []]
+        for item in items:
+            try:
+                ipaddress.ip_network(item.strip("[]"), strict=False)
+            except ValueError:
+                if not item or any(c in item for c in "/:@?#") or item.startswith(("-", ".")):
+                    raise ValueError(f"CCONG_WEBHOOK_ALLOW: '{item}' is neither an address, a CIDR network nor a "
+                                     "host name; give e.g. 127.0.0.1,hooks.internal,10.20.0.0/16") from None
+        return [i for i in items if i]
 
     @property
     def min_job_soft_time_limit_s(self) -> int:

@@ -8,6 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 from fastapi.testclient import TestClient
+from fixtures.egress import numeric_only
 
 from ccong.api.app import create_app
 from ccong.db.repo import Agencies
@@ -23,12 +24,15 @@ def api_settings(pg_url: str, redis_url: str) -> Settings:
         require_keys=True,
         queue_name=f"ccong-api-{uuid.uuid4().hex[:8]}",
         heartbeat_interval_s=1.0,
+        webhook_allow=["127.0.0.1"],  # the tests' receivers; tests/api/test_webhook_egress.py turns it off
     )
 
 
 @pytest.fixture(scope="session")
 def app(api_settings: Settings) -> Iterator[object]:
     application = create_app(api_settings)
+    # no DNS from the tests: a generated callback_url's name does not resolve (numeric hosts do)
+    application.state.egress.resolver = numeric_only
     with TestClient(application):  # runs the lifespan: queue + reaper
         yield application
 

@@ -18,7 +18,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy.orm import Session, sessionmaker
 
-from ccong.api import errors, guard, idempotency, offload, openapi, webhooks
+from ccong.api import egress, errors, guard, idempotency, offload, openapi, webhooks
 from ccong.api.limits import BodyLimit
 from ccong.api.routes import admin, analyses, charts, corridors, evaluations, health, stations, sweeps
 from ccong.api.routes import webhooks as webhook_routes
@@ -57,8 +57,12 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
             queue.enqueue(analysis_id)
     reaper = ReaperThread.from_settings(settings, queue)
     reaper.start()
-    deliveries = webhooks.WebhookThread(app.state.sessionmaker)
+    deliveries = webhooks.WebhookThread(app.state.sessionmaker, app.state.egress)
+    app.state.webhooks = deliveries
     deliveries.start()
+    if app.state.egress.allow:
+        log.warning("ccong service: webhooks may also reach %s (CCONG_WEBHOOK_ALLOW), although not globally "
+                    "routable", app.state.egress.allow.describe())
     log.info(
         "ccong service: %s mode, database %s, %s",
         "embedded" if settings.embedded else "production",
@@ -96,6 +100,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = get_engine(settings.database_url)
     app.state.sessionmaker = get_sessionmaker(settings.database_url)
     app.state.local_agency_id = local_agency_id
+    #: where callback URLs may point: checked at submission (422) and at every delivery (its resolver is the
+    #: one place a test answers for DNS)
+    app.state.egress = egress.EgressPolicy.from_settings(settings)
     errors.install(app)
     guard.install_log_record_ids()
     app.add_middleware(idempotency.Idempotency)  # innermost: sees only bodies the guards let through

@@ -1,4 +1,4 @@
-"""Typed dependencies: ``SessionDep``, ``SettingsDep``, ``AgencyDep``, ``RepoDep``, ``QueueDep``.
+"""Typed dependencies: ``SessionDep``, ``SettingsDep``, ``AgencyDep``, ``RepoDep``, ``QueueDep``, ``EgressDep``.
 
 FastAPI runs each sync dependency in a thread-pool hop of its own (a wake-up, a GIL hand-over and anyio's
 bookkeeping per hop). Those that only read the app's state are async (no hop), and ``RepoDep`` opens the
@@ -15,6 +15,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
+from ccong.api.egress import EgressPolicy
 from ccong.api.errors import ApiError
 from ccong.api.idempotency import DESCRIPTION as IDEMPOTENCY_DESCRIPTION
 from ccong.db.repo import Agencies, Repo
@@ -38,7 +39,12 @@ async def get_queue(request: Request) -> JobQueue:
     return request.app.state.queue  # type: ignore[no-any-return]
 
 
+async def get_egress(request: Request) -> EgressPolicy:
+    return request.app.state.egress  # type: ignore[no-any-return]
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+EgressDep = Annotated[EgressPolicy, Depends(get_egress)]
 SessionDep = Annotated[Session, Depends(get_session)]
 QueueDep = Annotated[JobQueue, Depends(get_queue)]
 

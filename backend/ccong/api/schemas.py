@@ -6,8 +6,17 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
+from ccong.api import egress
 from ccong.api.result_schema import ResultSummary
 from ccong.builtin import SYNTHETIC, SYNTHETIC_MERGE
 from ccong.db.models import AnalysisStatus
@@ -146,11 +155,25 @@ class ScenarioDetail(ScenarioOut):
 # ---- analyses ----
 
 
-#: an http(s) URL the service POSTs to when an analysis or a sweep ends (ccong.api.webhooks)
-CallbackUrl = Annotated[str, Field(min_length=8, max_length=2000, pattern=r"^https?://[^\s/?#]+[^\s]*$")]
+def _callback_url(url: str) -> str:
+    problem = egress.url_problem(url)
+    if problem is not None:
+        raise ValueError(problem)
+    return url
+
+
+#: an http(s) URL the service POSTs to when an analysis or a sweep ends (ccong.api.webhooks). The pattern is
+#: declared for clients (no userinfo: no "@" before the path); the validator says what is wrong in words.
+#: Where it points (a globally routable address) is checked by the route and again at every delivery.
+CallbackUrl = Annotated[str, Field(min_length=8, max_length=2000,
+                                   json_schema_extra={"pattern": r"^https?://[^\s/?#@]+([/?#][^\s]*)?$"}),
+                        AfterValidator(_callback_url)]
 CALLBACK_DESCRIPTION = ("a URL to POST to when the {what} ends, signed with your agency's webhook secret "
                        "(Ccong-Signature: t=...,v1=HMAC-SHA256(secret, t + '.' + body)); retried with backoff; "
-                       "the attempts are listed under .../webhooks")
+                       "the attempts are listed under .../webhooks. http or https, no user:password@; its host "
+                       "must resolve to globally routable addresses only (not loopback, private, link-local, "
+                       "unique-local, multicast, reserved or a cloud metadata address): 422 otherwise, and it is "
+                       "checked again at each delivery")
 
 
 #: the schema of "exactly one of scenario_id or builtin": a generated client and a fuzzer see what the server checks
@@ -348,8 +371,13 @@ class WebhookDeliveryOut(Out):
     event: str
     url: str
     attempt: int
-    status_code: int | None
-    error: str | None
+    status_code: int | None = Field(description="the receiver's HTTP status; null when it did not answer")
+    error: str | None = Field(
+        pattern=egress.OUTCOME_PATTERN,
+        description="null when delivered; otherwise the outcome in fixed words: 'HTTP <status>' (an answer other "
+        "than 2xx), " + ", ".join(f"'{o}'" for o in egress.OUTCOMES) + ". 'refused url' and 'refused address' (the "
+        "host resolved to an address that is not globally routable) are not retried",
+        examples=["HTTP 503", "timeout", "refused address"])
     ok: bool
     created_at: datetime
 

@@ -10,7 +10,11 @@
   old ``t``. ``Ccong-Event`` and ``Ccong-Delivery`` (the delivery's id) come with it.
 - Retried: a delivery that does not answer 2xx within ``TIMEOUT_S`` is tried again after 1, 2, 4, 8 ... s
   (``BACKOFF_S`` doubling), ``MAX_ATTEMPTS`` times in all; then ``webhook_state = failed``. Every attempt is a
-  row of ``webhook_deliveries`` (status code or error), listed by ``GET /api/v1/analyses/{id}/webhooks``.
+  row of ``webhook_deliveries``, listed by ``GET /api/v1/analyses/{id}/webhooks``: its status code, or the
+  outcome in fixed words (``egress.OUTCOMES``, "HTTP 503"), never the transport's error text (that would map
+  the operator's network for the agency; the text goes to the operator's log).
+- Aimed only outside: the URL's host is resolved at each attempt and the connection goes to the address that
+  was checked (``ccong.api.egress``); a refused URL or address fails the delivery at once, without a retry.
 - Several API processes may run the dispatcher: each attempt is claimed by compare-and-set
   (``pending -> sending``), so one process sends it. A process that stops while sending leaves it ``sending``;
   the next start puts it back to ``pending`` (delivery is at least once: dedupe on ``Ccong-Delivery``'s event
@@ -33,6 +37,8 @@ import httpx
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
+from ccong.api import egress
+from ccong.api.errors import ApiError
 from ccong.db.models import (
     TERMINAL,
     Agency,
@@ -75,6 +81,17 @@ def signature(secret: str, timestamp: int, body: bytes) -> str:
     return f"t={timestamp},v1={mac}"
 
 
+def check_callback_url(policy: egress.EgressPolicy, url: str | None) -> None:
+    """A 422 at submission for a callback URL that a delivery would refuse (the host is resolved and checked
+    again at every delivery: what it resolves to now proves nothing about later)."""
+    if url is None:
+        return
+    try:
+        policy.target(url)
+    except egress.Refused as e:
+        raise ApiError(422, f"callback_url: {e.reason}", "callback_url") from None
+
+
 def _iso(v: datetime | None) -> str | None:
     return v.isoformat() if v is not None else None
 
@@ -102,9 +119,12 @@ def _sweep_event(s: Session, sweep: Sweep) -> dict[str, Any] | None:
 class Dispatcher:
     """Finds ended analyses and sweeps with a pending webhook and delivers them (see the module doc)."""
 
-    def __init__(self, maker: sessionmaker[Session], client: httpx.Client | None = None) -> None:
+    def __init__(self, maker: sessionmaker[Session], policy: egress.EgressPolicy,
+                 client: httpx.Client | None = None) -> None:
         self.maker = maker
-        self.client = client or httpx.Client(timeout=TIMEOUT_S, follow_redirects=False)
+        self.policy = policy
+        self.transport = egress.PinnedTransport(policy)
+        self.client = client or egress.http_client(self.transport, TIMEOUT_S)
         self._next_try: dict[tuple[str, str], float] = {}
 
     def _claimable(self, model: Any, s: Session) -> list[str]:
@@ -158,14 +178,17 @@ class Dispatcher:
         headers = {"Content-Type": "application/json", "Ccong-Event": event["event"],
                    "Ccong-Delivery": f"{kind}:{id_}", "Ccong-Attempt": str(attempt),
                    "Ccong-Signature": signature(secret, int(time.time()), body), "User-Agent": "ccong-webhooks/1"}
+        detail = ""
         try:
             r = self.client.post(url, content=body, headers=headers)
             delivery.status_code, delivery.ok = r.status_code, 200 <= r.status_code < 300
             if not delivery.ok:
-                delivery.error = f"answered {r.status_code}"
-        except httpx.HTTPError as e:
-            delivery.error = f"{type(e).__name__}: {e}"
-        state = DELIVERED if delivery.ok else (FAILED if attempt >= MAX_ATTEMPTS else PENDING)
+                delivery.error = f"HTTP {r.status_code}" if 100 <= r.status_code <= 599 else egress.PROTOCOL_ERROR
+        except (egress.Refused, httpx.HTTPError) as e:
+            delivery.error = egress.outcome_of(e)
+            detail = f" ({e.reason})" if isinstance(e, egress.Refused) else f" ({type(e).__name__}: {e})"
+        final = attempt >= MAX_ATTEMPTS or delivery.error in egress.FINAL
+        state = DELIVERED if delivery.ok else (FAILED if final else PENDING)
         with self.maker() as s:
             s.add(delivery)
             s.execute(update(model).where(model.id == id_, model.webhook_state == SENDING).values(webhook_state=state))
@@ -174,15 +197,15 @@ class Dispatcher:
             self._next_try[(kind, id_)] = time.monotonic() + BACKOFF_S * 2 ** (attempt - 1)
         else:
             self._next_try.pop((kind, id_), None)
-        log.info("webhook %s %s -> %s: attempt %d, %s", kind, id_, url, attempt,
-                 delivery.status_code if delivery.ok else delivery.error)
+        log.info("webhook %s %s -> %s: attempt %d, %s%s", kind, id_, url, attempt,
+                 delivery.status_code if delivery.ok else delivery.error, detail)
         return 1
 
 
 class WebhookThread(threading.Thread):
-    def __init__(self, maker: sessionmaker[Session], interval_s: float = 0.5) -> None:
+    def __init__(self, maker: sessionmaker[Session], policy: egress.EgressPolicy, interval_s: float = 0.5) -> None:
         super().__init__(name="ccong-webhooks", daemon=True)
-        self.dispatcher = Dispatcher(maker)
+        self.dispatcher = Dispatcher(maker, policy)
         self.interval_s = interval_s
         self._stop_event = threading.Event()
 

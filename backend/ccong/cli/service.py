@@ -64,6 +64,8 @@ def register(subparsers: Subparsers) -> None:
 def _describe(settings: Settings, host: str, port: int) -> str:
     from sqlalchemy.engine import make_url
 
+    from ccong.api.egress import AllowList
+
     url = make_url(settings.database_url)
     db = f"SQLite file {url.database}" if settings.is_sqlite else url.render_as_string(hide_password=True)
     jobs = (f"jobs in a local pool of {settings.local_workers} process(es)" if settings.embedded
@@ -73,8 +75,16 @@ def _describe(settings: Settings, host: str, port: int) -> str:
     mode = "embedded" if settings.embedded else "production"
     if not settings.embedded and not settings.require_keys:
         keys += " (WARNING: a production service without keys; set CCONG_REQUIRE_KEYS=true or --require-keys)"
-    return (f"ccong serve: {mode} mode; database: {db}; {jobs}; {keys}\n"
-            f"ccong serve: dashboard http://{host}:{port}/  API http://{host}:{port}/api/v1  docs http://{host}:{port}/docs")
+    lines = [f"ccong serve: {mode} mode; database: {db}; {jobs}; {keys}",
+             f"ccong serve: dashboard http://{host}:{port}/  API http://{host}:{port}/api/v1  docs http://{host}:{port}/docs"]
+    allow = AllowList.parse(settings.webhook_allow)
+    if allow:
+        lines.append(f"ccong serve: webhooks may also reach {allow.describe()} (CCONG_WEBHOOK_ALLOW), although not "
+                     "globally routable; every other loopback, private, link-local or metadata address is refused")
+    if settings.webhook_proxy:
+        proxy = settings.webhook_proxy.rsplit("@", 1)[-1]  # never print a proxy's password
+        lines.append(f"ccong serve: webhooks go through the proxy {proxy} (CCONG_WEBHOOK_PROXY)")
+    return "\n".join(lines)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Query, Response
 
 from ccong.api import caching, deletion, limits, services, webhooks
-from ccong.api.deps import IdempotencyKey, QueueDep, RepoDep, SettingsDep, strict_body
+from ccong.api.deps import EgressDep, IdempotencyKey, QueueDep, RepoDep, SettingsDep, strict_body
 from ccong.api.errors import ApiError, not_found
 from ccong.api.schemas import (
     AnalysisAccepted,
@@ -39,7 +39,8 @@ router = APIRouter(tags=["analyses"])
 )
 def create_analysis(body: AnalysisCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep, response: Response,
                     _strict: Annotated[None, Depends(strict_body(AnalysisCreate))],
-                    idempotency_key: IdempotencyKey = None) -> AnalysisAccepted:
+                    egress: EgressDep, idempotency_key: IdempotencyKey = None) -> AnalysisAccepted:
+    webhooks.check_callback_url(egress, body.callback_url)
     options = limits.check_options(settings, body.options)
     if body.builtin is not None:
         scenario = services.builtin_scenario(body.builtin, body.peak_demand_veh_h, body.steps)

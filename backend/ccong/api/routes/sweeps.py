@@ -8,7 +8,7 @@ from typing import Annotated, Any, TypeVar
 from fastapi import APIRouter, Depends, Query, Response
 
 from ccong.api import deletion, limits, services, webhooks
-from ccong.api.deps import IdempotencyKey, QueueDep, RepoDep, SettingsDep, strict_body
+from ccong.api.deps import EgressDep, IdempotencyKey, QueueDep, RepoDep, SettingsDep, strict_body
 from ccong.api.errors import ApiError, not_found
 from ccong.api.schemas import ErrorOut, SweepCreate, SweepFigure, SweepList, SweepOut, Units
 from ccong.api.stored_figures import FigureJson, sweep_figure
@@ -28,7 +28,8 @@ T = TypeVar("T")
 )
 def create_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep, response: Response,
                  _strict: Annotated[None, Depends(strict_body(SweepCreate))],
-                 idempotency_key: IdempotencyKey = None) -> SweepOut:
+                 egress: EgressDep, idempotency_key: IdempotencyKey = None) -> SweepOut:
+    webhooks.check_callback_url(egress, body.callback_url)
     base_row = None
     if body.scenario_id is not None:
         base_row = repo.get_scenario(body.scenario_id)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from ccong.api import webhooks
+from ccong.api import egress, webhooks
 from ccong.api.deps import RepoDep
 from ccong.api.errors import not_found
 from ccong.api.schemas import WebhookDeliveries, WebhookDeliveryOut, WebhookSecret
@@ -32,7 +32,7 @@ def _deliveries(repo: Repo, column: object, id_: str, state: str | None) -> Webh
                                                         column == id_)  # type: ignore[arg-type]
                           .order_by(WebhookDelivery.created_at, WebhookDelivery.attempt)).all()
     items = [WebhookDeliveryOut(id=d.id, event=d.event, url=d.url, attempt=d.attempt, status_code=d.status_code,
-                                error=d.error, ok=d.ok, created_at=d.created_at) for d in rows]
+                                error=egress.public_outcome(d.error), ok=d.ok, created_at=d.created_at) for d in rows]
     return WebhookDeliveries(state=state, items=items)  # type: ignore[arg-type]
 
 
