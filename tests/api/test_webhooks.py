@@ -73,8 +73,8 @@ def test_an_analysis_webhook_is_signed_retried_and_recorded(
     # the receiver fails twice; the third attempt (after 1 s and 2 s of backoff) is delivered
     done = wait_for(lambda: (w := client.get(f"/api/v1/analyses/{aid}/webhooks").json())["state"] == "delivered"
                     and w, 60, "the webhook to be delivered")
-    assert [(d["attempt"], d["ok"], d["status_code"]) for d in done["items"]] == [(1, False, 500), (2, False, 500),
-                                                                                 (3, True, 204)]
+    assert [(d["attempt"], d["ok"], d["status_code"], d["error"]) for d in done["items"]] == [
+        (1, False, 500, "HTTP 500"), (2, False, 500, "HTTP 500"), (3, True, 204, None)]
     assert len(receiver.got) == 3
     for headers, body in receiver.got:
         assert verify(secret, headers, body) and headers["ccong-event"] == "analysis.ended"

@@ -240,13 +240,9 @@ class EgressPolicy:
                 addresses.append(str(addr))
         return Target(host, port, tuple(addresses))
 
-    def client(self, timeout_s: float, ssl_context: ssl.SSLContext | None = None) -> httpx.Client:
-        """An HTTP client whose every request goes through this policy (no redirects, no proxy variables)."""
-        return http_client(PinnedTransport(self, ssl_context), timeout_s)
-
 
 def http_client(transport: PinnedTransport, timeout_s: float) -> httpx.Client:
-    """The client of a pinned transport: redirects not followed (a 3xx is an answer), the environment's proxy
+    """The sender's client on a pinned transport: redirects not followed (a 3xx is an answer), the environment's proxy
     variables and .netrc not read."""
     return httpx.Client(transport=transport, timeout=timeout_s, follow_redirects=False, trust_env=False)
 
