@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 from fastapi.testclient import TestClient
-from fixtures.egress import numeric_only
+from fixtures.egress import Guard, numeric_only
 
 from ccong.api.app import create_app
 from ccong.db.repo import Agencies
@@ -33,7 +33,9 @@ def app(api_settings: Settings) -> Iterator[object]:
     application = create_app(api_settings)
     # no DNS from the tests: a generated callback_url's name does not resolve (numeric hosts do)
     application.state.egress.resolver = numeric_only
-    with TestClient(application):  # runs the lifespan: queue + reaper
+    with TestClient(application):  # runs the lifespan: queue + reaper + webhook sender
+        transport = application.state.webhooks.dispatcher.transport
+        transport.inner = Guard(transport.inner)  # whatever a test submits, webhooks reach 127.0.0.1 only
         yield application
 
 

@@ -23,7 +23,7 @@ from typing import Any
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from fixtures.egress import StubResolver, numeric_only
+from fixtures.egress import Guard, StubResolver, numeric_only
 from fixtures.service import wait_for
 
 from ccong.api import egress
@@ -72,21 +72,6 @@ class Server:
     def close(self) -> None:
         self.server.shutdown()
         self.server.server_close()
-
-
-class Guard(httpx.BaseTransport):
-    """Between the pinned transport and the network: records the host of every request it is asked to send
-    (the address the sender connects to) and lets only 127.0.0.1 through."""
-
-    def __init__(self, inner: httpx.BaseTransport) -> None:
-        self.inner = inner
-        self.hosts: list[str] = []
-
-    def handle_request(self, request: httpx.Request) -> httpx.Response:
-        self.hosts.append(request.url.host)
-        if request.url.host != "127.0.0.1":
-            raise httpx.ConnectError("the tests connect only to 127.0.0.1", request=request)
-        return self.inner.handle_request(request)
 
 
 @dataclass

@@ -75,7 +75,8 @@ def test_a_name_is_judged_by_every_address_it_resolves_to() -> None:
 @pytest.mark.parametrize(("url", "why"), [
     ("ftp://example.com/x", "scheme 'ftp'"), ("file:///etc/passwd", "scheme 'file'"),
     ("gopher://example.com/", "scheme 'gopher'"), ("http://user:pw@example.com/", "user or password"),
-    ("http://user@example.com/", "user or password"), ("http://:80/x", "no host"),
+    ("http://user@example.com/", "user or password"), ("http://@example.com/", "user or password"),
+    ("http://ex ample.com/", "no spaces"), ("http://example.com/a b", "no spaces"), ("http://:80/x", "no host"),
     ("http://example.com:99999/", "port 99999"), ("http://0177.0.0.1/", "not a valid URL"),
 ])
 def test_urls_refused_whatever_they_resolve_to(url: str, why: str) -> None:

@@ -24,6 +24,7 @@ would without sending any traffic.
 from __future__ import annotations
 
 import ipaddress
+import re
 import socket
 import ssl
 from collections.abc import Callable, Iterable, Sequence
@@ -136,16 +137,23 @@ class Refused(Exception):
         self.outcome, self.reason = outcome, reason
 
 
+#: the form of a callback URL, declared in the schema: http(s), an authority without "@", no whitespace
+URL_PATTERN = r"^https?://[^\s/?#@]+([/?#][^\s]*)?$"
+
+
 def url_problem(url: str) -> str | None:
-    """Why a callback URL cannot be used whatever it resolves to (scheme, userinfo, host, port), or None."""
+    """Why a callback URL cannot be used whatever it resolves to (scheme, userinfo, form, host, port), or None."""
     try:
         parsed = httpx.URL(url)
     except (httpx.InvalidURL, ValueError) as e:
         return f"not a valid URL ({str(e).splitlines()[0][:120]}); give http(s)://host[:port]/path"
     if parsed.scheme not in ("http", "https"):
         return f"scheme '{parsed.scheme}' is not allowed; give an http:// or https:// URL"
-    if parsed.userinfo:
+    authority = re.split(r"[/?#]", url.split("://", 1)[-1], maxsplit=1)[0]
+    if parsed.userinfo or "@" in authority:
         return "a URL with a user or password (user:pass@) is not allowed; put credentials in the path or query"
+    if not re.match(URL_PATTERN, url, flags=re.IGNORECASE):
+        return "give http(s)://host[:port]/path with no spaces in it"
     if not parsed.raw_host:
         return "the URL has no host; give http(s)://host[:port]/path"
     if parsed.port is not None and not 1 <= parsed.port <= 65535:

@@ -166,7 +166,7 @@ def _callback_url(url: str) -> str:
 #: declared for clients (no userinfo: no "@" before the path); the validator says what is wrong in words.
 #: Where it points (a globally routable address) is checked by the route and again at every delivery.
 CallbackUrl = Annotated[str, Field(min_length=8, max_length=2000,
-                                   json_schema_extra={"pattern": r"^https?://[^\s/?#@]+([/?#][^\s]*)?$"}),
+                                   json_schema_extra={"pattern": egress.URL_PATTERN}),
                         AfterValidator(_callback_url)]
 CALLBACK_DESCRIPTION = ("a URL to POST to when the {what} ends, signed with your agency's webhook secret "
                        "(Ccong-Signature: t=...,v1=HMAC-SHA256(secret, t + '.' + body)); retried with backoff; "
