@@ -16,14 +16,13 @@ import subprocess
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from fixtures.egress import Guard, StubResolver, numeric_only
+from fixtures.egress import Guard, Server, StubResolver, numeric_only
 from fixtures.service import wait_for
 
 from ccong.api import egress
@@ -32,46 +31,6 @@ from ccong.api.egress import AllowList, EgressPolicy, Refused
 pytestmark = pytest.mark.service
 SHORT = {"np": 10, "nc": 5}
 PUBLIC = "93.184.216.34"  # what a name answers at submission; nothing is ever sent there (the guard)
-
-
-class Server:
-    """An HTTP(S) server on 127.0.0.1 that answers ``code`` and records each request (path, headers) and the
-    TLS server names it was asked for."""
-
-    def __init__(self, code: int = 204, tls: ssl.SSLContext | None = None,
-                 headers: dict[str, str] | None = None) -> None:
-        self.code, self.extra = code, headers or {}
-        self.got: list[tuple[str, dict[str, str]]] = []
-        self.server_names: list[str | None] = []
-        me = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802
-                self.rfile.read(int(self.headers.get("Content-Length") or 0))
-                me.got.append((self.path, {k.lower(): v for k, v in self.headers.items()}))
-                self.send_response(me.code)
-                for k, v in me.extra.items():
-                    self.send_header(k, v)
-                self.send_header("Content-Length", "0")
-                self.end_headers()
-
-            def log_message(self, *args: Any) -> None:
-                pass
-
-        class Quiet(ThreadingHTTPServer):
-            def handle_error(self, request: Any, client_address: Any) -> None:
-                pass  # a refused TLS handshake, which a test provokes
-
-        self.server = Quiet(("127.0.0.1", 0), Handler)
-        if tls is not None:
-            tls.sni_callback = lambda _sock, name, _ctx: me.server_names.append(name)  # type: ignore[assignment]
-            self.server.socket = tls.wrap_socket(self.server.socket, server_side=True)
-        self.port = int(self.server.server_address[1])
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-    def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
 
 
 @dataclass

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fixtures.service import SHORT_OPTIONS, SHORT_STEPS, poll_analysis, start_server
+from fixtures.egress import Server
+from fixtures.service import SHORT_OPTIONS, SHORT_STEPS, poll_analysis, start_server, wait_for
 
 from ccong.builtin import synthetic_bottleneck
 from ccong.options import AnalysisOptions
@@ -88,3 +89,43 @@ def test_agency_keys_scope_the_embedded_service(tmp_path: Path) -> None:
     finally:
         server.stop()
     assert "API keys required" in server.log()
+
+
+def test_serve_sends_webhooks_only_where_the_operator_allows(tmp_path: Path) -> None:
+    """`ccong serve` with CCONG_WEBHOOK_ALLOW=127.0.0.1 says so at start-up and delivers to a receiver there (the
+    system's resolver reads the address; no DNS); without it the same callback_url is a 422."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CCONG_")}
+    receiver = Server()
+    hook = f"http://127.0.0.1:{receiver.port}/hook"
+    body = {"builtin": "synthetic-bottleneck", "steps": SHORT_STEPS, "options": SHORT_OPTIONS, "callback_url": hook}
+    try:
+        server, base = start_server({**env, "CCONG_WEBHOOK_ALLOW": "127.0.0.1"}, tmp_path, cwd=tmp_path)
+        try:
+            with httpx.Client(base_url=base, timeout=30) as http:
+                r = http.post("/api/v1/analyses", json=body)
+                assert r.status_code == 202, r.text
+                url = r.json()["url"]
+                assert http.post(url + "/cancel").status_code == 200
+                poll_analysis(http, url)
+                webhook = wait_for(lambda: (w := http.get(url + "/webhooks").json())["state"] == "delivered" and w,
+                                   30, "the webhook to be delivered")
+                assert [(d["ok"], d["status_code"]) for d in webhook["items"]] == [(True, 204)]
+                r = http.post("/api/v1/analyses", json={**body, "callback_url": f"http://[::1]:{receiver.port}/"})
+                assert r.status_code == 422 and "::1 is a loopback address" in r.json()["errors"][0]["message"]
+        finally:
+            server.stop()
+        assert "ccong serve: webhooks may also reach 127.0.0.1/32 (CCONG_WEBHOOK_ALLOW)" in server.log()
+        assert len(receiver.got) == 1 and receiver.got[0][0] == "/hook"
+
+        server, base = start_server(env, tmp_path, cwd=tmp_path)  # the default: the allow list is off
+        try:
+            with httpx.Client(base_url=base, timeout=30) as http:
+                r = http.post("/api/v1/analyses", json=body)
+                assert r.status_code == 422 and r.json()["errors"][0]["field"] == "callback_url"
+                assert "127.0.0.1 is a loopback address" in r.json()["errors"][0]["message"]
+        finally:
+            server.stop()
+        assert "webhooks may also reach" not in server.log()
+        assert len(receiver.got) == 1
+    finally:
+        receiver.close()
