@@ -264,8 +264,9 @@ class PinnedTransport(httpx.BaseTransport):
     def __init__(self, policy: EgressPolicy, ssl_context: ssl.SSLContext | None = None) -> None:
         self.policy = policy
         verify: ssl.SSLContext | bool = ssl_context if ssl_context is not None else True
+        # trust_env here reads only SSL_CERT_FILE / SSL_CERT_DIR (an operator's CA); proxies are the client's
         self.inner: httpx.BaseTransport = httpx.HTTPTransport(
-            verify=verify, proxy=policy.proxy, trust_env=False, limits=httpx.Limits(max_keepalive_connections=0))
+            verify=verify, proxy=policy.proxy, trust_env=True, limits=httpx.Limits(max_keepalive_connections=0))
 
     def handle_request(self, request: httpx.Request) -> httpx.Response:
         target = self.policy.target(request.url)

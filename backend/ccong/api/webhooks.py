@@ -119,12 +119,10 @@ def _sweep_event(s: Session, sweep: Sweep) -> dict[str, Any] | None:
 class Dispatcher:
     """Finds ended analyses and sweeps with a pending webhook and delivers them (see the module doc)."""
 
-    def __init__(self, maker: sessionmaker[Session], policy: egress.EgressPolicy,
-                 client: httpx.Client | None = None) -> None:
+    def __init__(self, maker: sessionmaker[Session], policy: egress.EgressPolicy) -> None:
         self.maker = maker
-        self.policy = policy
-        self.transport = egress.PinnedTransport(policy)
-        self.client = client or egress.http_client(self.transport, TIMEOUT_S)
+        self.transport = egress.PinnedTransport(policy)  # every attempt resolves, checks and pins the host
+        self.client = egress.http_client(self.transport, TIMEOUT_S)
         self._next_try: dict[tuple[str, str], float] = {}
 
     def _claimable(self, model: Any, s: Session) -> list[str]:
