@@ -1,4 +1,4 @@
-"""The ``ccong`` command line: run, simulate, sweep, sensitivity, and the service and corridor commands.
+"""The ``ccong`` command line: run, simulate, sweep, sensitivity, study, and the service and corridor commands.
 
 One module per command family; each has ``register(subparsers)``, which adds its parsers and sets
 ``func`` (``args -> exit code``) on each. Options shared by several commands live in
@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import argparse
 
-from ccong.cli import corridor, run, sensitivity, service, simulate, sweep
+from ccong.cli import corridor, run, sensitivity, service, simulate, study, sweep
 from ccong.cli.common import UsageError, run_command
 
 #: the command modules, in the order ``ccong --help`` lists them
-COMMANDS = (run, simulate, sweep, sensitivity, service, corridor)
+COMMANDS = (run, simulate, sweep, sensitivity, study, service, corridor)
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 

@@ -1,0 +1,237 @@
+"""Running a study: per day calibrate -> fit report -> quality flag -> analysis (or CC 0 without congestion),
+the days in a process pool, each day's result kept in a cache under a content key.
+
+A day's **content key** is a hash of what its result depends on: the observed fields (every array and the
+grid), the parameters found beside them (if any), the analysis and calibration options, the two study
+constants below and the ccong version. A study re-submitted with one more day finds the other days' keys in the
+cache and computes one day; a changed option changes every key and computes all. A failed day is not cached
+(it is tried again next time) and does not fail the study: its row carries the error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import ccong
+from ccong.calibration.options import CalibrationOptions
+from ccong.io.observed import ObservedFields, save_observed
+from ccong.metrics import UNCONGESTED_DELAY_MIN_PER_VEH
+from ccong.options import AnalysisOptions
+from ccong.result import AnalysisResult, Geometry, arrays_from_npz
+from ccong.study.days import StudyDay
+
+#: the fit quality bar: a day whose calibrated model misses the observed total time spent by more than this
+#: share is flagged ``poor-fit`` (kept in the table and the means, never dropped). TTS is the quantity CC is
+#: defined on, so its error is the one that bounds how far the day's CC can be trusted; 5 % of TTS is about
+#: 10-15 % of the delay on a day where delay is a third to a half of TTS (11/30: 2.3 % TTS error)
+FIT_TTS_ERROR_BAR = 0.05
+#: below this delay per vehicle (min, uncontrolled model) a day is uncongested: CC 0, "no delay to remove",
+#: and no MPC is run (the threshold of ``ccong.metrics``; the paper's holidays are below 0.1 min)
+NO_CONGESTION_DELAY_MIN_PER_VEH = UNCONGESTED_DELAY_MIN_PER_VEH
+#: what a cached day's folder holds; a change of it is a change of the key
+CACHE_FORMAT = "ccong-study-day/1"
+NO_CONGESTION_REASON = "uncongested: delay per vehicle below {threshold:g} min, no delay to remove (no MPC run)"
+
+
+@dataclass
+class StudyOptions:
+    """One set of options for every day of a study."""
+
+    analysis: AnalysisOptions = field(default_factory=AnalysisOptions)
+    calibration: CalibrationOptions = field(default_factory=CalibrationOptions)
+    #: give on-ramps without a capacity this one (veh/h), as ``ccong run --ramp-capacity``
+    ramp_capacity_veh_h: float | None = None
+    fit_tts_error_bar: float = FIT_TTS_ERROR_BAR
+    no_congestion_delay_min: float = NO_CONGESTION_DELAY_MIN_PER_VEH
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"analysis": self.analysis.model_dump(mode="json"),
+                "calibration": dataclasses.asdict(self.calibration),
+                "ramp_capacity_veh_h": self.ramp_capacity_veh_h, "fit_tts_error_bar": self.fit_tts_error_bar,
+                "no_congestion_delay_min": self.no_congestion_delay_min}
+
+
+def content_key(day: StudyDay, options: StudyOptions) -> str:
+    """The hash of everything a day's result depends on (not its date or where it came from)."""
+    h = hashlib.sha256()
+    h.update(f"{CACHE_FORMAT} ccong {ccong.__version__}\n".encode())
+    o = day.observed
+    for arr in (o.flow_veh_h, o.density_veh_km, o.speed_kmh, o.lanes, o.on_ramp, o.off_ramp):
+        a = np.ascontiguousarray(arr, dtype=float)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    meta = {k: v for k, v in o.meta.items() if k != "date"}
+    h.update(json.dumps({"cell_km": o.cell_km, "step_s": o.step_s, "meta": meta}, sort_keys=True,
+                        default=str).encode())
+    if day.params_path:
+        h.update(Path(day.params_path).read_bytes())
+    h.update(json.dumps(options.as_dict(), sort_keys=True, default=str).encode())
+    return h.hexdigest()[:24]
+
+
+# ---- one day (in a worker process) ----
+
+
+def _day_job(day: StudyDay, options: StudyOptions, key: str, cache: Path) -> dict[str, Any]:
+    return {"key": key, "cache": str(cache), "label": day.label, "observed": day.observed,
+            "params_path": day.params_path, "options": options}
+
+
+def run_day(job: dict[str, Any]) -> dict[str, Any]:
+    """Calibrate (or read the given parameters), report the fit, flag it, run the analysis (or CC 0 without
+    congestion) and write the day's folder into the cache. Errors are returned, not raised."""
+    started = time.perf_counter()
+    key, cache = job["key"], Path(job["cache"])
+    try:
+        _compute_day(job["observed"], job["params_path"], job["options"], cache / f".{key}.tmp-{os.getpid()}",
+                     cache / key)
+    except Exception as exc:  # a failed day does not fail the study: its row says why
+        return {"key": key, "label": job["label"], "status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(limit=6), "wall_s": time.perf_counter() - started}
+    return {"key": key, "label": job["label"], "status": "done", "wall_s": time.perf_counter() - started}
+
+
+def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, tmp: Path,
+                 final: Path) -> None:
+    from ccong.calibrate import calibrate, fit_report, scenario_from_fields
+    from ccong.engine import geometry_of, metrics_of, run_analysis, simulate_plan, state_fields
+    from ccong.io.params import load_params, save_params
+
+    started = time.perf_counter()
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_observed(obs, tmp / "observed")
+    calibration: dict[str, Any] = {"params": "given" if params_path else "calibrated"}
+    if params_path:
+        shutil.copyfile(params_path, tmp / "params.json")
+    else:
+        fit = calibrate(obs, options.calibration)
+        save_params(fit.params, tmp / "params.json")
+        calibration.update(wall_s=fit.wall_s, solver_status=fit.solver_status, iterations=fit.iterations)
+    # the analysis reads the parameters back from the file, as `ccong run --observed DIR --params P.json` does
+    cp = load_params(tmp / "params.json")
+    report, _ = fit_report(obs, cp, params_source="params.json")
+    scenario, observed = scenario_from_fields(obs, cp, params_source="params.json")
+    if options.ramp_capacity_veh_h is not None:
+        scenario = scenario.with_ramp_capacity(options.ramp_capacity_veh_h)
+    uncontrolled = simulate_plan(scenario, None)
+    quiet = metrics_of(scenario, uncontrolled, uncontrolled)
+    if quiet.delay_per_vehicle_min < options.no_congestion_delay_min:
+        summary: dict[str, Any] = {
+            "scenario": scenario.name, **quiet.as_dict(), "controllable_congestion": 0.0, "congested": False,
+            "mpc": False, "reason": NO_CONGESTION_REASON.format(threshold=options.no_congestion_delay_min),
+            "windows": 0, "windows_failed": 0, "steps": scenario.steps, "step_s": scenario.step_s, "warnings": []}
+        fields = {**state_fields("uncontrolled", uncontrolled), **state_fields("controlled", uncontrolled)}
+        result = AnalysisResult(summary=summary, windows=[], fields=fields, geometry=geometry_of(scenario),
+                                observed=observed)
+    else:
+        result = run_analysis(scenario, options.analysis, observed=observed)
+        result.summary.update(mpc=True, reason=None)
+    fit = {k: report[k] for k in ("tts_error", "mape_speed", "mape_density", "tts_observed_veh_h",
+                                  "tts_simulated_veh_h", "segment_mape_speed", "segment_mape_density")}
+    fit["poor"] = bool(report["tts_error"] > options.fit_tts_error_bar)
+    fit["bar"] = options.fit_tts_error_bar
+    day = {"format": CACHE_FORMAT, "calibration": calibration, "fit": fit, "summary": result.summary,
+           "wall_s": time.perf_counter() - started}
+    (tmp / "day.json").write_text(json.dumps(day, indent=1, default=float))
+    (tmp / "geometry.json").write_text(json.dumps(result.geometry.__dict__))
+    (tmp / "fields.npz").write_bytes(result.fields_npz())
+    if final.exists():  # another study computed the same day meanwhile: the same content
+        shutil.rmtree(tmp)
+    else:
+        tmp.rename(final)
+
+
+# ---- the study ----
+
+
+@dataclass
+class DayOutcome:
+    """A day of the study and what came of it."""
+
+    day: StudyDay
+    key: str
+    status: str  # done | failed
+    #: computed by an earlier study (found in the cache under the same key)
+    reused: bool = False
+    record: dict[str, Any] | None = None  # day.json of the cache
+    folder: Path | None = None
+    error: str | None = None
+    wall_s: float = 0.0
+
+    def result(self) -> AnalysisResult:
+        """The day's analysis (fields, geometry, observed), read from its cache folder."""
+        assert self.folder is not None and self.record is not None
+        data = {"summary": self.record["summary"], "windows": [],
+                "geometry": json.loads((self.folder / "geometry.json").read_text())}
+        return AnalysisResult.from_stored(data, (self.folder / "fields.npz").read_bytes())
+
+
+def _read_cached(folder: Path) -> dict[str, Any] | None:
+    try:
+        record = json.loads((folder / "day.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return record if record.get("format") == CACHE_FORMAT else None
+
+
+def run_study(
+    days: list[StudyDay],
+    options: StudyOptions,
+    cache: Path,
+    workers: int = 1,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> list[DayOutcome]:
+    """Every day's outcome, in the order of ``days``; the days not in ``cache`` are computed in ``workers``
+    processes. ``progress(done, total, message)`` after each day."""
+    cache.mkdir(parents=True, exist_ok=True)
+    outcomes = [DayOutcome(day=d, key=content_key(d, options), status="pending") for d in days]
+    todo = []
+    for o in outcomes:
+        record = _read_cached(cache / o.key)
+        if record is not None:
+            o.status, o.reused, o.record, o.folder = "done", True, record, cache / o.key
+        else:
+            todo.append(o)
+    total, done = len(outcomes), len(outcomes) - len(todo)
+    if progress is not None and done:
+        progress(done, total, f"{done} day(s) from the cache")
+    by_key = {o.key: o for o in todo}
+    if todo:
+        with ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo)))) as pool:
+            futures = [pool.submit(run_day, _day_job(o.day, options, o.key, cache)) for o in todo]
+            for fut in as_completed(futures):
+                answer = fut.result()
+                o = by_key[answer["key"]]
+                o.wall_s = answer["wall_s"]
+                if answer["status"] == "done":
+                    o.status, o.folder = "done", cache / o.key
+                    o.record = _read_cached(o.folder)
+                else:
+                    o.status, o.error = "failed", answer["error"]
+                done += 1
+                if progress is not None:
+                    progress(done, total, f"{o.day.label} {o.status}" + (f": {o.error}" if o.error else ""))
+    return outcomes
+
+
+def geometry_of_record(folder: Path) -> Geometry:
+    return Geometry(**json.loads((folder / "geometry.json").read_text()))
+
+
+def fields_of_record(folder: Path) -> dict[str, np.ndarray]:
+    return arrays_from_npz((folder / "fields.npz").read_bytes())
