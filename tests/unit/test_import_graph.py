@@ -81,7 +81,8 @@ def test_the_engine_imports_nothing_of_the_service() -> None:
     def part(module: str) -> str:
         return (module.split(".") + [""])[1]
 
-    engine = [m for m in graph if part(m) in {"model", "optimize", "controls", "measures", "engine", "plant"}]
+    engine = [m for m in graph
+              if part(m) in {"model", "optimize", "controls", "measures", "engine", "plant", "study"}]
     assert len(engine) > 10
     for module in engine:
         service = {d for d in graph[module] if part(d) in {"api", "db", "jobs"}}

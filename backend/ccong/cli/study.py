@@ -93,7 +93,12 @@ def cmd_study(args: argparse.Namespace) -> int:
     from ccong.study.days import load_days
     from ccong.study.report import write_study
     from ccong.study.run import StudyOptions, run_study
-    from ccong.study.summary import VALUE_OF_TIME_SOURCE, VALUE_OF_TIME_USD_PER_VEH_H, ReportingPeriod, study_summary
+    from ccong.study.summary import (
+        VALUE_OF_TIME_SOURCE,
+        VALUE_OF_TIME_USD_PER_VEH_H,
+        ReportingPeriod,
+        study_summary,
+    )
 
     if args.workers < 1:
         raise UsageError("--workers must be at least 1")

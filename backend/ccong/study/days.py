@@ -85,9 +85,11 @@ def date_from_name(name: str) -> date | None:
         return None
 
 
-def _field_of(e: DataFormatError) -> str:
-    """The field an importer's error is about: its column, else the file's name."""
-    return e.column or Path(e.file).name or "fields"
+def _field_of(e: DataFormatError, folder: Path) -> str:
+    """The field an importer's error is about: its column, else the file's name (the folder: its fields)."""
+    if e.column:
+        return e.column
+    return "fields" if Path(e.file) == folder else Path(e.file).name
 
 
 def day_from_folder(path: str | Path, given: date | None = None) -> StudyDay:
@@ -103,7 +105,7 @@ def day_from_folder(path: str | Path, given: date | None = None) -> StudyDay:
     try:
         obs = load_observed(folder)
     except DataFormatError as e:
-        raise StudyDayError(where, _field_of(e), f"{e.problem} ({Path(e.file).name}"
+        raise StudyDayError(where, _field_of(e, folder), f"{e.problem} ({Path(e.file).name}"
                             + (f", row {e.row}" if e.row is not None else "") + ")", e.fix) from e
     day = given
     if day is None and obs.meta.get("date"):

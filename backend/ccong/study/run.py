@@ -30,7 +30,7 @@ from ccong.calibration.options import CalibrationOptions
 from ccong.io.observed import ObservedFields, save_observed
 from ccong.metrics import UNCONGESTED_DELAY_MIN_PER_VEH
 from ccong.options import AnalysisOptions
-from ccong.result import AnalysisResult, Geometry, arrays_from_npz
+from ccong.result import AnalysisResult
 from ccong.study.days import StudyDay
 
 #: the fit quality bar: a day whose calibrated model misses the observed total time spent by more than this
@@ -119,9 +119,9 @@ def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpt
     if params_path:
         shutil.copyfile(params_path, tmp / "params.json")
     else:
-        fit = calibrate(obs, options.calibration)
-        save_params(fit.params, tmp / "params.json")
-        calibration.update(wall_s=fit.wall_s, solver_status=fit.solver_status, iterations=fit.iterations)
+        fitted = calibrate(obs, options.calibration)
+        save_params(fitted.params, tmp / "params.json")
+        calibration.update(wall_s=fitted.wall_s, solver_status=fitted.solver_status, iterations=fitted.iterations)
     # the analysis reads the parameters back from the file, as `ccong run --observed DIR --params P.json` does
     cp = load_params(tmp / "params.json")
     report, _ = fit_report(obs, cp, params_source="params.json")
@@ -227,11 +227,3 @@ def run_study(
                 if progress is not None:
                     progress(done, total, f"{o.day.label} {o.status}" + (f": {o.error}" if o.error else ""))
     return outcomes
-
-
-def geometry_of_record(folder: Path) -> Geometry:
-    return Geometry(**json.loads((folder / "geometry.json").read_text()))
-
-
-def fields_of_record(folder: Path) -> dict[str, np.ndarray]:
-    return arrays_from_npz((folder / "fields.npz").read_bytes())
