@@ -117,7 +117,7 @@ def report_html(study: dict[str, Any], bars: go.Figure, pair: list[go.Figure]) -
             f"<li>its value: USD {spread(y['controllable_delay_usd'])} a year, at USD "
             f"{y['value_of_time_usd_per_veh_h']:.2f} per veh-h ({html.escape(y['value_of_time_source'])})</li>"
             f"<li>controllable CO2: {spread(y['controllable_co2_t'], 1)} t a year (the CO2 the delay-optimal plan "
-            "saves, VT-macro)</li></ul>")
+            "saves, VT-macro; negative where it adds CO2)</li></ul>")
     p = study["pair"]
     pair_text = ""
     if p:
