@@ -3,7 +3,7 @@ the days in a process pool, each day's result kept in a cache under a content ke
 
 A day's **content key** is a hash of what its result depends on: the observed fields (every array and the
 grid), the parameters found beside them (if any), the analysis and calibration options, the two study
-constants below and the ccong version. A study re-submitted with one more day finds the other days' keys in the
+constants below, the ccong version and the engine's source (:func:`code_fingerprint`). A study re-submitted with one more day finds the other days' keys in the
 cache and computes one day; a changed option changes every key and computes all. A failed day is not cached
 (it is tried again next time) and does not fail the study: its row carries the error.
 """
@@ -11,12 +11,12 @@ cache and computes one day; a changed option changes every key and computes all.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
 import shutil
 import time
-import traceback
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -64,10 +64,28 @@ class StudyOptions:
                 "no_congestion_delay_min": self.no_congestion_delay_min}
 
 
+#: the packages of ccong a day's result does not depend on (their changes keep the cache)
+NOT_IN_A_DAY = ("api", "db", "jobs", "cli")
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """A hash of the engine's source (ccong without the service and the CLI): an engine changed in place, at
+    the same version, computes its days again instead of reading results of the code before."""
+    root = Path(ccong.__file__).parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        if rel.parts[0] not in NOT_IN_A_DAY:
+            h.update(str(rel).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 def content_key(day: StudyDay, options: StudyOptions) -> str:
     """The hash of everything a day's result depends on (not its date or where it came from)."""
     h = hashlib.sha256()
-    h.update(f"{CACHE_FORMAT} ccong {ccong.__version__}\n".encode())
+    h.update(f"{CACHE_FORMAT} ccong {ccong.__version__} {code_fingerprint()}\n".encode())
     o = day.observed
     for arr in (o.flow_veh_h, o.density_veh_km, o.speed_kmh, o.lanes, o.on_ramp, o.off_ramp):
         a = np.ascontiguousarray(arr, dtype=float)
@@ -100,7 +118,7 @@ def run_day(job: dict[str, Any]) -> dict[str, Any]:
                      cache / key)
     except Exception as exc:  # a failed day does not fail the study: its row says why
         return {"key": key, "label": job["label"], "status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=6), "wall_s": time.perf_counter() - started}
+                "wall_s": time.perf_counter() - started}
     return {"key": key, "label": job["label"], "status": "done", "wall_s": time.perf_counter() - started}
 
 
