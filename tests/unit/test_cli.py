@@ -138,12 +138,12 @@ def test_a_corridor_file_without_its_series_or_format_says_what_to_give(tmp_path
     assert proc.returncode == 2 and "row 1, column 'length_m'" in proc.stderr and "not a number" in proc.stderr
 
 
-def test_the_parser_lists_every_command_and_the_sweep_pool_needs_no_cli() -> None:
+def test_the_parser_lists_every_command_and_the_sweep_and_study_pools_need_no_cli() -> None:
     from ccong.cli import build_parser
 
     commands = build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
-    assert {"run", "simulate", "sweep", "sensitivity", "serve", "agency", "fields", "calibrate"} <= set(commands)
-    probe = ("import sys, ccong.sweeps; "
+    assert {"run", "simulate", "sweep", "sensitivity", "study", "serve", "agency", "fields", "calibrate"} <= set(commands)
+    probe = ("import sys, ccong.sweeps, ccong.study.run, ccong.study.report; "
              "print(sorted(m for m in sys.modules if m == 'ccong.cli' or m.startswith('ccong.cli.')))")
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
