@@ -8,6 +8,7 @@ import csv
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -23,7 +24,7 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 
 def _study(capsys: pytest.CaptureFixture[str], days: list[Path], out: Path, cache: Path,
-           *extra: str) -> dict:  # type: ignore[type-arg]
+           *extra: str) -> dict[str, Any]:
     code = main(["study", *map(str, days), "--out", str(out), "--cache", str(cache), "--workers", "2", "--json",
                  "--quiet", *MPC, *extra])
     captured = capsys.readouterr()
