@@ -110,6 +110,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     routers.append(("", health.router))
     for prefix, r in routers:
         app.include_router(r, prefix=prefix)
+    app.state.routers = routers  # (prefix, router) of every route, for the guard's table and the tests
     app.state.routes = guard.route_table(routers)
     openapi.install(app, settings)
     _install_vendor(app)

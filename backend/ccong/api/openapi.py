@@ -43,7 +43,8 @@ REASONS = {
     400: "the body is not JSON (syntax), or not UTF-8",
     401: "no valid API key: send Authorization: Bearer KEY",
     404: "no such id for this agency (it does not exist or belongs to another agency)",
-    409: "the resource is not in a state for this (e.g. an analysis that already ended, or has no result yet)",
+    409: "the resource is not in a state for this (e.g. an analysis that already ended, or has no result yet), "
+         "or a request with this Idempotency-Key is still being handled (Retry-After)",
     413: "the body (or an archive's unpacked size) is above CCONG_MAX_UPLOAD_BYTES",
     403: "the admin API is off (no CCONG_OPERATOR_KEY configured)",
     415: "a content type or file type the endpoint does not take",
@@ -54,25 +55,25 @@ REASONS = {
 }
 
 
-def _statuses(path: str, method: str, op: dict[str, Any]) -> set[int]:
+def _statuses(path: str, method: str) -> set[int]:
+    """The statuses every operation of this kind answers, whatever its handler does: request validation
+    (422, also an unknown query parameter: the route guard), the key check and the database (401, 503: any
+    /api operation opens a session), an unknown id (404), a body's guards (400 JSON syntax, 413 size, 415
+    content type), an ``Idempotency-Key`` whose first request is still running (409: the middleware claims
+    the key on every POST under /api) and the admin API's switch (403). The statuses a handler raises itself
+    (409 of a cancelled analysis, 429 of the cap, ...) are declared on its route (``responses=``) and kept;
+    tests/api/test_declared_statuses.py reads every status from the code and checks it is declared."""
     codes = {422}
     if path.startswith("/api/"):
-        codes.add(401)
+        codes |= {401, 503}
     if "{" in path:
         codes.add(404)
     if method in ("post", "put", "patch"):
-        # any POST may carry a body: the size limit, the JSON guard and the upload routes' content checks apply
         codes |= {400, 413, 415}
-    if method == "post" and path in ("/api/v1/analyses", "/api/v1/sweeps"):
-        codes |= {404, 429, 503}
-    if path.endswith("/cancel") or "/figures/" in path or method == "delete":
-        codes.add(409)
+        if path.startswith("/api/"):
+            codes.add(409)
     if path.startswith("/api/v1/admin"):
         codes.add(403)
-        if method == "post" and path == "/api/v1/admin/agencies":
-            codes.add(409)
-    if path == "/healthz":
-        codes.discard(422)
     return codes
 
 
@@ -125,11 +126,11 @@ def build(app: FastAPI, settings: Settings) -> dict[str, Any]:
             if not isinstance(op, dict) or "responses" not in op:
                 continue
             responses = op["responses"]
+            # the route's own (responses=) and FastAPI's 422: replaced by the real error body below
+            raised = {int(c) for c in responses if c.isdigit() and int(c) >= 400}
             if path == "/healthz":
-                continue  # its 503 carries the health body, declared on the route
-            for code in [c for c in responses if c.isdigit() and int(c) >= 400]:
-                del responses[code]  # FastAPI's HTTPValidationError, and hand-written ones: replaced below
-            for code in sorted(_statuses(path, method, op)):
+                raised.discard(503)  # its 503 carries the health body, declared on the route
+            for code in sorted(raised | _statuses(path, method)):
                 responses[str(code)] = _error_response(code)
             if any(p.get("name") == "If-None-Match" for p in op.get("parameters", [])):
                 responses["304"] = {"description": "not modified: the If-None-Match tag still holds (no body)",

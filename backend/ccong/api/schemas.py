@@ -335,6 +335,13 @@ class ErrorOut(BaseModel):
     errors: list[ErrorItem] = Field(default_factory=list)
 
 
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """A route's ``responses=``: the statuses its handler raises itself beyond those every operation of its
+    kind answers (``ccong.api.openapi`` fills in the body and headers; tests/api/test_declared_statuses.py
+    checks that every status the code can raise is declared)."""
+    return {code: {"model": ErrorOut} for code in codes}
+
+
 class HealthOut(BaseModel):
     status: Literal["ok", "unavailable"]
     mode: Literal["embedded", "production"]

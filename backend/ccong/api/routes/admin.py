@@ -73,11 +73,18 @@ def _agency_out(a: Agency, keys: list[ApiKey]) -> AgencyOut:
                      keys=[KeyOut(prefix=k.prefix, created_at=k.created_at, revoked_at=k.revoked_at) for k in keys])
 
 
-def _one(agencies: Agencies, agency_id: str) -> AgencyOut:
+def _find(agencies: Agencies, agency_id: str) -> AgencyOut | None:
     for a, keys in agencies.all():
         if a.id == agency_id:
             return _agency_out(a, keys)
-    raise ApiError(404, f"no agency with id '{agency_id}'", "agency_id")
+    return None
+
+
+def _one(agencies: Agencies, agency_id: str) -> AgencyOut:
+    found = _find(agencies, agency_id)
+    if found is None:
+        raise ApiError(404, f"no agency with id '{agency_id}'", "agency_id")
+    return found
 
 
 @router.get("/agencies", response_model=AgencyList, summary="Every agency with its keys' prefixes")
@@ -94,7 +101,9 @@ def create_agency(body: AgencyCreate, session: SessionDep, response: Response) -
     agency, key = agencies.create(body.name)
     session.commit()
     response.headers["Location"] = f"/api/v1/admin/agencies/{agency.id}"
-    return NewKey(agency=_one(agencies, agency.id), key=key)
+    created = _find(agencies, agency.id)  # just committed: agencies are never deleted, so no 404 here
+    assert created is not None
+    return NewKey(agency=created, key=key)
 
 
 @router.post("/agencies/{agency_id}/keys", status_code=201, response_model=NewKey,

@@ -18,6 +18,7 @@ from ccong.api.schemas import (
     AnalysisOut,
     ErrorOut,
     Units,
+    error_responses,
 )
 from ccong.api.stored_figures import FigureJson, analysis_figure
 from ccong.db.models import TERMINAL, Analysis, AnalysisStatus
@@ -106,7 +107,7 @@ def list_analyses(
     return Response(body, media_type="application/json")
 
 
-@router.delete("/analyses/{analysis_id}", status_code=204, response_class=Response,
+@router.delete("/analyses/{analysis_id}", status_code=204, response_class=Response, responses=error_responses(409),
                summary="Delete an analysis and its result (running: cancelled first, 409 with Retry-After until it "
                "stops; an analysis of a sweep goes with its sweep)")
 def delete_analysis(analysis_id: str, repo: RepoDep) -> Response:

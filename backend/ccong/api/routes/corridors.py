@@ -20,6 +20,7 @@ from ccong.api.schemas import (
     ScenarioDetail,
     ScenarioList,
     ScenarioOut,
+    error_responses,
 )
 from ccong.db.repo import Repo
 from ccong.io.formats import CORRIDOR_FORMATS, extension
@@ -181,7 +182,7 @@ def list_corridors(
                         total=repo.count_corridors(), limit=limit, offset=offset)
 
 
-@router.delete("/corridors/{corridor_id}", status_code=204, response_class=Response,
+@router.delete("/corridors/{corridor_id}", status_code=204, response_class=Response, responses=error_responses(409),
                summary="Delete a corridor with its scenarios, their analyses and results (running ones: cancelled "
                "first, 409 with Retry-After until they stop)")
 def delete_corridor(corridor_id: str, repo: RepoDep) -> Response:
@@ -249,7 +250,7 @@ def list_scenarios(corridor_id: str, repo: RepoDep, limit: int = Query(100, ge=1
             "total": repo.count_scenarios(corridor_id), "limit": limit, "offset": offset}
 
 
-@router.delete("/scenarios/{scenario_id}", status_code=204, response_class=Response,
+@router.delete("/scenarios/{scenario_id}", status_code=204, response_class=Response, responses=error_responses(409),
                summary="Delete a scenario with its analyses and results (running ones: cancelled first, 409 with "
                "Retry-After until they stop)")
 def delete_scenario(scenario_id: str, repo: RepoDep) -> Response:

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Depends, Query, Response
 from ccong.api import deletion, limits, services, webhooks
 from ccong.api.deps import IdempotencyKey, QueueDep, RepoDep, SettingsDep, strict_body
 from ccong.api.errors import ApiError, not_found
-from ccong.api.schemas import ErrorOut, SweepCreate, SweepFigure, SweepList, SweepOut, Units
+from ccong.api.schemas import ErrorOut, SweepCreate, SweepFigure, SweepList, SweepOut, Units, error_responses
 from ccong.api.stored_figures import FigureJson, sweep_figure
 from ccong.scenario import Scenario
 
@@ -98,7 +98,7 @@ def cancel_sweep(sweep_id: str, repo: RepoDep) -> SweepOut:
     return services.sweep_out(repo, sweep)
 
 
-@router.delete("/sweeps/{sweep_id}", status_code=204, response_class=Response,
+@router.delete("/sweeps/{sweep_id}", status_code=204, response_class=Response, responses=error_responses(409),
                summary="Delete a sweep with its analyses and results (running ones: cancelled first, 409 with "
                "Retry-After until they stop)")
 def delete_sweep(sweep_id: str, repo: RepoDep) -> Response:
