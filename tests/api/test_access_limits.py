@@ -106,6 +106,25 @@ def test_limits_answer_422_naming_the_field_and_the_limit(
     assert r.json()["errors"][0]["field"] == field and words in r.json()["message"], r.json()
 
 
+@pytest.mark.parametrize("n", [201, 401, 1000])
+def test_too_many_segments_have_one_limit_and_one_message(client: TestClient, n: int) -> None:
+    """201 segments and 401 (above the engine's own bound, 400) are refused alike: the limit the schema
+    states (CCONG_MAX_SEGMENTS, 200), in the same words, as a body, a file or a full scenario."""
+    body = corridor_body()
+    body["segments"] = [body["segments"][0]] * n
+    body["control_zone"] = {"first_segment": 0, "last_segment": 1}
+    spec = client.get("/openapi.json").json()
+    assert spec["components"]["schemas"]["CorridorIn"]["properties"]["segments"]["maxItems"] == 200
+    want = f"segments: the corridor has {n} segments; the limit is 200 (CCONG_MAX_SEGMENTS)"
+    full = body | {"steps": 2, "demand_veh_h": [1000.0, 1000.0]}
+    for r in (client.post("/api/v1/corridors", json=body), client.post("/api/v1/corridors", json=full),
+              client.post("/api/v1/corridors", files={"file": ("c.json", json.dumps(body), "application/json")})):
+        assert r.status_code == 422, r.text
+        assert r.json()["message"].startswith(want) and r.json()["errors"] == [
+            {"field": "segments", "message": r.json()["message"]}], r.json()
+        assert "at most" not in r.text
+
+
 def test_scenario_steps_limit_and_the_default_budget(api_settings: Settings, agency: tuple[str, str]) -> None:
     auth = {"Authorization": f"Bearer {agency[1]}"}
     with limited_app(api_settings, max_steps=30, max_analysis_s=900) as c:

@@ -33,8 +33,16 @@ def too_large(max_bytes: int, size: int | None) -> ApiError:
 
 
 def check_segments(settings: Settings, n: int, field: str = "segments") -> None:
-    if n > settings.max_segments:
-        raise ApiError(422, f"{field}: the corridor has {n} segments; the limit is {settings.max_segments} "
+    check_segment_count(settings.max_segments, n, field)
+
+
+def check_segment_count(max_segments: int, n: int, field: str = "segments") -> None:
+    """The one refusal of too many segments, whichever way the corridor came (JSON body or file, CSV table,
+    observed day): the limit is CCONG_MAX_SEGMENTS, as the schema's maxItems says, never the engine's own
+    bound (a 401-segment body answered pydantic's 'List should have at most 400 items' while the limit
+    was 200)."""
+    if n > max_segments:
+        raise ApiError(422, f"{field}: the corridor has {n} segments; the limit is {max_segments} "
                        "(CCONG_MAX_SEGMENTS): merge segments or split the corridor", field)
 
 

@@ -11,6 +11,7 @@ from pydantic import ValidationError
 
 from ccong.api.errors import ApiError, not_found
 from ccong.api.jsonbody import JsonProblem, loads_strict
+from ccong.api.limits import check_segment_count
 from ccong.api.observed_upload import ObservedDay, ObservedUpload
 from ccong.api.observed_upload import build as build_observed_day
 from ccong.api.observed_upload import check_corridor as check_observed_corridor
@@ -63,10 +64,14 @@ def parse_json_bytes(data: bytes, what: str) -> Any:
         raise ApiError(e.status, e.message, e.field) from e
 
 
-def corridor_from_upload(obj: Any) -> tuple[CorridorIn, Scenario | None]:
-    """A corridor JSON object, or a full scenario JSON (then its series become a scenario too)."""
+def corridor_from_upload(obj: Any, max_segments: int) -> tuple[CorridorIn, Scenario | None]:
+    """A corridor JSON object, or a full scenario JSON (then its series become a scenario too). The
+    segments are counted against ``max_segments`` (CCONG_MAX_SEGMENTS) before any validation, so that
+    the limit has one message whatever the count."""
     if not isinstance(obj, dict):
         raise ApiError(422, "the corridor must be a JSON object with segments and control_zone", "body")
+    if isinstance(obj.get("segments"), list):
+        check_segment_count(max_segments, len(obj["segments"]))
     if "demand_veh_h" in obj or "steps" in obj:
         # the corridor's own bounds first (e.g. step_s >= 0.1 s), then the engine's validation
         corridor = CorridorIn.model_validate({k: v for k, v in obj.items() if k in CORRIDOR_FIELDS}, strict=True)
@@ -76,7 +81,7 @@ def corridor_from_upload(obj: Any) -> tuple[CorridorIn, Scenario | None]:
 
 
 def corridor_from_csv(
-    segments_name: str, segments: bytes, series_name: str | None, series: bytes | None
+    segments_name: str, segments: bytes, series_name: str | None, series: bytes | None, max_segments: int
 ) -> tuple[CorridorIn, Scenario | None]:
     """A corridor from the segment-table CSV of ``ccong.io`` (units in the header) and, when the
     time-series CSV comes with it, its scenario. Errors name the file, the row or column and the fix."""
@@ -91,6 +96,7 @@ def corridor_from_csv(
     try:
         if series is None:
             segs, zone = load_segment_table(seg_name, segments)
+            check_segment_count(max_segments, len(segs))
             if zone is None:
                 raise ApiError(422, f"{segments_name}: no segment is marked as controlled; add a column "
                                "'controlled' (1 for the control zone) or upload the series CSV too", "file")
@@ -104,6 +110,7 @@ def corridor_from_csv(
         raise ApiError(422, f"{segments_name}{' or ' + series_name if series_name else ''}: not a readable CSV "
                        f"table ({e}). Fix: one row per segment (or step), comma-separated, no field longer "
                        "than a number or a name", "file") from e
+    check_segment_count(max_segments, scenario.n_segments)
     corridor = CorridorIn.model_validate(
         {k: v for k, v in scenario.model_dump().items() if k in CORRIDOR_FIELDS})
     return corridor, scenario
@@ -127,10 +134,10 @@ def scenario_from_json(definition: dict[str, Any], corridor_name: str, data: byt
     return Scenario.model_validate({**definition, **series, "name": body.name or f"{corridor_name} scenario"})
 
 
-def corridor_from_json(data: bytes, what: str) -> tuple[CorridorIn, Scenario | None]:
+def corridor_from_json(data: bytes, what: str, max_segments: int) -> tuple[CorridorIn, Scenario | None]:
     """A corridor (or full scenario) JSON body or file: parsed strictly and validated (one call, so that the
     upload parsing process does all of it)."""
-    return corridor_from_upload(parse_json_bytes(data, what))
+    return corridor_from_upload(parse_json_bytes(data, what), max_segments)
 
 
 def scenario_from_file(corridor: Corridor, filename: str, data: bytes) -> Scenario:

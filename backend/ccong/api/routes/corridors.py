@@ -149,6 +149,7 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
             limits.check_table_rows(settings, series[0] or "series", series[1], "steps")
         # parsing is CPU work: off the event loop, so that other requests do not wait for it
         corridor, scenario = await offload.run(services.corridor_from_csv, name, data, *(series or (None, None)),
+                                               settings.max_segments,
                                                size=len(data) + len(series[1] if series else b""))
         return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
     if fmt is None:
@@ -156,6 +157,7 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
                        "field 'file', with the time-series table as field 'series'); an observed day goes as the "
                        "fields 'observed' (the field files, or one .zip) and 'params'; see docs/formats.md", "file")
     corridor, scenario = await offload.run(services.corridor_from_json, data, "file" if name else "body",
+                                           settings.max_segments,
                                            size=len(data))
     return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
 
