@@ -136,6 +136,35 @@ def test_nul_characters_anywhere_else_answer_422(client: TestClient) -> None:
     assert client.get("/api/v1/corridors").status_code == 200
 
 
+def test_a_nul_inside_a_csv_cell_is_refused_naming_the_row_and_column(client: TestClient) -> None:
+    """A NUL in a cell no importer reads (the segment table's 'segment' column, the series' comment) was
+    stored (201); it is refused like a NUL anywhere else, naming the row and the column."""
+    from pathlib import Path
+
+    examples = Path(__file__).resolve().parents[2] / "examples"
+    segs = (examples / "corridor-segments.csv").read_text()
+    series = (examples / "corridor-series.csv").read_text()
+    lines = segs.splitlines()
+    lines[3] = lines[3].replace("1,", "1\x00,", 1)  # segment 1's id: the third line of data after the header
+    bad = "\n".join(lines).encode()
+    for files in ({"file": ("segs.csv", bad, "text/csv")},
+                  {"file": ("segs.csv", bad, "text/csv"), "series": ("series.csv", series.encode(), "text/csv")}):
+        body = refused(client.post("/api/v1/corridors", files=files), 422, "file", "NUL")
+        assert "segs.csv, row 2, column 'segment'" in body["message"], body["message"]
+    commented = series.replace("# one row per step", "# one row\x00 per step", 1).encode()
+    r = client.post("/api/v1/corridors", files={"file": ("segs.csv", segs.encode(), "text/csv"),
+                                                "series": ("series.csv", commented, "text/csv")})
+    assert "line 1, a comment" in refused(r, 422, "series", "NUL")["message"]
+    sc = json.loads(client.post("/api/v1/corridors", files={"file": ("segs.csv", segs.encode(), "text/csv"),
+                                                             "series": ("series.csv", series.encode(), "text/csv")}
+                                ).text)["scenario_id"]
+    plan = b"150,150\n150,1\x0050\n"
+    body = refused(client.post(f"/api/v1/scenarios/{sc}/evaluations", content=plan,
+                               headers={"content-type": "text/csv"}), 422, "file", "NUL")
+    assert "line 2, column 2" in body["message"], body["message"]
+    assert client.get("/api/v1/corridors").json()["total"] == 1  # only the good upload was stored
+
+
 @pytest.mark.parametrize(
     ("change", "field"),
     [

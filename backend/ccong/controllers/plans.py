@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ccong.controllers.posting import PostingRules
+from ccong.io.csv_columns import nul_at
 from ccong.metrics import CongestionMetrics
 from ccong.model.simulate import Trajectory
 from ccong.scenario import Scenario
@@ -78,8 +79,10 @@ def parse_speed_limits_csv(data: bytes | str, scenario: Scenario, source: str = 
         raise ValueError(f"{source}: {len(data)} bytes is more than a plan needs (limit {MAX_PLAN_CSV_BYTES}); "
                          "give one row per step, one column per controlled segment")
     text = data.decode("utf-8-sig", errors="replace") if isinstance(data, bytes) else data
-    if "\x00" in text:
-        raise ValueError(f"{source}: contains NUL bytes; a plan is a text CSV (rows = steps, columns = segments, km/h)")
+    nul = nul_at(text)
+    if nul is not None:
+        raise ValueError(f"{source}: line {nul[0]}, column {nul[1]}: a NUL character (\\x00); a plan is a text CSV "
+                         "(rows = steps, columns = segments, km/h): remove it")
     rows: list[list[float]] = []
     first = True
     for line_no, raw in enumerate(text.splitlines(), start=1):

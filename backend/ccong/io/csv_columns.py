@@ -37,6 +37,23 @@ class Column:
     factor: float
 
 
+NUL_FIX = "remove it: a table is plain text, and no value, name or comment holds a NUL"
+
+
+def nul_at(text: str, delimiter: str = ",") -> tuple[int, int] | None:
+    """(line from 1, column from 1) of the first NUL character in a CSV text, or None (one C-speed test when
+    there is none). A NUL is refused anywhere, in a cell that is read or in one that is not (a name, a
+    comment): PostgreSQL cannot store it, and the docs promise its refusal everywhere."""
+    if "\x00" not in text:
+        return None
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        if "\x00" in line:
+            cells = next(csv.reader([line.replace("\x00", "\ufffd")], delimiter=delimiter), [])
+            col = next((i for i, c in enumerate(cells, start=1) if "\ufffd" in c), 1)
+            return line_no, col
+    return None
+
+
 def csv_rows(path: Path, data: bytes | None = None) -> tuple[list[str], list[dict[str, str]]]:
     """Header (stripped, lower-case) and rows of a CSV file, with errors that name the file and row.
 
@@ -50,7 +67,18 @@ def csv_rows(path: Path, data: bytes | None = None) -> tuple[list[str], list[dic
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise DataFormatError(path, "not UTF-8 text", "save the table as CSV (UTF-8)") from e
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    numbered = [(i, ln) for i, ln in enumerate(text.splitlines(), start=1)
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    nul = nul_at(text)
+    if nul is not None:
+        line_no, col = nul
+        row = next((k for k, (i, _) in enumerate(numbered) if i == line_no), None)
+        header_cells = next(csv.reader([numbered[0][1].replace("\x00", "")]), []) if numbered else []
+        column = header_cells[col - 1].strip().lower() if 0 < col <= len(header_cells) else f"{col}"
+        where = f"line {line_no}" + (", a comment" if row is None else "")
+        raise DataFormatError(path, f"a NUL character (\\x00) in {where}", NUL_FIX, row=row,
+                              column=column if row is not None else None)
+    lines = [ln for _, ln in numbered]
     if not lines:
         raise DataFormatError(path, "empty file", "write a header row and one row per record")
     reader = csv.reader(lines)

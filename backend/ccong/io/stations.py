@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from ccong.io.csv_columns import NUL_FIX, nul_at
 from ccong.io.errors import DataFormatError
 from ccong.io.observed import ObservedFields, save_observed
 from ccong.units import KM_PER_MI
@@ -111,6 +112,12 @@ def _num(raw: str, path: str, row: int, column: str) -> float:
                               f"{column}", row=row, column=column) from None
 
 
+def _refuse_nul(name: str, text: str, delimiter: str) -> None:
+    found = nul_at(text, delimiter)
+    if found is not None:
+        raise DataFormatError(name, f"a NUL character (\\x00) in line {found[0]}, column {found[1]}", NUL_FIX)
+
+
 def read_station_file(data: bytes, name: str) -> tuple[dict[str, StationSeries], datetime]:
     """A PeMS station 5-minute file (bytes, ``name`` for the messages) -> series per station (times in s
     since the first interval) and that first interval's start."""
@@ -119,6 +126,7 @@ def read_station_file(data: bytes, name: str) -> tuple[dict[str, StationSeries],
     except UnicodeDecodeError:
         raise DataFormatError(name, "not text (a compressed .gz download?)",
                               "unpack it (gunzip) and give the CSV text file") from None
+    _refuse_nul(name, text, ",")
     rows = [r for r in csv.reader(io.StringIO(text)) if r and any(c.strip() for c in r)]
     if not rows:
         raise DataFormatError(name, "empty file", "give the PeMS station 5-minute rows")
@@ -185,6 +193,7 @@ def read_station_meta(data: bytes, name: str) -> dict[str, StationMeta]:
     if not lines:
         raise DataFormatError(name, "empty file", "give a header (ID, Abs_PM, Lanes, Type) and one row per station")
     delim = "\t" if "\t" in lines[0] else ","
+    _refuse_nul(name, text, delim)
     rows = list(csv.reader(lines, delimiter=delim))
     header = [c.strip().lower() for c in rows[0]]
     want = {"id": ("id", "station", "station_id"), "abs_pm": ("abs_pm", "abs pm", "absolute_postmile"),
