@@ -4,6 +4,7 @@ per agency."""
 
 from __future__ import annotations
 
+import json
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 
@@ -60,3 +61,27 @@ def test_parallel_retries_create_one_corridor(client: TestClient, agency: tuple[
         if r.status_code == 409:
             assert r.headers["retry-after"] == "1"
     assert count(api_settings, Corridor, agency[0]) == 1
+
+
+def test_the_same_request_in_other_bytes_is_the_same_request(client: TestClient, agency: tuple[str, str],
+                                                             api_settings: Settings) -> None:
+    """The fingerprint is the parsed request: the same JSON with its keys in another order and other
+    whitespace is replayed (it answered 422), as is a multipart upload sent again (the client draws a new
+    boundary each time); a changed value is still another request."""
+    key = {"Idempotency-Key": str(uuid.uuid4())}
+    body = corridor_body("reordered")
+    first = client.post("/api/v1/corridors", json=body, headers=key)
+    assert first.status_code == 201, first.text
+    reordered = json.dumps(dict(reversed(list(body.items()))), indent=2).encode()
+    again = client.post("/api/v1/corridors", content=reordered, headers=key | {"content-type": "application/json"})
+    assert again.status_code == 201 and again.headers["idempotent-replayed"] == "true", again.text
+    assert again.json()["id"] == first.json()["id"]
+    changed = client.post("/api/v1/corridors", json=body | {"name": "another"}, headers=key)
+    assert changed.status_code == 422 and changed.json()["errors"][0]["field"] == "Idempotency-Key"
+
+    key = {"Idempotency-Key": str(uuid.uuid4())}
+    files = {"file": ("corridor.json", json.dumps(body).encode(), "application/json")}
+    uploads = [client.post("/api/v1/corridors", files=files, headers=key) for _ in range(2)]
+    assert [r.status_code for r in uploads] == [201, 201], [r.text for r in uploads]
+    assert uploads[1].headers["idempotent-replayed"] == "true" and uploads[1].json() == uploads[0].json()
+    assert count(api_settings, Corridor, agency[0]) == 2

@@ -4,7 +4,9 @@ A POST under /api/v1 with the header claims the key for the caller's agency (a r
 ``idempotency_keys``, unique per agency and key) before the route runs:
 
 - the key is new: the request runs; a 2xx answer is stored with the key and the request's fingerprint
-  (method, path, query, body); any other answer releases the key, so that a retry runs again;
+  (method, path, query parameters, and the body as parsed: a JSON body's keys in any order and its
+  whitespace, a multipart body's boundary, are not part of it); any other answer releases the key, so that
+  a retry runs again;
 - the key was used with the same request: the stored answer is replayed (same status, body and
   ``Location``, with ``Idempotent-Replayed: true``), nothing is created twice;
 - the key was used with another request: 422 naming ``Idempotency-Key``;
@@ -16,9 +18,11 @@ Keys are kept for ``KEEP_S`` (24 h); an older key is claimed afresh.
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 from datetime import timedelta
 from typing import Any
+from urllib.parse import parse_qsl, urlencode
 
 from sqlalchemy import delete, select, update
 from sqlalchemy.exc import IntegrityError
@@ -60,8 +64,11 @@ class Idempotency:
         if agency_id is None:  # no valid key: the route answers 401
             await self.app(scope, receive, send)
             return
-        fingerprint = hashlib.sha256(b"\n".join([scope["method"].encode(), scope["path"].encode(),
-                                                  scope.get("query_string", b""), body])).hexdigest()
+        ctype = headers.get(b"content-type", b"").decode("latin-1")
+        if len(body) > CANONICAL_IN_THREAD_BYTES:
+            fingerprint = await run_in_threadpool(request_fingerprint, scope, ctype, body)
+        else:
+            fingerprint = request_fingerprint(scope, ctype, body)
         found = await run_in_threadpool(_claim, state, agency_id, key, fingerprint)
         if found is not None:
             await _answer_existing(found, fingerprint)(scope, receive, send)
@@ -87,6 +94,42 @@ class Idempotency:
                                         b"".join(captured["body"]))
             else:
                 await run_in_threadpool(_release, state, agency_id, key)
+
+
+#: bodies above this are made canonical in a worker thread (a JSON parse), off the event loop
+CANONICAL_IN_THREAD_BYTES = 64 * 1024
+_BOUNDARY = re.compile(r'boundary="?([^";]+)"?', re.IGNORECASE)
+
+
+def canonical_body(content_type: str, body: bytes) -> bytes:
+    """The body as its meaning, not its bytes: JSON parsed and written again with sorted keys and no spaces
+    (the same object with its keys in another order, or other whitespace, is the same request); a multipart
+    body with its boundary replaced by a fixed one (a client draws a new boundary for each send, so a
+    retried upload's bytes differ). Anything else, or JSON that does not parse, is its bytes."""
+    ctype = content_type.lower()
+    if ctype.startswith("application/json") or ctype.split(";")[0].endswith("+json"):
+        try:
+            parsed = json.loads(body)
+        except (ValueError, RecursionError):
+            return body
+        try:
+            return json.dumps(parsed, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                              allow_nan=True).encode("utf-8", "surrogatepass")
+        except (ValueError, RecursionError):
+            return body
+    found = _BOUNDARY.search(content_type)
+    if ctype.startswith("multipart/") and found is not None:
+        return body.replace(b"--" + found.group(1).encode("latin-1"), b"--ccong-boundary")
+    return body
+
+
+def request_fingerprint(scope: Scope, content_type: str, body: bytes) -> str:
+    """What makes two requests the same one: the method, the path, the query parameters (in any order) and
+    the canonical body (:func:`canonical_body`)."""
+    query = parse_qsl(scope.get("query_string", b"").decode("latin-1"), keep_blank_values=True)
+    parts = [scope["method"].encode(), scope["path"].encode(), urlencode(sorted(query)).encode(),
+             canonical_body(content_type, body)]
+    return hashlib.sha256(b"\n".join(parts)).hexdigest()
 
 
 async def _read_body(receive: Receive) -> tuple[bytes, Receive]:
