@@ -97,7 +97,20 @@ def test_bad_plans_are_refused_naming_the_fix(client: TestClient) -> None:
     assert "mine.csv: speed limits must be 30 rows (steps) x 15 columns" in short.json()["message"]
     assert short.json()["errors"][0]["field"] == "file"
     wrong = client.post(url, json={"limits": [[1]]})
-    assert wrong.status_code == 415 and "text/csv" in wrong.json()["message"]
+    assert wrong.status_code == 422 and {e["field"] for e in wrong.json()["errors"]} == {"limits", "speed_limits_kmh"}
+    xml = client.post(url, content=b"<plan/>", headers={"Content-Type": "application/xml"})
+    assert xml.status_code == 415 and "text/csv" in xml.json()["message"] and "speed_limits_kmh" in xml.text
+    # the JSON form: the same numbers as the CSV, its refusals naming speed_limits_kmh
+    plan = _plan(scenario)
+    as_csv = client.post(url, content=_csv(plan), headers={"Content-Type": "text/csv"})
+    as_json = client.post(url, json={"speed_limits_kmh": plan.tolist()})
+    assert as_csv.status_code == as_json.status_code == 200, as_json.text
+    assert as_json.json()["delay_veh_h"] == as_csv.json()["delay_veh_h"]
+    short_json = client.post(url, json={"speed_limits_kmh": plan[:-2].tolist()})
+    assert short_json.status_code == 422 and short_json.json()["errors"][0]["field"] == "speed_limits_kmh"
+    assert "speed_limits_kmh: speed limits must be 30 rows (steps) x 15 columns" in short_json.json()["message"]
+    lax = client.post(url, json={"speed_limits_kmh": [["60"] * 15] * 30})
+    assert lax.status_code == 422 and lax.json()["errors"][0]["field"].startswith("speed_limits_kmh[0][0]"), lax.text
     empty = client.post(url, files={"other": ("x.csv", b"1,2", "text/csv")})
     assert empty.status_code == 422 and "'file'" in empty.json()["message"]
     assert client.post("/api/v1/scenarios/nope/evaluations", content=b"1",

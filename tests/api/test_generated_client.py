@@ -7,11 +7,13 @@ the real error model."""
 from __future__ import annotations
 
 import importlib
+import io
 import json
 import shutil
 import subprocess
 import sys
 import uuid
+import zipfile
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -23,6 +25,9 @@ from test_resources import corridor_body
 
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "corridor"))
+from test_stations import write_day  # noqa: E402  (the PeMS-layout writer of the corridor tests)
 
 pytestmark = pytest.mark.service
 GENERATOR = shutil.which("openapi-python-client") or str(Path(sys.executable).with_name("openapi-python-client"))
@@ -43,9 +48,11 @@ def generated(spec: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) ->
     out = subprocess.run([GENERATOR, "generate", "--path", str(root / "openapi.json"), "--meta", "none",
                           "--output-path", str(root / package)], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
-    # every schema was understood; all it may skip is a raw CSV body or a zip answer (text/csv, application/zip:
-    # not JSON, so no model; the operation's JSON and multipart bodies are still generated)
-    warnings = [w for w in (out.stdout + out.stderr).split("WARNING")[1:] if "Unsupported content" not in w]
+    # every schema was understood; all it skips is the raw CSV body of /evaluations (text/csv: the generator
+    # sends no raw text), whose JSON and multipart forms are generated and called below. The zip answer of
+    # /stations/fields is generated (declared as binary, also application/octet-stream)
+    warnings = [w for w in (out.stdout + out.stderr).split("WARNING")[1:]
+                if not ("/evaluations" in w and "Unsupported content type text/csv" in w)]
     assert not warnings, out.stdout + out.stderr
     sys.path.insert(0, str(root))
     try:
@@ -83,7 +90,7 @@ class Checked:
 
 
 def test_the_generated_client_runs_the_full_flow(app: Any, agency: tuple[str, str], spec: dict[str, Any],
-                                                  generated: Any, api_settings: Settings) -> None:
+                                                  generated: Any, api_settings: Settings, tmp_path: Path) -> None:
     module, package = generated
 
     def mod(name: str) -> Any:
@@ -99,7 +106,9 @@ def test_the_generated_client_runs_the_full_flow(app: Any, agency: tuple[str, st
                       "get_scenario"),
         "analyses": ("create_analysis", "list_analyses", "get_analysis", "cancel_analysis", "get_figure"),
         "sweeps": ("create_sweep", "list_sweeps", "get_sweep", "get_sweep_figure"),
-        "charts": ("get_decision_chart",), "health": ("healthz",)}.items() for name in names}
+        "charts": ("get_decision_chart",), "health": ("healthz",), "evaluations": ("evaluate_plan_route",),
+        "observed_days": ("station_fields",)}.items() for name in names}
+    types = mod("types")
 
     corridor = check(api["create_corridor"].sync_detailed(client=client, body=models.CorridorIn.from_dict(
         corridor_body("generated"))), "/api/v1/corridors", "post")
@@ -128,6 +137,35 @@ def test_the_generated_client_runs_the_full_flow(app: Any, agency: tuple[str, st
     figure = check(api["get_figure"].sync_detailed(accepted.id, figure_name("time-space"), client=client),
                    "/api/v1/analyses/{analysis_id}/figures/{name}", "get")
     assert figure.additional_properties["data"]
+
+    # an agency's plan, as JSON (PlanIn) and as a CSV file (multipart): the two forms a generated client sends;
+    # the same numbers either way, against the analysis named
+    rows = [[60.0 if 5 <= t < 15 else 150.0] * scenario.n_segments for t in range(20)]
+    plan_csv = "\n".join(",".join(f"{x:g}" for x in row) for row in rows).encode()
+    evaluations = "/api/v1/scenarios/{scenario_id}/evaluations"
+    by_json = check(api["evaluate_plan_route"].sync_detailed(
+        scenario.id, client=client, body=models.PlanIn(speed_limits_kmh=rows), analysis_id=accepted.id),
+        evaluations, "post")
+    by_file = check(api["evaluate_plan_route"].sync_detailed(
+        scenario.id, client=client, analysis_id=accepted.id, body=models.EvaluatePlanRouteFilesBody(
+            file=types.File(payload=io.BytesIO(plan_csv), file_name="plan.csv", mime_type="text/csv"))),
+        evaluations, "post")
+    assert isinstance(by_json, models.EvaluationOut) and isinstance(by_file, models.EvaluationOut)
+    assert by_json.analysis_id == accepted.id and by_json.delay_veh_h == by_file.delay_veh_h
+    assert by_json.realizable_share == by_file.realizable_share
+    wrong = check(api["evaluate_plan_route"].sync_detailed(scenario.id, client=client, body=models.PlanIn(
+        speed_limits_kmh=rows[:3])), evaluations, "post")
+    assert isinstance(wrong, models.ErrorOut) and wrong.errors[0].field == "speed_limits_kmh", wrong
+
+    # loop-detector stations -> the observed fields' zip, a binary answer the client hands back as a File
+    stations, meta = write_day(tmp_path)
+    fields = check(api["station_fields"].sync_detailed(client=client, body=models.StationFieldsBody(
+        stations=types.File(payload=io.BytesIO(stations.read_bytes()), file_name=stations.name),
+        meta=types.File(payload=io.BytesIO(meta.read_bytes()), file_name=meta.name),
+        direction=models.StationFieldsBodyDirection.NORTH, from_mile=10.0, to_mile=11.0, step_s=10.0)),
+        "/api/v1/stations/fields", "post")
+    assert isinstance(fields, types.File), fields
+    assert {"q_hat.npy", "rho_hat.npy", "v_hat.npy", "meta.json"} <= set(zipfile.ZipFile(fields.payload).namelist())
 
     sweep = check(api["create_sweep"].sync_detailed(client=client, body=models.SweepCreate.from_dict(
         {"builtin": "synthetic-bottleneck", "steps": 20, "values": [5000, 5200], "options": {"np": 10, "nc": 5}})),

@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class PlanIn(BaseModel):
+    """A speed-limit plan as JSON (the same numbers as the plan CSV), for clients that send JSON."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    speed_limits_kmh: list[list[Annotated[float, Field(allow_inf_nan=False)]]] = Field(
+        min_length=1, description="rows = steps, columns = the controlled segments (or every segment), km/h; "
+        "150 or more = no limit")
 
 
 class EvaluationOut(BaseModel):

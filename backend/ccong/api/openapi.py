@@ -22,6 +22,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
+from ccong.api.evaluation_schema import PlanIn
 from ccong.api.schemas import CorridorIn, ErrorOut, ScenarioFullIn, ScenarioIn
 from ccong.settings import Settings
 
@@ -108,6 +109,10 @@ def _set_limits(schemas: dict[str, Any], settings: Settings) -> None:
     bound("AnalysisOptions", "max_total_s", "maximum", settings.max_analysis_s)
     for model in ("AnalysisCreate", "SweepCreate"):
         bound(model, "steps", "maximum", min(720, settings.max_steps))
+    plan = schemas.get("PlanIn", {}).get("properties", {}).get("speed_limits_kmh")
+    if plan is not None:  # one row per step, one limit per segment at most
+        plan["maxItems"] = settings.max_steps
+        plan.get("items", {})["maxItems"] = settings.max_segments
 
 
 def build(app: FastAPI, settings: Settings) -> dict[str, Any]:
@@ -115,7 +120,7 @@ def build(app: FastAPI, settings: Settings) -> dict[str, Any]:
                          routes=app.routes)
     _, defs = models_json_schema(
         [(CorridorIn, "validation"), (ScenarioIn, "validation"), (ScenarioFullIn, "validation"),
-         (ErrorOut, "validation")], ref_template=REF)
+         (ErrorOut, "validation"), (PlanIn, "validation")], ref_template=REF)
     comps = schema.setdefault("components", {}).setdefault("schemas", {})
     for name, s in defs.get("$defs", {}).items():
         comps.setdefault(name, s)

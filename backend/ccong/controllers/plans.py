@@ -100,6 +100,13 @@ def parse_speed_limits_csv(data: bytes | str, scenario: Scenario, source: str = 
             raise ValueError(f"{source}: line {line_no}, column {bad + 1}: {cells[bad][:40]!r} is not a number; "
                              "a limit is a speed in km/h (150 or more = no limit)") from None
         rows.append(values)
+    return speed_limits_matrix(rows, scenario, source)
+
+
+def speed_limits_matrix(rows: list[list[float]], scenario: Scenario, source: str = "plan") -> np.ndarray:
+    """The plan's rows (steps) of limits (the controlled segments, or every segment), checked for their shape
+    and values, as the controlled segments' T x m matrix in km/h; ValueError names the row, column and fix.
+    The CSV and the JSON form of a plan (``POST /evaluations``) both end here."""
     if not rows:
         raise ValueError(f"{source}: no rows of limits; give {scenario.steps} rows (one per step) of "
                          f"{scenario.params.n_controlled} limits in km/h")

@@ -1,7 +1,8 @@
 """Evaluations: an agency's own speed-limit plan on the exact model of a stored scenario.
 
 ``POST /api/v1/scenarios/{scenario_id}/evaluations`` with the plan CSV (multipart field ``file``, or the
-CSV as a ``text/csv`` body) answers at once (the plant runs in well under a second; nothing is stored):
+CSV as a ``text/csv`` body), or the same numbers as JSON (``{"speed_limits_kmh": [[...], ...]}``: the form a
+generated client calls, which cannot send a text/csv body) answers at once (the plant runs in well under a second; nothing is stored):
 the plan's TTS, delay, controllable congestion, its realizable share of the MPC's reduction (against
 ``?analysis_id=``, else the scenario's latest succeeded analysis), and the time-space figure of the plan
 beside the uncontrolled run and the MPC's. The CSV is the one ``ccong simulate --speed-limits`` reads.
@@ -20,8 +21,9 @@ from starlette.concurrency import run_in_threadpool
 from ccong.api import limits
 from ccong.api.deps import RepoDep, SettingsDep
 from ccong.api.errors import ApiError, not_found
-from ccong.api.evaluation_schema import EvaluationOut
+from ccong.api.evaluation_schema import EvaluationOut, PlanIn
 from ccong.api.schemas import ErrorOut, Units
+from ccong.api.services import parse_json_bytes
 from ccong.db.models import Analysis, AnalysisStatus
 from ccong.db.repo import Repo
 from ccong.scenario import Scenario, ScenarioError
@@ -32,21 +34,30 @@ _PLAN_BODY = {
     "requestBody": {
         "required": True,
         "content": {
+            "application/json": {"schema": {"$ref": "#/components/schemas/PlanIn"}},
+            "multipart/form-data": {"schema": {"type": "object", "required": ["file"], "properties": {
+                "file": {"type": "string", "format": "binary", "description": "the plan CSV"}}}},
             "text/csv": {"schema": {"type": "string", "description": "the plan: rows = steps, columns = the "
                                     "controlled segments (or every segment), km/h; 150 or more = no limit"}},
-            "multipart/form-data": {"schema": {"type": "object", "properties": {
-                "file": {"type": "string", "format": "binary", "description": "the plan CSV"}}}},
         },
     }
 }
+#: a plan: (file name, CSV bytes) or the JSON form's rows
+Plan = tuple[str, bytes] | list[list[float]]
 
 
-async def _plan_bytes(request: Request, max_bytes: int) -> tuple[str, bytes]:
+async def _plan(request: Request, max_bytes: int) -> Plan:
+    """The plan of the request: a JSON body (PlanIn; parsed strictly, the route guard has checked its
+    syntax), or the CSV as text/csv or multipart field 'file'."""
+    if request.headers.get("content-type", "").lower().startswith("application/json"):
+        body = await request.body()
+        plan = await run_in_threadpool(lambda: PlanIn.model_validate(parse_json_bytes(body, "body"), strict=True))
+        return plan.speed_limits_kmh
     return await limits.read_upload(
         request, max_bytes, ("text/csv", "text/plain"), "plan.csv",
         "multipart upload without a file: send the plan CSV as the form field 'file' (curl -F file=@plan.csv)",
         "unsupported content type '{ctype}': send the plan CSV as text/csv, or as multipart/form-data with a "
-        "field 'file'")
+        "field 'file', or the plan as JSON ({{\"speed_limits_kmh\": [[...], ...]}})")
 
 
 def _analysis_for(repo: Repo, scenario_id: str, analysis_id: str | None) -> Analysis | None:
@@ -71,17 +82,20 @@ def _analysis_for(repo: Repo, scenario_id: str, analysis_id: str | None) -> Anal
     )
 
 
-def _evaluate(repo: Repo, scenario: Scenario, scenario_id: str, name: str, data: bytes,
+def _evaluate(repo: Repo, scenario: Scenario, scenario_id: str, plan: Plan,
               analysis: Analysis | None, units: str) -> EvaluationOut:
     from ccong import figures
-    from ccong.controllers.plans import evaluate_plan, parse_speed_limits_csv
+    from ccong.controllers.plans import evaluate_plan, parse_speed_limits_csv, speed_limits_matrix
     from ccong.engine import geometry_of, simulate_plan
     from ccong.result import arrays_from_npz
 
     try:
-        limits_kmh = parse_speed_limits_csv(data, scenario, name)
+        if isinstance(plan, tuple):
+            limits_kmh = parse_speed_limits_csv(plan[1], scenario, plan[0])
+        else:
+            limits_kmh = speed_limits_matrix(plan, scenario, "speed_limits_kmh")
     except ValueError as exc:
-        raise ApiError(422, str(exc), "file") from None
+        raise ApiError(422, str(exc), "file" if isinstance(plan, tuple) else "speed_limits_kmh") from None
     try:
         uncontrolled = simulate_plan(scenario, None)
         ev = evaluate_plan(scenario, limits_kmh, uncontrolled)
@@ -132,7 +146,8 @@ def _evaluate(repo: Repo, scenario: Scenario, scenario_id: str, name: str, data:
                415: {"model": ErrorOut}, 422: {"model": ErrorOut}},
     summary="Evaluate an agency's own speed-limit plan (CSV) on a scenario: delay, CC, share of the MPC's",
     description="The plan CSV (rows = steps, columns = the controlled segments or every segment, km/h; a header "
-    "row and '#' comments allowed; 150 or more = no limit) as text/csv or as multipart field 'file'. Answers "
+    "row and '#' comments allowed; 150 or more = no limit) as text/csv or as multipart field 'file', or the "
+    "same rows as JSON (PlanIn: {\"speed_limits_kmh\": [[...], ...]}). Answers "
     "at once; nothing is stored. The realizable share is against analysis_id, or the scenario's latest "
     "succeeded analysis. The same numbers as `ccong simulate SCENARIO --speed-limits plan.csv`.",
     openapi_extra=_PLAN_BODY,
@@ -142,9 +157,9 @@ async def evaluate_plan_route(scenario_id: str, request: Request, repo: RepoDep,
     row = await run_in_threadpool(repo.get_scenario, scenario_id)
     if row is None:
         raise not_found("scenario", scenario_id)
-    name, data = await _plan_bytes(request, settings.max_upload_bytes)
+    plan = await _plan(request, settings.max_upload_bytes)
     scenario = Scenario.model_validate(row.body)
     limits.check_scenario(settings, scenario, "scenario.")
     analysis = await run_in_threadpool(_analysis_for, repo, scenario_id, analysis_id)
-    out: Any = await run_in_threadpool(_evaluate, repo, scenario, scenario_id, name, data, analysis, units)
+    out: Any = await run_in_threadpool(_evaluate, repo, scenario, scenario_id, plan, analysis, units)
     return out  # type: ignore[no-any-return]

@@ -19,6 +19,34 @@ from ccong.api.deps import AgencyDep, SettingsDep
 from ccong.api.errors import ApiError
 
 router = APIRouter(tags=["observed days"])
+_FILE = {"type": "string", "format": "binary"}
+#: the form, declared by hand (the route reads it itself, to check its size and files first)
+_FORM = {
+    "requestBody": {
+        "required": True,
+        "content": {"multipart/form-data": {"schema": {
+            "type": "object",
+            "required": ["stations", "meta", "direction", "from_mile", "to_mile"],
+            "properties": {
+                "stations": {**_FILE, "description": "the PeMS station 5-minute file (CSV text)"},
+                "meta": {**_FILE, "description": "the PeMS station metadata (tab- or comma-separated)"},
+                "direction": {"type": "string", "enum": ["north", "south", "east", "west"],
+                              "description": "the direction of travel"},
+                "from_mile": {"type": "number", "description": "absolute postmile where the corridor starts"},
+                "to_mile": {"type": "number", "description": "absolute postmile where it ends"},
+                "cell_m": {"type": "number", "minimum": 50, "maximum": 5000, "default": 400,
+                           "description": "cell length, m"},
+                "step_s": {"type": "number", "minimum": 1, "maximum": 300, "default": 10,
+                           "description": "time step, s"},
+                "density_from": {"type": "string", "enum": ["auto", "flow-speed", "occupancy"], "default": "auto"},
+            },
+        }}},
+    }
+}
+_ZIP = {"schema": {**_FILE, "description": "a zip of the observed fields"}}
+#: the zip, also as application/octet-stream (Accept: application/octet-stream), the binary answer a
+#: generated client reads (openapi-python-client knows no application/zip)
+ZIP_TYPES = ("application/zip", "application/octet-stream")
 
 
 def _fields_zip(stations: tuple[str, bytes], meta: tuple[str, bytes], direction: str, from_mile: float,
@@ -71,7 +99,13 @@ def _number(form: object, name: str, default: float | None = None) -> float:
     "calibrate with `ccong calibrate` and upload with POST /corridors. Refusals are "
     "422s naming the file, row and fix (docs/formats.md).",
     response_class=Response,
-    responses={200: {"content": {"application/zip": {}}}},
+    responses={200: {"description": "the observed fields as a zip (application/zip; application/octet-stream "
+                     "when Accept asks for it)", "content": {t: _ZIP for t in ZIP_TYPES},
+                     "headers": {"X-Fields-Steps": {"description": "steps of the fields", "schema": {"type": "integer"}},
+                                 "X-Fields-Cells": {"description": "cells of the fields", "schema": {"type": "integer"}},
+                                 "Content-Disposition": {"description": "attachment; filename=...",
+                                                         "schema": {"type": "string"}}}}},
+    openapi_extra=_FORM,
 )
 async def station_fields(request: Request, settings: SettingsDep, _agency: AgencyDep) -> Response:
     if not request.headers.get("content-type", "").startswith("multipart/form-data"):
@@ -101,6 +135,8 @@ async def station_fields(request: Request, settings: SettingsDep, _agency: Agenc
     data, summary = await run_in_threadpool(
         _fields_zip, files["stations"], files["meta"], direction, _number(form, "from_mile"),
         _number(form, "to_mile"), cell_m, step_s, density_from)
-    return Response(content=data, media_type="application/zip",
+    accept = request.headers.get("accept", "").lower()
+    media_type = ZIP_TYPES[1] if ZIP_TYPES[1] in accept and ZIP_TYPES[0] not in accept else ZIP_TYPES[0]
+    return Response(content=data, media_type=media_type,
                     headers={"Content-Disposition": 'attachment; filename="observed-fields.zip"',
                              "X-Fields-Steps": str(summary["steps"]), "X-Fields-Cells": str(summary["cells"])})
