@@ -11,6 +11,7 @@ rest 422 (JSON, but not a value the service can take).
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 #: deeper than any corridor, scenario or parameter file (a scenario is 4 levels deep)
@@ -62,8 +63,35 @@ def _problem(value: _Unusable, path: str, what: str) -> JsonProblem:
     return JsonProblem(422, f"{field} = {value.text} {value.why}", field)
 
 
+#: values with nothing to refuse in them, once a number is known to be finite and short (``_unusable``)
+_PLAIN = (int, float, bool, type(None))
+#: the smallest integer of more than MAX_INT_DIGITS digits
+_TOO_MANY_DIGITS = 10**MAX_INT_DIGITS
+
+
+class _NumberToName(Exception):
+    """The C parser's tree holds a number the callbacks would have refused (infinite, or too many digits):
+    parse again with them, so that the refusal quotes its text."""
+
+
+def _unusable(value: Any) -> bool:
+    return (type(value) is float and not math.isfinite(value)) or (type(value) is int and
+                                                                   abs(value) >= _TOO_MANY_DIGITS)
+
+
+def _plain_numbers(values: Any) -> bool:
+    """Every value is a finite number (or a boolean) of at most MAX_INT_DIGITS digits; one C-speed pass."""
+    try:
+        return bool(max(map(abs, values), default=0) < _TOO_MANY_DIGITS)
+    except TypeError:  # a string, a container, a null, or a constant the parser kept
+        return False
+
+
 def check_tree(obj: Any, what: str = "body") -> None:
-    """Refuse unusable numbers, NUL characters and excessive nesting anywhere in a parsed JSON value."""
+    """Refuse unusable numbers, NUL characters and excessive nesting anywhere in a parsed JSON value.
+    Numbers, booleans and nulls are not visited one by one (a scenario's series are lists of thousands of
+    numbers: a path string for each made this the larger half of a large body's parse), only checked in
+    bulk; raises ``_NumberToName`` for a number of the C parser that the callbacks would have refused."""
     stack: list[tuple[Any, str, int]] = [(obj, "", 1)]
     while stack:
         node, path, depth = stack.pop()
@@ -80,10 +108,18 @@ def check_tree(obj: Any, what: str = "body") -> None:
                 if "\x00" in key:
                     raise JsonProblem(422, f"a key of {path or what} contains a NUL character (\\u0000); remove it",
                                       path or what)
-                stack.append((value, _join(path, key), depth + 1))
+                if depth >= MAX_DEPTH or not isinstance(value, _PLAIN):
+                    stack.append((value, _join(path, key), depth + 1))
+                elif _unusable(value):
+                    raise _NumberToName
         elif isinstance(node, list):
+            if depth < MAX_DEPTH and _plain_numbers(node):
+                continue
             for i, value in enumerate(node):
-                stack.append((value, _join(path, i), depth + 1))
+                if depth >= MAX_DEPTH or not isinstance(value, _PLAIN):
+                    stack.append((value, _join(path, i), depth + 1))
+                elif _unusable(value):
+                    raise _NumberToName
 
 
 def loads_strict(data: bytes | str, what: str = "body", syntax_status: int = 400) -> Any:
@@ -93,6 +129,12 @@ def loads_strict(data: bytes | str, what: str = "body", syntax_status: int = 400
             data = data.decode("utf-8")
         except UnicodeDecodeError as e:
             raise JsonProblem(syntax_status, f"{what} is not UTF-8 text ({e}); send JSON encoded as UTF-8", what) from e
+    try:  # the C parser's numbers first: a Python call per number made a 3 MB scenario's parse 3x slower
+        obj = json.loads(data, parse_constant=_parse_constant)
+        check_tree(obj, what)
+        return obj
+    except (ValueError, RecursionError, _NumberToName):
+        pass  # a syntax error, an integer of thousands of digits, or a number to name: the exact parse below
     try:
         obj = json.loads(data, parse_float=_parse_float, parse_int=_parse_int, parse_constant=_parse_constant)
     except RecursionError as e:
