@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -26,15 +25,20 @@ class NulInText(ValueError):
 _MAY_HOLD_TEXT = (str, dict, list, tuple)
 
 
+def _numbers_only(values: list[Any] | tuple[Any, ...]) -> bool:
+    """Every item is a number (no text anywhere in it): one C-speed pass."""
+    try:
+        max(map(abs, values), default=0)
+    except TypeError:
+        return False
+    return True
+
+
 def _nul_path(value: Any, path: str) -> str | None:
-    if isinstance(value, (dict, list, tuple)):
-        # the usual answer (no NUL) from one C-speed pass: JSON writes a NUL as \u0000; only a hit (or
-        # that text typed literally) pays for the walk that names the path
-        try:
-            if "\\u0000" not in json.dumps(value, default=str):
-                return None
-        except (TypeError, ValueError):
-            pass
+    """The path of the first text holding a NUL in a column's value, or None. A scenario's series are lists
+    of thousands of numbers: each such list is passed over in one C-speed test (it was one json.dumps of
+    the whole value, as long as the database's own serialization: 0.35 s of the API's interpreter for a
+    3 MB scenario), and no path string is built for a number."""
     stack = [(value, path)]
     while stack:
         node, at = stack.pop()
@@ -47,8 +51,7 @@ def _nul_path(value: Any, path: str) -> str | None:
                     return at
                 if isinstance(v, _MAY_HOLD_TEXT):
                     stack.append((v, f"{at}.{k}"))
-        elif isinstance(node, (list, tuple)):
-            # a scenario's series are lists of thousands of numbers: no path string is built for a number
+        elif isinstance(node, (list, tuple)) and not _numbers_only(node):
             stack.extend((v, f"{at}[{i}]") for i, v in enumerate(node) if isinstance(v, _MAY_HOLD_TEXT))
     return None
 
