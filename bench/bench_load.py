@@ -13,9 +13,15 @@ agency and its key, then:
   until every analysis ended, as a client that caches would: an ended analysis, a figure or the decision
   chart is asked again with If-None-Match and answers 304 while unchanged;
 - 2 upload processes (--uploads) keep sending large uploads meanwhile: a 15 MB segment table of 500,000 rows
-  (refused: 422 before it is parsed) and an 8,640-step series with its segment table (a corridor, 201).
+  (refused: 422 before it is parsed), an 8,640-step series with its segment table (a corridor, 201), and
+  two that pass every check and take seconds to parse (--parsed-ramps on-ramp columns on a 200-segment
+  corridor, 8,640 steps): the series CSV with its segment table, and the same scenario as one JSON body
+  (each 201). The JSON body is parsed strictly by the API process itself (the route guard) before the
+  parsing process reads it, so it is the upload that competes with the reads for the API's interpreter;
+- the readers also time GET /healthz.
 
-Prints p50/p99 latency of reads, the error count (any answer other than 2xx/304 and the cap's 429, an upload
+Prints p50/p99 latency of reads (and of those that started while a parsed upload was being answered), the
+parsed uploads' answer times, the error count (any answer other than 2xx/304 and the cap's 429, an upload
 answer other than the expected one, or a failed request; must be 0), analyses completed and the wall time.
 The solver workers run at nice +10 and their sessions' autogroup at +10 too (worker/celery_app.py,
 ccong.jobs.priority), below the API; the API runs 2 processes (--api-workers), as docker-compose.yml does.
@@ -44,7 +50,9 @@ from bench_service_sweep import _libpq, drop_database, free_port, fresh_database
 
 
 def read_kind(path: str) -> str:
-    """What a read asks for, to split latencies: analysis, figure, list or decision chart."""
+    """What a read asks for, to split latencies: analysis, figure, list, decision chart or healthz."""
+    if path.startswith("/healthz"):
+        return "healthz"
     if "/figures/" in path:
         return "figure"
     if path.startswith("/api/v1/decision-chart"):
@@ -59,11 +67,13 @@ class Stats:
         self.lock = threading.Lock()
         self.read_ms: list[float] = []
         self.read_kind: list[str] = []
+        self.read_at: list[float] = []  # time.time() at each read's start, to match the uploads' intervals
         self.server_ms: list[float] = []
         self.errors: list[str] = []
         self.throttled = 0
         self.revalidated = 0
         self.uploads: dict[int, int] = {}
+        self.parsed: list[tuple[str, float, float]] = []  # (what, start, end) of each parsed upload, time.time()
 
     def read(self, http: httpx.Client, path: str, tags: dict[str, tuple[str, httpx.Response]] | None = None
              ) -> httpx.Response | None:
@@ -71,6 +81,7 @@ class Stats:
         chart) is revalidated (304 while unchanged)."""
         cached = tags.get(path) if tags is not None else None
         headers = {"If-None-Match": cached[0]} if cached else {}
+        started = time.time()
         t0 = time.perf_counter()
         try:
             r = http.get(path, headers=headers)
@@ -81,11 +92,16 @@ class Stats:
         with self.lock:
             self.read_ms.append(ms)
             self.read_kind.append(read_kind(path))
+            self.read_at.append(started)
             timing = r.headers.get("server-timing", "")
             if timing.startswith("app;dur="):
                 self.server_ms.append(float(timing.split("=", 1)[1]))
             if r.status_code == 304:
                 self.revalidated += 1
+        if path.startswith("/healthz"):
+            if r.status_code != 200:
+                self.error(f"GET {path}: {r.status_code} {r.text[:200]}")
+            return r
         if r.status_code == 304 and cached:
             return cached[1]
         if r.status_code != 200:
@@ -151,9 +167,11 @@ def reader_thread(base: str, key: str, stats: Stats, ids: list[str], lock: threa
             with lock:
                 aid = rng.choice(ids) if ids else None
             choice = rng.random()
-            if aid is None or choice < 0.1:
+            if choice < 0.1:
+                stats.read(http, "/healthz")
+            elif aid is None or choice < 0.2:
                 stats.read(http, "/api/v1/decision-chart", tags)  # as the dashboard's browser does: ETag
-            elif choice < 0.2:
+            elif choice < 0.3:
                 stats.read(http, "/api/v1/analyses?status=succeeded&limit=50")
             else:
                 r = stats.read(http, f"/api/v1/analyses/{aid}", tags)
@@ -163,33 +181,80 @@ def reader_thread(base: str, key: str, stats: Stats, ids: list[str], lock: threa
             time.sleep(0.02)
 
 
-def upload_process(base: str, key: str, done: Any, out: Any) -> None:
+def parsed_upload_bodies(ramps: int, segments: int = 200, steps: int = 8640) -> tuple[bytes, bytes, bytes]:
+    """(segment table CSV, series CSV, the same scenario as a JSON body) of an upload that passes every check
+    and takes seconds to parse: ``segments`` segments (the default CCONG_MAX_SEGMENTS), ``steps`` steps (the
+    default CCONG_MAX_STEPS) and ``ramps`` on-ramp columns (8640 x 50: 1.8 MB of CSV, 3.2 MB of JSON)."""
+    import json
+
+    head = "segment,length_m,lanes,v_free_mph,rho_cr_veh_km_lane,alpha,tau_s,nu_km2_h,kappa_veh_km_lane,controlled"
+    zone = range(segments // 2, segments // 2 + 20)
+    table = "\n".join([head] + [f"{i},400,3,68.35,33.5,1.8,18,30,40,{int(i in zone)}" for i in range(segments)])
+    on = list(range(0, 2 * ramps, 2))
+    cols = ["time_s", "demand_veh_h", "downstream_veh_km_lane"] + [f"on_ramp_{j}_veh_h" for j in on]
+    rows = [",".join([str(10 * t), str(3000 + t % 50), "20"] + [str(100 + (t + j) % 7) for j in on])
+            for t in range(steps)]
+    series = "\n".join([",".join(cols)] + rows)
+    from ccong.io.formats import scenario_from_bytes
+
+    scenario = scenario_from_bytes("segs.csv", table.encode(), ("day.csv", series.encode()))
+    return table.encode(), series.encode(), json.dumps(scenario.model_dump(mode="json")).encode()
+
+
+def upload_process(base: str, key: str, done: Any, out: Any, ramps: int) -> None:
     """Large uploads while the load runs, from a process of their own (another agency's machine: their
     encoding and sending must not hold the readers' interpreter): a 500,000-row segment table (refused
-    before it is parsed: 422) and an 8,640-step series with its segments (the largest scenario the default
-    limits take: 201). Puts ({status: count}, [errors]) on ``out`` when ``done`` is set."""
+    before it is parsed: 422), an 8,640-step series with its segments (the largest scenario the default
+    limits take: 201), and the two parsed ones of :func:`parsed_upload_bodies` (CSV and JSON: 201). Puts
+    ({status: count}, [errors], [(what, start, end) of each parsed upload]) on ``out`` when ``done`` is set."""
     examples = Path(__file__).resolve().parents[1] / "examples"
     seg_lines = (examples / "corridor-segments.csv").read_text().splitlines()
     huge = ("\n".join(seg_lines[:2] + [seg_lines[-1]] * 500_000)).encode()
     segs = (examples / "corridor-segments.csv").read_bytes()
     head = (examples / "corridor-series.csv").read_text().splitlines()[:2]
     series = "\n".join(head + [f"{10 * i},{3000 + i % 50},20,300,0.05" for i in range(8640)]).encode()
+    wide_table, wide_series, wide_json = parsed_upload_bodies(ramps)
     counts: dict[int, int] = {}
     errors: list[str] = []
+    parsed: list[tuple[str, float, float]] = []
+    uploads: list[tuple[str, dict[str, Any], int]] = [
+        ("refused", {"files": {"file": ("big.csv", huge, "text/csv")}}, 422),
+        ("8640 steps", {"files": {"file": ("segs.csv", segs, "text/csv"),
+                                  "series": ("day.csv", series, "text/csv")}}, 201),
+        ("parsed csv", {"files": {"file": ("wide.csv", wide_table, "text/csv"),
+                                  "series": ("wide-day.csv", wide_series, "text/csv")}}, 201),
+        ("parsed json", {"content": wide_json, "headers": {"Content-Type": "application/json"}}, 201),
+    ]
     with httpx.Client(base_url=base, timeout=300, headers={"Authorization": f"Bearer {key}"}) as http:
         while not done.is_set():
-            for files, want in (({"file": ("big.csv", huge, "text/csv")}, 422),
-                                ({"file": ("segs.csv", segs, "text/csv"), "series": ("day.csv", series, "text/csv")},
-                                 201)):
+            for what, kwargs, want in uploads:
+                started = time.time()
                 try:
-                    r = http.post("/api/v1/corridors", files=files)
+                    r = http.post("/api/v1/corridors", **kwargs)
                 except httpx.HTTPError as e:
-                    errors.append(f"upload: {type(e).__name__}: {e}")
+                    errors.append(f"upload {what}: {type(e).__name__}: {e}")
                     continue
+                if what.startswith("parsed"):
+                    parsed.append((what, started, time.time()))
                 counts[r.status_code] = counts.get(r.status_code, 0) + 1
                 if r.status_code != want:
-                    errors.append(f"upload: {r.status_code} (expected {want}) {r.text[:200]}")
-    out.put((counts, errors))
+                    errors.append(f"upload {what}: {r.status_code} (expected {want}) {r.text[:200]}")
+    out.put((counts, errors, parsed))
+
+
+def during(at: np.ndarray, intervals: list[tuple[str, float, float]]) -> np.ndarray:
+    """Which reads (their start times ``at``) started while one of ``intervals`` was under way."""
+    inside = np.zeros(at.size, dtype=bool)
+    for _, start, end in intervals:
+        inside |= (at >= start) & (at <= end)
+    return inside
+
+
+def percentiles(ms: np.ndarray) -> str:
+    if ms.size == 0:
+        return "none"
+    return (f"{ms.size} reads, p50 {np.percentile(ms, 50):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms, "
+            f"max {ms.max():.1f} ms")
 
 
 def database_sessions(admin: str, url: str) -> int:
@@ -219,6 +284,8 @@ def main() -> int:
     ap.add_argument("--api-workers", type=int, default=2,
                     help="API processes (ccong serve --workers); 2 as docker-compose.yml runs the API")
     ap.add_argument("--uploads", type=int, default=2, help="processes sending large uploads meanwhile")
+    ap.add_argument("--parsed-ramps", type=int, default=50,
+                    help="on-ramp columns of the parsed uploads (8,640 steps x 200 segments; 50: 1.8 MB CSV)")
     ap.add_argument("--pg-admin", default=os.environ.get("CCONG_TEST_PG_ADMIN",
                                                           "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"))
     ap.add_argument("--redis", default=os.environ.get("CCONG_BENCH_REDIS", "redis://127.0.0.1:6379/12"))
@@ -276,7 +343,8 @@ def main() -> int:
                    for i in range(args.readers)]
         spawn_ctx = multiprocessing.get_context("spawn")
         uploads_done, upload_out = spawn_ctx.Event(), spawn_ctx.Queue()
-        uploaders = [spawn_ctx.Process(target=upload_process, args=(base, key, uploads_done, upload_out))
+        uploaders = [spawn_ctx.Process(target=upload_process,
+                                       args=(base, key, uploads_done, upload_out, args.parsed_ramps))
                      for _ in range(args.uploads)]
         for p in uploaders:
             p.start()
@@ -289,10 +357,11 @@ def main() -> int:
         for t in readers:
             t.join(timeout=300)
         for _ in uploaders:
-            counts_of, errors_of = upload_out.get(timeout=300)
+            counts_of, errors_of, parsed_of = upload_out.get(timeout=300)
             for code, count in counts_of.items():
                 stats.uploads[code] = stats.uploads.get(code, 0) + count
             stats.errors.extend(errors_of)
+            stats.parsed.extend(parsed_of)
         for p in uploaders:
             p.join(timeout=30)
         wall = time.perf_counter() - t0
@@ -305,6 +374,11 @@ def main() -> int:
               f"left queued/running {counts['queued'] + counts['running']}")
         print(f"reads {lat.size}: p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms, "
               f"max {lat.max():.1f} ms")
+        inside = during(np.asarray(stats.read_at), stats.parsed)
+        print(f"  while a parsed upload was answered: {percentiles(lat[inside])}")
+        print(f"  while none was: {percentiles(lat[~inside])}")
+        health = np.asarray(stats.read_kind) == "healthz"
+        print(f"  /healthz while a parsed upload was answered: {percentiles(lat[inside & health])}")
         if stats.server_ms:  # the service's own time to the response (Server-Timing), without the client's
             srv = np.asarray(stats.server_ms)
             print(f"  in the service (Server-Timing): p50 {np.percentile(srv, 50):.1f} ms, "
@@ -316,13 +390,22 @@ def main() -> int:
                   f"p99 {np.percentile(part, 99):.1f} ms, max {part.max():.1f} ms")
         print(f"of them 304 (If-None-Match on an ended analysis or figure) {stats.revalidated}")
         print(f"large uploads meanwhile ({args.uploads} processes): {dict(sorted(stats.uploads.items()))} by status")
+        for what in ("parsed csv", "parsed json"):
+            took = np.asarray([end - start for w, start, end in stats.parsed if w == what])
+            if took.size:
+                print(f"  {what} ({args.parsed_ramps} on-ramp columns, 8640 steps, 200 segments): {took.size} "
+                      f"answered 201 in p50 {np.percentile(took, 50):.1f} s, max {took.max():.1f} s")
+        busy = sum(end - start for _, start, end in stats.parsed)
+        print(f"  a parsed upload was under way {busy:.0f} s of the {wall:.0f} s (summed over the processes)")
         print(f"PostgreSQL connections opened during the run {sessions_opened} ({sessions_opened / wall:.2f} per s; "
               f"pool size {args.db_pool_size or 'default'})")
         print(f"errors {len(stats.errors)}; 429 (per-agency cap, retried after Retry-After) {stats.throttled}")
         print(f"wall {wall:.1f} s; {counts['succeeded'] / wall * 3600:.0f} analyses per hour")
         for e in stats.errors[:10]:
             print("  error:", e)
-        ok = not stats.errors and counts["succeeded"] == args.analyses
+        p99 = float(np.percentile(lat, 99))
+        print(f"read p99 under 200 ms: {'yes' if p99 < 200 else 'NO'} ({p99:.1f} ms)")
+        ok = not stats.errors and counts["succeeded"] == args.analyses and p99 < 200
         return 0 if ok else 1
     finally:
         for child in multiprocessing.active_children():  # the upload processes, if the run broke off
