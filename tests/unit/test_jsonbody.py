@@ -1,5 +1,6 @@
 """Strict JSON: the fast path (the C parser's numbers, checked in bulk) takes and refuses exactly what the
-exact parse (a Python callback per number) does, with the same messages naming the value's path."""
+exact parse (a Python callback per number) does, with the same messages naming the value's path; and the
+database's NUL guard, which passes over lists of numbers in bulk too."""
 
 from __future__ import annotations
 
