@@ -20,6 +20,7 @@ from ccong.api.schemas import (
     ScenarioDetail,
     ScenarioList,
     ScenarioOut,
+    error_responses,
 )
 from ccong.db.repo import Repo
 from ccong.io.formats import CORRIDOR_FORMATS, extension
@@ -148,6 +149,7 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
             limits.check_table_rows(settings, series[0] or "series", series[1], "steps")
         # parsing is CPU work: off the event loop, so that other requests do not wait for it
         corridor, scenario = await offload.run(services.corridor_from_csv, name, data, *(series or (None, None)),
+                                               settings.max_segments,
                                                size=len(data) + len(series[1] if series else b""))
         return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
     if fmt is None:
@@ -155,6 +157,7 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
                        "field 'file', with the time-series table as field 'series'); an observed day goes as the "
                        "fields 'observed' (the field files, or one .zip) and 'params'; see docs/formats.md", "file")
     corridor, scenario = await offload.run(services.corridor_from_json, data, "file" if name else "body",
+                                           settings.max_segments,
                                            size=len(data))
     return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
 
@@ -181,7 +184,7 @@ def list_corridors(
                         total=repo.count_corridors(), limit=limit, offset=offset)
 
 
-@router.delete("/corridors/{corridor_id}", status_code=204, response_class=Response,
+@router.delete("/corridors/{corridor_id}", status_code=204, response_class=Response, responses=error_responses(409),
                summary="Delete a corridor with its scenarios, their analyses and results (running ones: cancelled "
                "first, 409 with Retry-After until they stop)")
 def delete_corridor(corridor_id: str, repo: RepoDep) -> Response:
@@ -249,7 +252,7 @@ def list_scenarios(corridor_id: str, repo: RepoDep, limit: int = Query(100, ge=1
             "total": repo.count_scenarios(corridor_id), "limit": limit, "offset": offset}
 
 
-@router.delete("/scenarios/{scenario_id}", status_code=204, response_class=Response,
+@router.delete("/scenarios/{scenario_id}", status_code=204, response_class=Response, responses=error_responses(409),
                summary="Delete a scenario with its analyses and results (running ones: cancelled first, 409 with "
                "Retry-After until they stop)")
 def delete_scenario(scenario_id: str, repo: RepoDep) -> Response:
