@@ -129,6 +129,10 @@ class LocalQueue:
         with self._lock:
             return set(self._pending)
 
+    def drop_deliveries(self, analysis_id: str) -> int:
+        """Nothing to drop: a pool process that dies takes its job with it (no broker holds a copy)."""
+        return 0
+
     def health(self) -> dict[str, Any]:
         return {"ok": not self._closed, "kind": "embedded", "workers": self.settings.local_workers}
 

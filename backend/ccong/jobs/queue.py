@@ -20,6 +20,11 @@ class JobQueue(Protocol):
         """Ids whose job message the broker (or pool) holds, waiting or delivered; None = cannot tell."""
         ...
 
+    def drop_deliveries(self, analysis_id: str) -> int:
+        """Forget the messages of ``analysis_id`` that were delivered to a worker and not acknowledged (the
+        worker died with them), so that the broker does not hand them out again; how many were dropped."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -45,12 +50,21 @@ def celery_config(settings: Settings) -> dict[str, Any]:
     }
 
 
-def _message_analysis_id(raw: bytes | str) -> str | None:
-    """The analysis id of a Celery (protocol 2, JSON) message as kombu stores it in Redis."""
+#: kombu's Redis transport keeps each delivered, unacknowledged message in this hash (delivery tag ->
+#: [message, exchange, routing key]) and the time of its delivery in this sorted set (delivery tag -> time);
+#: a consumer moves the entries older than the visibility timeout back to the queue (``restore_visible``)
+UNACKED_KEY, UNACKED_INDEX_KEY = "unacked", "unacked_index"
+
+
+def _message_analysis_id(raw: bytes | str, task: str | None = None) -> str | None:
+    """The analysis id of a Celery (protocol 2, JSON) message as kombu stores it in Redis; with ``task``, only
+    when the message is of that task."""
     try:
         msg = json.loads(raw)
         if isinstance(msg, list):  # the unacked hash holds [message, exchange, routing_key]
             msg = msg[0]
+        if task is not None and msg.get("headers", {}).get("task") != task:
+            return None
         body = msg.get("body")
         if isinstance(body, str) and msg.get("properties", {}).get("body_encoding") == "base64":
             body = base64.b64decode(body)
@@ -68,10 +82,41 @@ def redis_pending_ids(url: str, queue_name: str) -> set[str]:
     client = redis.Redis.from_url(url, socket_connect_timeout=2, socket_timeout=5)
     try:
         raws: list[Any] = list(client.lrange(queue_name, 0, -1))  # type: ignore[arg-type]
-        raws += list(client.hvals("unacked"))  # type: ignore[arg-type]
+        raws += list(client.hvals(UNACKED_KEY))  # type: ignore[arg-type]
     finally:
         client.close()
     return {i for i in (_message_analysis_id(r) for r in raws) if i}
+
+
+def redis_unacked_tags(client: Any, analysis_id: str) -> list[str]:
+    """The delivery tags of the unacknowledged ``ccong.run_analysis`` messages of ``analysis_id``."""
+    entries: dict[bytes, bytes] = client.hgetall(UNACKED_KEY)
+    return sorted(tag.decode() for tag, raw in entries.items() if _message_analysis_id(raw, TASK_NAME) == analysis_id)
+
+
+def redis_drop_deliveries(url: str, analysis_id: str) -> int:
+    """Remove the unacknowledged messages of ``analysis_id`` from kombu's unacked hash and its index, as kombu's
+    own acknowledgement does (``QoS._remove_from_indices``); how many. Only for a job whose attempt was lost:
+    the worker that held them is dead, and the job is sent again or ended, so a redelivery after the
+    visibility timeout would be a second copy (harmless, since a claim runs only a queued job, but Redis would
+    keep it for hours). Were that worker alive after all, its acknowledgement finds nothing to remove."""
+    import redis
+
+    client = redis.Redis.from_url(url, socket_connect_timeout=2, socket_timeout=5)
+    try:
+        tags = redis_unacked_tags(client, analysis_id)
+        if tags:
+            pipe = client.pipeline()  # MULTI/EXEC: the hash and its index change together
+            pipe.zrem(UNACKED_INDEX_KEY, *tags)
+            pipe.hdel(UNACKED_KEY, *tags)
+            pipe.execute()
+    finally:
+        client.close()
+    return len(tags)
+
+
+def _is_redis(url: str | None) -> bool:
+    return bool(url) and str(url).startswith(("redis://", "rediss://", "unix://"))
 
 
 class CeleryQueue:
@@ -87,14 +132,20 @@ class CeleryQueue:
 
     def pending_ids(self) -> set[str] | None:
         url = self.settings.broker_url or ""
-        if not url.startswith(("redis://", "rediss://", "unix://")):
+        if not _is_redis(url):
             return None
         return redis_pending_ids(url, self.settings.queue_name)
+
+    def drop_deliveries(self, analysis_id: str) -> int:
+        """On Redis, :func:`redis_drop_deliveries`. Other brokers (AMQP) return a dead consumer's messages
+        to the queue when its connection drops, and the claim of that copy finds nothing to do."""
+        url = self.settings.broker_url or ""
+        return redis_drop_deliveries(url, analysis_id) if _is_redis(url) else 0
 
     def health(self) -> dict[str, Any]:
         url = self.settings.broker_url or ""
         try:
-            if url.startswith(("redis://", "rediss://", "unix://")):
+            if _is_redis(url):
                 import redis
 
                 client = redis.Redis.from_url(url, socket_connect_timeout=2, socket_timeout=2)
