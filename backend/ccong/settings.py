@@ -15,6 +15,8 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 #: the repository root when ccong is installed from a checkout (editable install or the Docker image)
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_DATABASE_URL = "sqlite:///./ccong.db"
+#: the fewest heartbeats in a row a worker may miss before its job is taken from it (heartbeat_stale_s)
+MISSED_BEATS = 3
 
 
 class Settings(BaseSettings):
@@ -39,11 +41,16 @@ class Settings(BaseSettings):
         description="apply Alembic migrations at start-up; None = only in embedded mode (no broker). "
         "Otherwise the service refuses to start on an unmigrated database and prints the command",
     )
-    heartbeat_interval_s: float = Field(default=10.0, gt=0, description="a running job writes a heartbeat this often")
+    heartbeat_interval_s: float = Field(
+        default=3.0, gt=0,
+        description="a running job writes a heartbeat this often, from a thread of its own (IPOPT releases "
+        "Python's lock during a solve, so a long window does not stop it)")
     heartbeat_stale_s: float = Field(
-        default=120.0, gt=0, description="a running job whose heartbeat is older than this lost its worker"
-    )
-    reaper_interval_s: float = Field(default=30.0, gt=0, description="how often the API looks for stale jobs")
+        default=15.0, gt=0,
+        description="a running job whose heartbeat a reaper has seen unchanged this long (while it could read the "
+        "database) lost its worker: requeued. At least 3 x heartbeat_interval_s")
+    reaper_interval_s: float = Field(
+        default=2.0, gt=0, description="how often the API and each worker look for jobs whose heartbeat stopped")
     gil_switch_interval_s: float = Field(
         default=0.001, gt=0, le=0.1,
         description="how long a thread of an API process may hold Python's lock while others wait for it, s "
@@ -128,6 +135,16 @@ class Settings(BaseSettings):
     def hard_time_limit_s(self) -> int:
         """Celery's hard limit (the pool process is killed): a minute after the soft limit."""
         return self.soft_time_limit_s + 60
+
+    @model_validator(mode="after")
+    def _heartbeats(self) -> Settings:
+        if self.heartbeat_stale_s < MISSED_BEATS * self.heartbeat_interval_s:
+            raise ValueError(
+                f"CCONG_HEARTBEAT_STALE_S = {self.heartbeat_stale_s:g} must be at least {MISSED_BEATS} x "
+                f"CCONG_HEARTBEAT_INTERVAL_S ({MISSED_BEATS * self.heartbeat_interval_s:g} s): a job would be taken "
+                "from a live worker whose heartbeat is merely late; raise the first or lower the second"
+            )
+        return self
 
     @model_validator(mode="after")
     def _time_limits(self) -> Settings:

@@ -23,6 +23,9 @@ def api_settings(pg_url: str, redis_url: str) -> Settings:
         require_keys=True,
         queue_name=f"ccong-api-{uuid.uuid4().hex[:8]}",
         heartbeat_interval_s=1.0,
+        # the tests claim attempts by hand and reap them with reap(url, 0.0, ...): the app's own reaper must not
+        # take those silent attempts meanwhile
+        heartbeat_stale_s=3600.0,
     )
 
 

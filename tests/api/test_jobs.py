@@ -6,17 +6,23 @@ from __future__ import annotations
 
 import json
 import threading
+import time
+import uuid
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import pytest
+import redis
 from fastapi.testclient import TestClient
 from fixtures.service import wait_for
+from pydantic import ValidationError
 from sqlalchemy import func, select
 
 from ccong.db.models import Analysis, AnalysisResultRow
 from ccong.db.session import session_scope
 from ccong.jobs import store
-from ccong.jobs.reaper import reap
+from ccong.jobs.queue import UNACKED_INDEX_KEY, UNACKED_KEY, CeleryQueue, redis_unacked_tags
+from ccong.jobs.reaper import HeartbeatWatch, reap
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings
 
@@ -84,6 +90,96 @@ def test_a_lost_worker_is_requeued_and_the_job_runs_once(client: TestClient, api
     a = client.get(f"/api/v1/analyses/{aid}").json()
     assert a["status"] == "succeeded" and a["attempts"] == 2
     assert result_rows(api_settings, aid) == 1
+
+
+def attempt(aid: str, beat: datetime | None, token: str = "t1") -> store.RunningAttempt:
+    return store.RunningAttempt(aid, token, 1, 3, False, beat)
+
+
+def test_a_heartbeat_is_stale_once_it_stood_still_for_the_limit_on_the_reapers_own_clock() -> None:
+    watch = HeartbeatWatch()
+    long_ago = datetime.now(UTC) - timedelta(hours=5)  # by the clock of its host: never consulted
+    first = attempt("a", long_ago)
+    assert watch.stale([first], 15.0, now=100.0) == []  # first seen now: it may be beating still
+    assert watch.stale([first], 15.0, now=114.9) == []
+    assert [(r.analysis_id, s) for r, s in watch.stale([first], 15.0, now=115.0)] == [("a", 15.0)]
+    # a heartbeat that moved starts the count again; so does a new attempt (token) of the same analysis
+    moved = attempt("a", long_ago + timedelta(seconds=3))
+    assert watch.stale([moved], 15.0, now=116.0) == []
+    assert watch.stale([moved], 15.0, now=130.9) == []
+    assert watch.stale([attempt("a", long_ago + timedelta(seconds=3), token="t2")], 15.0, now=131.0) == []
+    # a pass that could not read the database restarts the watch: nobody could write a heartbeat meanwhile
+    watch.restart()
+    assert watch.stale([moved], 15.0, now=200.0) == []
+    assert len(watch.stale([moved], 15.0, now=215.0)) == 1
+    # what ran no more is forgotten
+    assert watch.stale([], 15.0, now=216.0) == [] and watch.stale([moved], 15.0, now=230.0) == []
+
+
+def test_the_heartbeat_defaults_requeue_within_30_s_and_a_limit_under_three_beats_stops_the_start() -> None:
+    s = Settings()
+    # the requeue comes at most the limit and two reaper passes after the last beat (docs/service.md)
+    assert s.heartbeat_stale_s + 2 * s.reaper_interval_s < 30
+    assert s.heartbeat_stale_s >= 3 * s.heartbeat_interval_s
+    with pytest.raises(ValidationError, match="CCONG_HEARTBEAT_STALE_S = 15 must be at least 3 x"):
+        Settings(heartbeat_interval_s=10, heartbeat_stale_s=15)
+
+
+def test_the_reaper_takes_only_a_job_whose_heartbeat_stopped(client: TestClient, api_settings: Settings) -> None:
+    url = api_settings.database_url
+    aid = submit(client, peak=5400)
+    claim = store.claim(url, aid, "worker-that-beats-then-dies")
+    assert isinstance(claim, store.Claim)
+    watch, requeued, dropped = HeartbeatWatch(), [], []
+
+    def one_pass() -> list[str]:
+        changed = reap(url, 0.3, requeued.append, lambda i: dropped.append(i) or 0, watch)
+        return [status for i, status in changed if i == aid]
+
+    assert one_pass() == []
+    assert store.heartbeat(url, claim)
+    time.sleep(0.4)
+    assert one_pass() == []  # it beat since the last pass, however long ago that was
+    time.sleep(0.4)
+    assert one_pass() == ["queued"]  # silent for over 0.3 s of this reaper's passes
+    assert aid in requeued and aid in dropped  # its lost delivery dropped, then sent again
+    assert not store.heartbeat(url, claim)
+
+
+def test_dropping_a_lost_delivery_removes_exactly_its_message_from_unacked(api_settings: Settings) -> None:
+    """kombu's Redis transport keeps a delivered message in the ``unacked`` hash and ``unacked_index`` until it
+    is acknowledged, and hands it out again after the visibility timeout: the reaper drops the message of
+    the job it takes from a dead worker, and no other."""
+    from kombu import Connection
+
+    settings = api_settings.model_copy(update={"queue_name": f"ccong-drop-{uuid.uuid4().hex[:8]}"})
+    assert settings.broker_url is not None
+    queue, broker = CeleryQueue(settings), redis.Redis.from_url(settings.broker_url)
+    lost, other = f"lost-{uuid.uuid4().hex[:8]}", f"live-{uuid.uuid4().hex[:8]}"
+    try:
+        queue.enqueue(lost)
+        queue.enqueue(other)
+        with Connection(settings.broker_url) as conn:
+            channel = conn.channel()
+            # delivered to consumers, acknowledged by neither: one died with its message, the other still runs
+            delivered = [channel.basic_get(settings.queue_name, no_ack=False) for _ in range(2)]
+            assert all(m is not None for m in delivered)
+            (lost_tag,), (other_tag,) = redis_unacked_tags(broker, lost), redis_unacked_tags(broker, other)
+            assert broker.zscore(UNACKED_INDEX_KEY, lost_tag) is not None
+            assert queue.drop_deliveries(lost) == 1
+            assert not broker.hexists(UNACKED_KEY, lost_tag) and broker.zscore(UNACKED_INDEX_KEY, lost_tag) is None
+            assert redis_unacked_tags(broker, other) == [other_tag]
+            pending = queue.pending_ids()
+            assert pending is not None and other in pending and lost not in pending
+            assert queue.drop_deliveries(lost) == 0
+            channel.basic_ack(other_tag)
+        # the channel's close restores what it still holds unacknowledged: the dropped message is not among it
+        assert broker.llen(settings.queue_name) == 0
+        assert redis_unacked_tags(broker, lost) == redis_unacked_tags(broker, other) == []
+    finally:
+        broker.delete(settings.queue_name)
+        broker.close()
+        queue.close()
 
 
 def test_the_attempt_cap_fails_the_job_with_the_reason(client: TestClient, api_settings: Settings) -> None:

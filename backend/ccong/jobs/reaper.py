@@ -1,14 +1,16 @@
-"""Finds analyses left ``running`` by a worker that died (heartbeat older than ``heartbeat_stale_s``)
-and requeues them, or fails them with that reason once ``max_attempts`` runs were spent; and (the
-reconciler) resends analyses left ``queued`` whose message the broker no longer holds (Redis restarted
-without persistence, a message acknowledged by a task that crashed before its claim, the embedded pool
-broke). Safe to run in several processes at once: each change is a compare-and-set."""
+"""Finds analyses left ``running`` by a worker that died (a heartbeat that stopped moving for
+``heartbeat_stale_s``) and requeues them, or fails them with that reason once ``max_attempts`` runs were
+spent; and (the reconciler) resends analyses left ``queued`` whose message the broker no longer holds
+(Redis restarted without persistence, a message acknowledged by a task that crashed before its claim, the
+embedded pool broke). Safe to run in several processes at once: each change is a compare-and-set."""
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
+from datetime import datetime
 
 from ccong.db.models import AnalysisStatus
 from ccong.jobs import store
@@ -18,28 +20,78 @@ from ccong.settings import Settings
 log = logging.getLogger("ccong.jobs.reaper")
 
 
-def reap(database_url: str, stale_s: float, requeue: Callable[[str], None]) -> list[tuple[str, str]]:
-    """One pass; returns (analysis id, new status) for every analysis it changed."""
+class HeartbeatWatch:
+    """The heartbeats one reaper has seen, timed by its own monotonic clock: an attempt is stale once its
+    heartbeat has not moved for ``stale_s`` seconds of this reaper's passes. The heartbeat is never compared
+    with this host's clock, so a worker host whose clock runs behind is not taken for dead; and after a pass
+    that could not read the database the watch starts again (:meth:`restart`), so an outage during which no
+    worker could write its heartbeat is not taken for the death of every worker either."""
+
+    def __init__(self) -> None:
+        self._seen: dict[tuple[str, str | None], tuple[datetime | None, float]] = {}
+
+    def stale(self, running: list[store.RunningAttempt], stale_s: float,
+              now: float | None = None) -> list[tuple[store.RunningAttempt, float]]:
+        """The attempts of ``running`` whose heartbeat has not moved for ``stale_s``, each with for how long;
+        remembers the others' heartbeats (and forgets the attempts that are no longer running)."""
+        now = time.monotonic() if now is None else now
+        seen: dict[tuple[str, str | None], tuple[datetime | None, float]] = {}
+        out = []
+        for r in running:
+            key = (r.analysis_id, r.token)
+            before = self._seen.get(key)
+            since = before[1] if before is not None and before[0] == r.heartbeat_at else now
+            seen[key] = (r.heartbeat_at, since)
+            if now - since >= stale_s:
+                out.append((r, now - since))
+        self._seen = seen
+        return out
+
+    def restart(self) -> None:
+        self._seen.clear()
+
+
+def reap(database_url: str, stale_s: float, requeue: Callable[[str], None],
+         drop_deliveries: Callable[[str], int] | None = None,
+         watch: HeartbeatWatch | None = None) -> list[tuple[str, str]]:
+    """One pass; returns (analysis id, new status) for every analysis it changed. With a fresh ``watch`` (the
+    default) only ``stale_s = 0`` finds anything: a reaper keeps its watch across passes. ``drop_deliveries``
+    removes the lost attempt's message from the broker (``JobQueue.drop_deliveries``) before it is sent again."""
+    watch = watch if watch is not None else HeartbeatWatch()
     changed: list[tuple[str, str]] = []
     status: AnalysisStatus
-    for analysis_id, token, attempts, max_attempts, cancel, beat in store.stale_running(database_url, stale_s):
-        why = f"its worker stopped sending heartbeats (last at {beat.isoformat() if beat else 'never'}, limit {stale_s:g} s)"
-        if cancel:
+    for r, silent_s in watch.stale(store.running_attempts(database_url), stale_s):
+        beat = r.heartbeat_at.isoformat() if r.heartbeat_at else "never"
+        why = (f"its worker stopped sending heartbeats (last at {beat}, none for {silent_s:.0f} s; "
+               f"limit {stale_s:g} s)")
+        if r.cancel_requested:
             status, msg = AnalysisStatus.CANCELLED, f"cancelled; {why}"
-        elif attempts < max_attempts:
-            status, msg = AnalysisStatus.QUEUED, f"attempt {attempts} of {max_attempts} was lost: {why}; requeued"
+        elif r.attempts < r.max_attempts:
+            status, msg = AnalysisStatus.QUEUED, f"attempt {r.attempts} of {r.max_attempts} was lost: {why}; requeued"
         else:
             status = AnalysisStatus.FAILED
-            msg = (f"worker lost: {why} on attempt {attempts} of {max_attempts}; giving up. "
+            msg = (f"worker lost: {why} on attempt {r.attempts} of {r.max_attempts}; giving up. "
                    "Resubmit the analysis, or raise CCONG_MAX_ATTEMPTS if workers are restarted often")
-        if store.release_stale(database_url, analysis_id, token, status, msg):
-            log.warning("analysis %s -> %s: %s", analysis_id, status, msg)
-            changed.append((analysis_id, status))
-            if status == AnalysisStatus.QUEUED:
-                try:
-                    requeue(analysis_id)
-                except Exception:
-                    log.exception("could not requeue %s; the next pass of a reaper with a broker will", analysis_id)
+        if not store.release_stale(database_url, r.analysis_id, r.token, status, msg):
+            continue
+        log.warning("analysis %s -> %s: %s", r.analysis_id, status, msg)
+        changed.append((r.analysis_id, status))
+        if drop_deliveries is not None:
+            # the lost attempt's message, still delivered to the dead worker: Redis would hand it out again
+            # after the visibility timeout (hours later), a second copy of the one sent below
+            try:
+                dropped = drop_deliveries(r.analysis_id)
+                if dropped:
+                    log.info("analysis %s: %d delivery of the lost attempt dropped from the broker", r.analysis_id,
+                             dropped)
+            except Exception:
+                log.exception("could not drop the lost delivery of %s; Redis redelivers it after its visibility "
+                              "timeout, and its claim then finds nothing to do", r.analysis_id)
+        if status == AnalysisStatus.QUEUED:
+            try:
+                requeue(r.analysis_id)
+            except Exception:
+                log.exception("could not requeue %s; the reconciler resends it", r.analysis_id)
     return changed
 
 
@@ -70,29 +122,37 @@ def reconcile(
 
 
 class ReaperThread(threading.Thread):
-    """Runs :func:`reap` (and, given ``pending`` and ``requeue_queued_s``, :func:`reconcile`) every
-    ``interval_s`` until stopped."""
+    """Runs :func:`reap` every ``interval_s`` (and, given ``pending`` and ``requeue_queued_s``, :func:`reconcile`
+    every ``requeue_queued_s / 4``, at least ``interval_s``: it reads the whole queue) until stopped."""
 
     def __init__(self, database_url: str, stale_s: float, interval_s: float, requeue: Callable[[str], None],
-                 pending: Callable[[], set[str] | None] | None = None, requeue_queued_s: float | None = None) -> None:
+                 pending: Callable[[], set[str] | None] | None = None, requeue_queued_s: float | None = None,
+                 drop_deliveries: Callable[[str], int] | None = None) -> None:
         super().__init__(daemon=True, name="ccong-reaper")
         self.database_url, self.stale_s, self.interval_s = database_url, stale_s, interval_s
         self.requeue, self.pending, self.requeue_queued_s = requeue, pending, requeue_queued_s
+        self.drop_deliveries = drop_deliveries
+        self.watch = HeartbeatWatch()
         self.stop_event = threading.Event()
 
     @classmethod
     def from_settings(cls, settings: Settings, queue: JobQueue) -> ReaperThread:
         """The reaper of the service and of each Celery worker: it sends lost jobs again through ``queue``."""
         return cls(settings.database_url, settings.heartbeat_stale_s, settings.reaper_interval_s, queue.enqueue,
-                   pending=queue.pending_ids, requeue_queued_s=settings.requeue_queued_s)
+                   pending=queue.pending_ids, requeue_queued_s=settings.requeue_queued_s,
+                   drop_deliveries=queue.drop_deliveries)
 
     def run(self) -> None:
+        reconciled = -float("inf")
         while True:
             try:
-                reap(self.database_url, self.stale_s, self.requeue)
+                reap(self.database_url, self.stale_s, self.requeue, self.drop_deliveries, self.watch)
             except Exception:
+                self.watch.restart()  # the workers could not write either: their silence proves nothing
                 log.exception("reaper pass failed")
-            if self.pending is not None and self.requeue_queued_s:
+            if (self.pending is not None and self.requeue_queued_s
+                    and time.monotonic() - reconciled >= max(self.interval_s, self.requeue_queued_s / 4)):
+                reconciled = time.monotonic()
                 try:
                     reconcile(self.database_url, self.requeue_queued_s, self.pending, self.requeue)
                 except Exception:

@@ -53,7 +53,11 @@ class TimeLimit:
 
 
 class _Heartbeat(threading.Thread):
-    """Writes the attempt's heartbeat every ``interval_s`` while the engine runs (a window may be long)."""
+    """Writes the attempt's heartbeat every ``interval_s`` while the engine runs. A thread suffices even while
+    one IPOPT solve runs for minutes: CasADi's wrapper releases Python's lock for the whole call (its
+    ``_casadi`` module is built with SWIG's thread support), so this thread beats on time during the solve
+    (measured: 115 of 118 beats of 0.1 s during an 11.8 s solve, the longest gap 0.12 s; and
+    ``tests/faults/test_worker_loss.py`` runs solves longer than the stale limit through a real worker)."""
 
     def __init__(self, url: str, claim: store.Claim, interval_s: float) -> None:
         super().__init__(daemon=True, name=f"heartbeat-{claim.analysis_id[:8]}")
@@ -207,7 +211,7 @@ def stored_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], by
         return {}
 
 
-def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 10.0, db_retry_s: float = 60.0,
+def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 3.0, db_retry_s: float = 60.0,
             time_limit: TimeLimit | None = None) -> str:
     """Run analysis ``analysis_id`` if it is queued; return its final status (or why nothing ran).
 

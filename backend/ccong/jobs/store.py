@@ -272,15 +272,27 @@ def fail_unsent(s: Session, analysis_id: str, error: str) -> bool:
 
 # ---- reaper queries ----
 
-def stale_running(url: str, stale_s: float) -> list[tuple[str, str | None, int, int, bool, datetime | None]]:
-    cutoff = utcnow() - timedelta(seconds=stale_s)
+@dataclass(frozen=True)
+class RunningAttempt:
+    """A running attempt as the reaper sees it."""
+
+    analysis_id: str
+    token: str | None
+    attempts: int
+    max_attempts: int
+    cancel_requested: bool
+    heartbeat_at: datetime | None
+
+
+def running_attempts(url: str) -> list[RunningAttempt]:
+    """Every running attempt (one per busy worker process) with its last heartbeat."""
     with session_scope(url) as s:
         rows = s.execute(
             select(Analysis.id, Analysis.run_token, Analysis.attempts, Analysis.max_attempts,
                    Analysis.cancel_requested, Analysis.heartbeat_at)
-            .where(Analysis.status == AnalysisStatus.RUNNING, Analysis.heartbeat_at < cutoff)
+            .where(Analysis.status == AnalysisStatus.RUNNING)
         ).all()
-    return [(r[0], r[1], int(r[2]), int(r[3]), bool(r[4]), r[5]) for r in rows]
+    return [RunningAttempt(r[0], r[1], int(r[2]), int(r[3]), bool(r[4]), r[5]) for r in rows]
 
 
 def release_stale(url: str, analysis_id: str, token: str | None, status: AnalysisStatus, error: str) -> bool:
