@@ -144,6 +144,12 @@ class Settings(BaseSettings):
                 f"CCONG_HEARTBEAT_INTERVAL_S ({MISSED_BEATS * self.heartbeat_interval_s:g} s): a job would be taken "
                 "from a live worker whose heartbeat is merely late; raise the first or lower the second"
             )
+        if self.reaper_interval_s > self.heartbeat_stale_s / MISSED_BEATS:
+            raise ValueError(
+                f"CCONG_REAPER_INTERVAL_S = {self.reaper_interval_s:g} must be at most CCONG_HEARTBEAT_STALE_S / "
+                f"{MISSED_BEATS} ({self.heartbeat_stale_s / MISSED_BEATS:g} s): a reaper whose passes are half the "
+                "limit apart takes itself for paused and never finds a lost worker; lower the first"
+            )
         return self
 
     @model_validator(mode="after")

@@ -22,7 +22,7 @@ from ccong.db.models import Analysis, AnalysisResultRow
 from ccong.db.session import session_scope
 from ccong.jobs import store
 from ccong.jobs.queue import UNACKED_INDEX_KEY, UNACKED_KEY, CeleryQueue, redis_unacked_tags
-from ccong.jobs.reaper import HeartbeatWatch, reap
+from ccong.jobs.reaper import HeartbeatWatch, ReaperThread, reap
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings
 
@@ -99,51 +99,87 @@ def attempt(aid: str, beat: datetime | None, token: str = "t1") -> store.Running
 def test_a_heartbeat_is_stale_once_it_stood_still_for_the_limit_on_the_reapers_own_clock() -> None:
     watch = HeartbeatWatch()
     long_ago = datetime.now(UTC) - timedelta(hours=5)  # by the clock of its host: never consulted
+
+    def passes(running: list[store.RunningAttempt], start: float, end: float) -> list[tuple[float, str, float]]:
+        """A pass every second from ``start`` to ``end``: (time, analysis, silent for) of each stale find."""
+        return [(float(t), r.analysis_id, silent) for t in range(int(start), int(end) + 1)
+                for r, silent in watch.stale(running, 15.0, now=float(t))]
+
     first = attempt("a", long_ago)
-    assert watch.stale([first], 15.0, now=100.0) == []  # first seen now: it may be beating still
-    assert watch.stale([first], 15.0, now=114.9) == []
-    assert [(r.analysis_id, s) for r, s in watch.stale([first], 15.0, now=115.0)] == [("a", 15.0)]
+    assert passes([first], 100, 114) == []  # first seen at 100: it may be beating still
+    assert passes([first], 115, 115) == [(115.0, "a", 15.0)]
     # a heartbeat that moved starts the count again; so does a new attempt (token) of the same analysis
     moved = attempt("a", long_ago + timedelta(seconds=3))
-    assert watch.stale([moved], 15.0, now=116.0) == []
-    assert watch.stale([moved], 15.0, now=130.9) == []
-    assert watch.stale([attempt("a", long_ago + timedelta(seconds=3), token="t2")], 15.0, now=131.0) == []
+    assert passes([moved], 116, 130) == []
+    assert passes([attempt("a", long_ago + timedelta(seconds=3), token="t2")], 131, 145) == []
     # a pass that could not read the database restarts the watch: nobody could write a heartbeat meanwhile
     watch.restart()
-    assert watch.stale([moved], 15.0, now=200.0) == []
-    assert len(watch.stale([moved], 15.0, now=215.0)) == 1
+    assert passes([moved], 200, 214) == [] and len(passes([moved], 215, 215)) == 1
+    # so does a pause of the reaper itself longer than half the limit: it did not watch meanwhile
+    assert passes([moved], 223, 237) == [] and len(passes([moved], 238, 238)) == 1
     # what ran no more is forgotten
-    assert watch.stale([], 15.0, now=216.0) == [] and watch.stale([moved], 15.0, now=230.0) == []
+    assert passes([], 239, 239) == [] and passes([moved], 240, 254) == []
 
 
-def test_the_heartbeat_defaults_requeue_within_30_s_and_a_limit_under_three_beats_stops_the_start() -> None:
+def test_the_heartbeat_defaults_requeue_within_30_s_and_a_limit_under_three_beats_or_passes_stops_the_start() -> None:
     s = Settings()
     # the requeue comes at most the limit and two reaper passes after the last beat (docs/service.md)
     assert s.heartbeat_stale_s + 2 * s.reaper_interval_s < 30
     assert s.heartbeat_stale_s >= 3 * s.heartbeat_interval_s
     with pytest.raises(ValidationError, match="CCONG_HEARTBEAT_STALE_S = 15 must be at least 3 x"):
         Settings(heartbeat_interval_s=10, heartbeat_stale_s=15)
+    with pytest.raises(ValidationError, match="CCONG_REAPER_INTERVAL_S = 10 must be at most"):
+        Settings(heartbeat_stale_s=15, reaper_interval_s=10)
 
 
 def test_the_reaper_takes_only_a_job_whose_heartbeat_stopped(client: TestClient, api_settings: Settings) -> None:
-    url = api_settings.database_url
+    url, stale_s = api_settings.database_url, 1.0
     aid = submit(client, peak=5400)
     claim = store.claim(url, aid, "worker-that-beats-then-dies")
     assert isinstance(claim, store.Claim)
     watch, requeued, dropped = HeartbeatWatch(), [], []
 
     def one_pass() -> list[str]:
-        changed = reap(url, 0.3, requeued.append, lambda i: dropped.append(i) or 0, watch)
+        time.sleep(0.05)
+        changed = reap(url, stale_s, requeued.append, lambda i: dropped.append(i) or 0, watch)
         return [status for i, status in changed if i == aid]
 
     assert one_pass() == []
+    started = time.monotonic()
+    while time.monotonic() - started < 0.6:
+        assert one_pass() == []
     assert store.heartbeat(url, claim)
-    time.sleep(0.4)
-    assert one_pass() == []  # it beat since the last pass, however long ago that was
-    time.sleep(0.4)
-    assert one_pass() == ["queued"]  # silent for over 0.3 s of this reaper's passes
+    beat = time.monotonic()
+    found = wait_for(one_pass, 30, "the reaper to find the stopped heartbeat", 0)
+    assert found == ["queued"]
+    assert time.monotonic() - beat >= stale_s  # counted from the beat it saw, not from the claim
     assert aid in requeued and aid in dropped  # its lost delivery dropped, then sent again
     assert not store.heartbeat(url, claim)
+
+
+def test_a_solve_longer_than_the_stale_limit_keeps_its_attempt(client: TestClient, api_settings: Settings) -> None:
+    """The full-horizon bound is one IPOPT solve of the whole period, with no progress written meanwhile: only
+    the job's heartbeat thread keeps the attempt alive through it, beside a reaper whose stale limit is shorter
+    than the solve. In-process, as in a worker's pool process: the solve and the thread share one interpreter
+    (a real worker would run at nice +10, slow to test on a busy host)."""
+    url, stale_s = api_settings.database_url, 2.5
+    aid = submit(client, steps=180, bound="full-horizon", nc=10)
+    requeued: list[str] = []
+    reaper = ReaperThread(url, stale_s, 0.25, requeued.append)
+    reaper.start()
+    try:
+        assert run_job(aid, url, heartbeat_interval_s=0.25) == "succeeded"
+    finally:
+        reaper.stop()
+        reaper.join(timeout=30)
+    a = client.get(f"/api/v1/analyses/{aid}").json()
+    with session_scope(url) as s:
+        summary = s.scalars(select(AnalysisResultRow.summary).where(AnalysisResultRow.analysis_id == aid)).one()
+    solves = [float(x["seconds"]) for x in summary["bound"]["full_horizon_attempts"]]
+    print(f"\nfull-horizon solves of {', '.join(f'{x:.1f}' for x in solves)} s beside a stale limit of {stale_s} s: "
+          f"attempts {a['attempts']}")
+    assert max(solves) > stale_s, f"no solve outlasted the stale limit, so nothing was shown: {solves}"
+    assert a["attempts"] == 1 and aid not in requeued
 
 
 def test_dropping_a_lost_delivery_removes_exactly_its_message_from_unacked(api_settings: Settings) -> None:

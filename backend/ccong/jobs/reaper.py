@@ -23,18 +23,23 @@ log = logging.getLogger("ccong.jobs.reaper")
 class HeartbeatWatch:
     """The heartbeats one reaper has seen, timed by its own monotonic clock: an attempt is stale once its
     heartbeat has not moved for ``stale_s`` seconds of this reaper's passes. The heartbeat is never compared
-    with this host's clock, so a worker host whose clock runs behind is not taken for dead; and after a pass
-    that could not read the database the watch starts again (:meth:`restart`), so an outage during which no
-    worker could write its heartbeat is not taken for the death of every worker either."""
+    with this host's clock, so a worker host whose clock runs behind is not taken for dead. The watch starts
+    again after a pass that could not read the database (:meth:`restart`: during an outage no worker can write
+    its heartbeat), and when a pass comes more than half the limit after the one before (the reaper itself was
+    paused or starved, a suspended VM say, and may run again before the workers' heartbeat threads do)."""
 
     def __init__(self) -> None:
         self._seen: dict[tuple[str, str | None], tuple[datetime | None, float]] = {}
+        self._last_pass: float | None = None
 
     def stale(self, running: list[store.RunningAttempt], stale_s: float,
               now: float | None = None) -> list[tuple[store.RunningAttempt, float]]:
         """The attempts of ``running`` whose heartbeat has not moved for ``stale_s``, each with for how long;
         remembers the others' heartbeats (and forgets the attempts that are no longer running)."""
         now = time.monotonic() if now is None else now
+        if self._last_pass is not None and now - self._last_pass > stale_s / 2:
+            self._seen.clear()
+        self._last_pass = now
         seen: dict[tuple[str, str | None], tuple[datetime | None, float]] = {}
         out = []
         for r in running:
@@ -49,6 +54,7 @@ class HeartbeatWatch:
 
     def restart(self) -> None:
         self._seen.clear()
+        self._last_pass = None
 
 
 def reap(database_url: str, stale_s: float, requeue: Callable[[str], None],
