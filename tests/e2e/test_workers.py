@@ -1,5 +1,5 @@
 """The production topology with real processes: `ccong serve` (API) on PostgreSQL, Redis as the broker,
-`celery -A worker.celery_app worker` processes."""
+`celery -A worker.celery_app worker` processes. (A worker SIGKILLed mid-job: tests/faults/test_worker_loss.py.)"""
 
 from __future__ import annotations
 
@@ -117,31 +117,6 @@ def test_solver_processes_run_below_the_api(own_pg_url: str, redis_url: str, que
         assert autogroup_nice() == ours
     finally:
         worker.stop()
-
-
-def test_a_worker_killed_mid_job_is_replaced_without_duplicates(
-    stack: tuple[dict[str, str], httpx.Client], tmp_path: Path, own_pg_url: str
-) -> None:
-    env, http = stack
-    first = start_worker(env, "doomed", tmp_path)
-    second = None
-    try:
-        url = submit(http, steps=120)
-        a = wait_for(lambda: (lambda b: b if b["status"] == "running" and b["progress"]["windows_done"] >= 1 else None)(
-            http.get(url).json()), 180, "the job to start its windows")
-        assert a["progress"]["windows_done"] < a["progress"]["windows_total"], "the job ended before the kill"
-        first_worker = rows(own_pg_url, a["id"])[1]["worker"]
-        first.kill()  # SIGKILL, the worker and its pool child: no chance to requeue or clean up
-        second = start_worker(env, "rescuer", tmp_path)
-        a = poll_analysis(http, url, timeout_s=300)
-        n, row = rows(own_pg_url, a["id"])
-        assert a["status"] == "succeeded", f"expected the second worker to finish it: {a}\n{second.log()}"
-        assert a["attempts"] == 2 and row["worker"] != first_worker
-        assert n == 1  # exactly one result row
-    finally:
-        first.stop()
-        if second is not None:
-            second.stop()
 
 
 def test_a_sweep_runs_across_two_workers(stack: tuple[dict[str, str], httpx.Client], tmp_path: Path) -> None:

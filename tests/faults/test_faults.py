@@ -1,6 +1,6 @@
 """Faults with real processes: Redis restarted (without persistence) while jobs are queued, PostgreSQL
 restarted while a job writes. Each shows that no analysis is lost or left running and that no result is
-duplicated. (A worker SIGKILLed mid-job: tests/e2e/test_workers.py.)"""
+duplicated. (A worker SIGKILLed mid-job: tests/faults/test_worker_loss.py.)"""
 
 from __future__ import annotations
 
@@ -52,8 +52,8 @@ def test_redis_restarted_while_jobs_are_queued(own_pg_url: str, queue_name: str,
         states = final_states(own_pg_url, ids)
         assert_nothing_lost(states)
         assert all(st["status"] == "succeeded" for st in states.values()), states
-        logs = server.log() + worker.log()
-        assert "message was lost; resent" in logs, logs  # the reconciler, not luck, brought them back
+        logs = server.whole_log() + worker.whole_log()
+        assert "message was lost; resent" in logs, logs[-12000:]  # the reconciler, not luck, brought them back
     finally:
         if worker is not None:
             worker.stop()

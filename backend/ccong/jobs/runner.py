@@ -57,7 +57,7 @@ class _Heartbeat(threading.Thread):
     one IPOPT solve runs for minutes: CasADi's wrapper releases Python's lock for the whole call (its
     ``_casadi`` module is built with SWIG's thread support), so this thread beats on time during the solve
     (measured: 115 of 118 beats of 0.1 s during an 11.8 s solve, the longest gap 0.12 s; and
-    ``tests/faults/test_worker_loss.py`` runs solves longer than the stale limit through a real worker)."""
+    ``tests/api/test_jobs.py`` runs solves longer than a stale limit beside a reaper)."""
 
     def __init__(self, url: str, claim: store.Claim, interval_s: float) -> None:
         super().__init__(daemon=True, name=f"heartbeat-{claim.analysis_id[:8]}")
