@@ -20,12 +20,12 @@ def api_settings(pg_url: str, redis_url: str) -> Settings:
     return Settings(
         database_url=pg_url,
         broker_url=redis_url,
-        require_keys=True,
-        queue_name=f"ccong-api-{uuid.uuid4().hex[:8]}",
-        heartbeat_interval_s=1.0,
         # the tests claim attempts by hand and reap them with reap(url, 0.0, ...): the app's own reaper must not
         # take those silent attempts meanwhile
         heartbeat_stale_s=3600.0,
+        require_keys=True,
+        queue_name=f"ccong-api-{uuid.uuid4().hex[:8]}",
+        heartbeat_interval_s=1.0,
     )
 
 
