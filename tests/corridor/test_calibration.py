@@ -177,3 +177,23 @@ def test_an_off_ramp_cell_keeps_its_cfl_margin_at_its_free_speed(
     assert split.max() < 0.1  # the data's 0.15 does not fit beside that free speed
     scenario, _ = scenario_from_fields(obs, res.params)
     assert not [w for w in scenario.stability_warnings() if "off-ramp" in w]
+
+
+def test_the_calibration_step_takes_the_speed_floor(synthetic: tuple[ObservedFields, dict[str, np.ndarray]]) -> None:
+    """The calibration NLP's METANET step (``metanet.step`` on SX, parameters symbolic) floors the speeds it
+    gives: a steep density rise ahead (anticipation, nu 60, kappa 10) sends the unfloored update far below 0."""
+    from ccong.calibration.nlp import _step_function
+    from ccong.calibration.options import CAPACITY, RHO_MAX
+
+    obs, _ = synthetic
+    n = obs.n_segments
+    f = _step_function(obs, RHO_MAX, CAPACITY)
+    theta = np.concatenate([np.full(n, x) for x in (20.0, 60.0, 10.0, 30.0, 100.0, 1.8)])  # PARAM_NAMES order
+    rho = np.array([10.0] * (n - 1) + [170.0])
+    v = np.array([100.0] * (n - 1) + [5.0])
+    _, v_next, _ = f(rho, v, 0.0, theta, 4000.0, 170.0, np.zeros(n), np.zeros(n))
+    dt_h, tau_h = obs.step_s / 3600.0, 20.0 / 3600.0
+    unfloored = v[-2] + dt_h / tau_h * (100.0 * np.exp(-((rho[-2] / 30.0) ** 1.8) / 1.8) - v[-2]) \
+        - 60.0 * dt_h / (tau_h * obs.cell_km) * (rho[-1] - rho[-2]) / (rho[-2] + 10.0)
+    assert unfloored < -100.0
+    assert float(np.min(np.asarray(v_next))) >= 0.0

@@ -122,22 +122,20 @@ def test_a_myopic_horizon_does_not_pay_for_ties_with_control() -> None:
     assert s["controllable_congestion"] >= -1e-6
 
 
-def test_a_relaxed_start_that_stops_traffic_gets_a_floor_until_its_simulation_is_finite() -> None:
+def test_a_relaxed_start_that_stops_traffic_stays_finite_under_the_speed_floor() -> None:
     """Peak 5500, S_spat 5, S_temp 25, from the uncontrolled state at step 150: the relaxed optimum posts
-    ~0 km/h on a segment, the spatial rule spreads it (0, 0, ..., 4, 9 km/h) and the smoothed model's speeds
-    go negative under that plan; the lowest floor that keeps it finite is used. At step 100 no floor is
-    needed, and the start is the made-feasible relaxed optimum itself."""
+    ~0 km/h on a segment and the spatial rule spreads it (0, 0, ..., 4, 9 km/h). Without the model's speed
+    floor the smoothed model's speeds went negative under that plan and the start needed a floor under its
+    limits (10 km/h); with it the start is that plan itself, and its simulation finite with speeds >= 0."""
     s = synthetic_bottleneck(5500)
     traj = simulate(s.params, s.initial_model_state, None, s.exogenous)
     options = AnalysisOptions(constraints=ConstraintOptions(max_spatial_step_kmh=5.0, max_temporal_step_kmh=25.0))
     solver = CasadiWindowSolver("cap-inequality")
-    floors = {}
-    for t0 in (100, 150):
-        problem = WindowProblem(s.params, traj.state(t0), s.exogenous.window(t0, 40), t0, None, options)
-        start, record = relaxed_start(problem, solver, make_start(problem, "const-150", problem.no_control()),
-                                      SolverLimits())
-        assert start is not None and start.traj is not None
-        assert np.isfinite(start.traj.v).all() and np.isfinite(start.traj.rho).all()
-        assert not violations(options.constraints, start.plan[SPEED_LIMIT], t_offset=t0)
-        floors[t0] = record["floor_kmh"]
-    assert floors[100] == 0.0 and floors[150] > 0.0
+    t0 = 150
+    problem = WindowProblem(s.params, traj.state(t0), s.exogenous.window(t0, 40), t0, None, options)
+    start, record = relaxed_start(problem, solver, make_start(problem, "const-150", problem.no_control()),
+                                  SolverLimits())
+    assert start is not None and start.traj is not None and record["outcome"] == "optimal"
+    assert start.traj.finite and start.traj.v.min() >= 0.0
+    assert start.plan[SPEED_LIMIT].min() < 1.0  # the ~0 km/h limits are kept, not floored
+    assert not violations(options.constraints, start.plan[SPEED_LIMIT], t_offset=t0)

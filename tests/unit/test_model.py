@@ -11,8 +11,8 @@ from pydantic import ValidationError
 from ccong.builtin import synthetic_bottleneck
 from ccong.engine import metrics_of, simulate_plan
 from ccong.model import EXACT, SMOOTH, simulate, smooth_min, vehicle_balance
-from ccong.model.metanet import SPEED_LIMIT
-from ccong.model.ops import SMOOTH_EPS
+from ccong.model.metanet import SPEED_LIMIT, V_MIN_KMH
+from ccong.model.ops import SMOOTH_EPS, smooth_max
 from ccong.scenario import Scenario, ScenarioError
 
 
@@ -105,8 +105,11 @@ def test_unstable_parameters_warn_and_diverging_runs_are_refused() -> None:
     assert synthetic_bottleneck(5500).stability_warnings() == []
     wobbly = _with(synthetic_bottleneck(5500), nu_km2_h=60.0)
     assert any("anticipation" in w for w in wobbly.stability_warnings())
+    # the speed floor keeps nu = 60 finite (without it speeds went negative and the run to NaN); at nu = 80
+    # speeds above the CFL speed empty cells, which no speed floor prevents, and that run is refused
+    assert simulate_plan(wobbly, None).finite
     with pytest.raises(ScenarioError, match="diverged"):
-        simulate_plan(wobbly, None)
+        simulate_plan(_with(synthetic_bottleneck(5500), nu_km2_h=80.0), None)
 
 
 def test_freeflow_time_counts_the_segments_each_vehicle_drives() -> None:
@@ -135,3 +138,69 @@ def test_an_off_ramp_that_breaks_the_cfl_condition_at_free_speed_is_warned_of() 
     data["off_ramps"] = [{"segment": 12, "split_ratio": [0.1] * 59 + [0.3]}]
     (warning,) = Scenario.model_validate(data).stability_warnings()
     assert "segments[12]" in warning and "0.30" in warning and "1.19" in warning and "below 0.17" in warning
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4))
+def test_smooth_max_error_is_bounded(a: float, b: float) -> None:
+    err = smooth_max(a, b) - max(a, b)
+    assert -1e-9 <= err <= np.sqrt(SMOOTH_EPS) / 2 + 1e-9
+
+
+def _stopping_plan(steps: int = 200) -> tuple[Scenario, dict[str, np.ndarray]]:
+    """Peak 5500 with every limit of the zone at 0 km/h: the jam front's anticipation term drove the paper's
+    METANET (no speed floor) below zero speed, and the run to +-1e4 veh/km/lane."""
+    s = synthetic_bottleneck(5500, steps=steps)
+    return s, {SPEED_LIMIT: np.zeros((steps, s.params.n_controlled))}
+
+
+def test_the_speed_floor_keeps_a_run_that_diverged_finite_and_conserving() -> None:
+    s, plan = _stopping_plan()
+    p = s.params
+    assert p.v_min_kmh == V_MIN_KMH
+    with np.errstate(all="ignore"):
+        paper = simulate(p.replace(v_min_kmh=None), s.initial_model_state, plan, s.exogenous)
+    assert not paper.finite or paper.v.min() < -1.0
+    for ops in (EXACT, SMOOTH):
+        traj = simulate(p, s.initial_model_state, plan, s.exogenous, ops=ops)
+        assert traj.finite
+        assert traj.v[1:].min() >= V_MIN_KMH - 1e-12
+        assert 0.0 <= traj.rho.min() and traj.rho.max() <= p.rho_max
+        assert abs(vehicle_balance(p, traj, s.exogenous)) < 1e-8 * traj.vehicles_present(p).max()
+    # a run whose speeds stay above the floor is the paper's model bit for bit
+    free = simulate(p, s.initial_model_state, None, s.exogenous)
+    assert np.array_equal(free.v, simulate(p.replace(v_min_kmh=None), s.initial_model_state, None, s.exogenous).v)
+
+
+def test_every_symbolic_engine_takes_the_floor_as_the_smoothed_plant_does() -> None:
+    """The CasADi and Pyomo expressions of one step (the window NLPs' and the calibration's) evaluate to the
+    smoothed numeric step, at a state where the step without a floor gives negative speeds."""
+    import casadi as ca
+    import pyomo.environ as pyo
+
+    from ccong.model.metanet import State, step
+    from ccong.model.ops import as_objects, casadi_ops, pyomo_ops
+
+    s, plan = _stopping_plan()
+    p = s.params
+    traj = simulate(p, s.initial_model_state, plan, s.exogenous, ops=SMOOTH)
+    unfloored = p.replace(v_min_kmh=None)
+    k = next(k for k in range(s.steps) if (step(SMOOTH, unfloored, traj.state(k), {SPEED_LIMIT: plan[SPEED_LIMIT][k]},
+                                                 s.exogenous.at(k))[0].v < 0).any())
+    state, u, exo = traj.state(k), plan[SPEED_LIMIT][k], s.exogenous.at(k)
+    want = step(SMOOTH, p, state, {SPEED_LIMIT: u}, exo)[0].v
+    assert want.min() >= 0.0
+
+    rho, v, lim = ca.SX.sym("rho", p.n), ca.SX.sym("v", p.n), ca.SX.sym("u", p.n_controlled)
+    objs = [as_objects(ca.vertsplit(x)) for x in (rho, v, lim)]
+    nxt = step(casadi_ops(), p, State(objs[0], objs[1], state.w), {SPEED_LIMIT: objs[2]}, exo)[0]
+    f = ca.Function("f", [rho, v, lim], [ca.vertcat(*nxt.v)])
+    assert np.allclose(np.asarray(f(state.rho, state.v, u)).ravel(), want, atol=1e-9)
+
+    m = pyo.ConcreteModel()
+    m.rho = pyo.Var(range(p.n), initialize=dict(enumerate(state.rho)))
+    m.v = pyo.Var(range(p.n), initialize=dict(enumerate(state.v)))
+    m.u = pyo.Var(range(p.n_controlled), initialize=dict(enumerate(u)))
+    nxt = step(pyomo_ops(), p, State(as_objects(m.rho[i] for i in range(p.n)), as_objects(m.v[i] for i in range(p.n)),
+                                     state.w), {SPEED_LIMIT: as_objects(m.u[j] for j in range(p.n_controlled))}, exo)[0]
+    assert np.allclose([pyo.value(e) for e in nxt.v], want, atol=1e-9)

@@ -20,6 +20,11 @@ Boundary conventions (those of the paper's code):
   so segment 0 has no convection term;
 - the density "downstream" of the last segment is the downstream boundary density (0 = free outflow).
 
+The speed floor: each new speed is max(v_next, v_min) (``V_MIN_KMH``; the smoothed engines take the
+same family's smooth maximum, ``ops.max``). The paper's METANET has none; without it the anticipation
+term at a jam front can drive a speed below zero, flows run backwards and the explicit update diverges
+(docs/engine.md, "The speed floor").
+
 On-ramps come in two kinds. A *fixed-inflow* ramp (no capacity given) adds its series directly to its
 segment, as the paper does (``StepExogenous.ramp_inflow``). A *queued* ramp (capacity given) has a queue
 w_r and serves min(d_r + w_r/delta, rate, C_r (rho_max - rho)/(rho_max - rho_cr)) like the origin
@@ -39,6 +44,13 @@ from ccong.model.ops import Ops
 #: control inputs the equations read (see the module doc)
 SPEED_LIMIT = "speed_limit"
 RAMP_RATE = "ramp_rate"
+
+#: the speed floor v_min, km/h: no speed update goes below it. sym-metanet's ``positive_next_speed``
+#: (max(0, v_next)) and the METANET tool's v_min do the same; 0 (not the tool's few km/h) because the
+#: I-24 11/30 data has speeds down to 3.1 km/h and its fit down to 2.75 km/h: a 7 km/h floor moved that
+#: fit's TTS error from 0.36 to 18.4 %, while 0 already keeps all 168 +-2 % perturbations of it finite
+#: (91 diverged without a floor). Runs whose speeds stay >= 0 are unchanged (docs/engine.md, "The speed floor")
+V_MIN_KMH = 0.0
 
 
 def _no_ramps() -> np.ndarray:
@@ -66,6 +78,7 @@ class Params:
     ramp_capacity_veh_h: np.ndarray = field(default_factory=_no_ramps)  # (r,)
     ramp_metered: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # (r,)
     ramp_max_queue_veh: np.ndarray = field(default_factory=_no_ramps)  # (r,) inf = no limit (a metering rule)
+    v_min_kmh: float | None = V_MIN_KMH  # the speed floor; None = none (the paper's model, for comparisons)
 
     @property
     def n(self) -> int:
@@ -223,6 +236,8 @@ def step(
         + dt / p.length_km * v * (v_up - v)
         - p.nu_km2_h * dt / (p.tau_h * p.length_km) * (rho_down - rho) / (rho + p.kappa)
     )
+    if p.v_min_kmh is not None:
+        v_next = ops.max(v_next, p.v_min_kmh)
     w_next = state.w + dt * (exo.demand - q_origin)
     if served:
         queue_next = ops.concat(*[state.ramp_queue[j] + dt * (exo.ramp_demand[j] - s) for j, s in enumerate(served)])

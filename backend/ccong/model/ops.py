@@ -1,8 +1,8 @@
 """Arithmetic back-ends for the METANET equations.
 
 The equations in :mod:`ccong.model.metanet` are written once over numpy-like arrays and an ``ops``
-object that supplies the few operations that differ between engines: ``exp``, ``sqrt``, ``min`` and
-``concat``. Numeric engines use float arrays; symbolic engines (CasADi, Pyomo) use numpy *object*
+object that supplies the few operations that differ between engines: ``exp``, ``sqrt``, ``min``, ``max``
+(the speed floor) and ``concat``. Numeric engines use float arrays; symbolic engines (CasADi, Pyomo) use numpy *object*
 arrays whose elements are that engine's scalar expressions, so the same lines of algebra build the
 exact plant, the smoothed plant and every optimizer formulation.
 """
@@ -30,6 +30,15 @@ def smooth_min(a: Any, b: Any, sqrt: Callable[[Any], Any] = np.sqrt, eps: float 
     return (a + b - sqrt((a - b) ** 2 + eps)) / 2
 
 
+def smooth_max(a: Any, b: Any, sqrt: Callable[[Any], Any] = np.sqrt, eps: float = SMOOTH_EPS) -> Any:
+    """The same family's smooth maximum, -sm(-a, -b) = (a + b + sqrt((a - b)^2 + eps)) / 2.
+
+    0 <= smax(a, b) - max(a, b) <= sqrt(eps) / 2, the largest where a = b; |a - b| = d away it is
+    eps / (4 d) at most (3e-7 km/h for a speed 80 km/h above the floor, eps = 1e-4).
+    """
+    return (a + b + sqrt((a - b) ** 2 + eps)) / 2
+
+
 class Ops:
     """Numeric operations on float arrays; ``smooth`` picks sm(a, b) instead of the exact minimum."""
 
@@ -49,6 +58,11 @@ class Ops:
         if self.smooth:
             return smooth_min(a, b, self.sqrt, self.eps)
         return np.minimum(a, b)
+
+    def max(self, a: Any, b: Any) -> Any:
+        if self.smooth:
+            return smooth_max(a, b, self.sqrt, self.eps)
+        return np.maximum(a, b)
 
     def concat(self, *parts: Any) -> np.ndarray:
         return np.concatenate([np.atleast_1d(p) for p in parts])

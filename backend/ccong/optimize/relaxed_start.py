@@ -22,11 +22,6 @@ from ccong.optimize.formulation import BINDING_TOL_KMH, free_speed
 from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolver, WindowStart, make_start
 from ccong.options import ConstraintOptions
 
-#: floors (km/h) under the relaxed optimum's limits, tried in turn until the start plan's simulation stays
-#: finite: with U_min = 0 the relaxed window may stop traffic on one segment (d ~ 0), and the spatial
-#: rule then spreads ~0 km/h limits over its neighbours, under which METANET's speeds go negative
-START_FLOORS_KMH = (0.0, 10.0, 20.0, 40.0)
-
 
 def needs_relaxed_start(c: ConstraintOptions) -> bool:
     return has_temporal_rows(c) or has_spatial_rows(c)
@@ -56,11 +51,8 @@ def relaxed_start(
     free = free_speed(problem.params, sol.rho[:-1])
     # a limit that does not bind may be anything above V(rho), so lowering it costs nothing
     posted = np.where(sol.u < free - BINDING_TOL_KMH, sol.u, np.nan)
-    for floor in START_FLOORS_KMH:
-        plan[SPEED_LIMIT] = make_feasible(c, np.maximum(posted, floor), problem.t_start, problem.u_prev)
-        with np.errstate(invalid="ignore", over="ignore"):  # a diverging start is expected here, and handled
-            start = make_start(problem, "relaxed-feasible", feasible_plan(problem, plan))
-        if start.traj is not None and start.traj.finite:
-            break
-    record["floor_kmh"] = floor
-    return start, record
+    # with U_min = 0 the relaxed optimum may stop traffic on a segment and the spatial rule spread ~0 km/h
+    # limits over its neighbours; the model's speed floor (metanet.V_MIN_KMH) keeps that start's simulation
+    # finite, where the paper's model drove its speeds negative and needed a floor under the limits here
+    plan[SPEED_LIMIT] = make_feasible(c, posted, problem.t_start, problem.u_prev)
+    return make_start(problem, "relaxed-feasible", feasible_plan(problem, plan)), record
