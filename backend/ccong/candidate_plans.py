@@ -15,6 +15,12 @@ emitted more CO2 than the delay-optimal one). An analysis therefore also runs, b
 re-simulates every plan on the exact model and reports the best by the objective measure. Every
 candidate's controllable shares stay in the result (``candidates``), so a planner also reads VSL alone and
 RM alone from a VSL+RM analysis, and the delay-optimal plan's emissions beside the emission-optimal plan's.
+
+The no-control plan (nothing posted: every limit at its maximum, every ramp unmetered, which obeys every
+hold, spatial, temporal and minimum-rate rule) is the last candidate of every analysis, whatever
+``candidate_plans`` says: it costs no solve (its run is the uncontrolled run) and it wins only where every
+MPC's re-simulated plan is strictly worse, so the reported controllable share of the objective is never
+below zero. ``plan_from`` then reads ``"no-control"``.
 """
 
 from __future__ import annotations
@@ -36,23 +42,29 @@ from ccong.plant import simulate_plan
 from ccong.result import BudgetExceeded, Progress
 from ccong.scenario import Scenario
 
+#: the label (``plan_from``) of the no-control candidate
+NO_CONTROL = "no-control"
+
 
 @dataclass(frozen=True)
 class CandidateSpec:
-    """One MPC an analysis runs: which interventions it controls and which measure it minimises."""
+    """One MPC an analysis runs: which interventions it controls and which measure it minimises; no
+    interventions = the no-control plan."""
 
     interventions: tuple[str, ...]
     measure: str
 
     @property
     def label(self) -> str:
+        if not self.interventions:
+            return NO_CONTROL
         return f"{','.join(self.interventions)} / {self.measure}"
 
 
 @dataclass
 class Candidate:
     spec: CandidateSpec
-    run: MpcRun
+    run: MpcRun | None  # None: the no-control candidate (no MPC ran)
     plan: Plan  # completed to every input of the analysis's interventions (absent controls at no control)
     trajectory: Trajectory  # the plan re-simulated on the exact model
     value: float  # the analysis's objective measure of that trajectory
@@ -79,12 +91,14 @@ def run_candidates(
     progress: Callable[[Progress], None] | None = None,
     should_cancel: Callable[[], bool] | None = None,
     deadline: float | None = None,
+    uncontrolled: Trajectory | None = None,
 ) -> tuple[Candidate, list[Candidate], list[str]]:
-    """Run every candidate MPC, re-simulate its plan, and return (the best by the objective, all of them,
-    the labels of those the time budget left out). Ties go to the earlier candidate (the analysis's own MPC
-    first). When ``deadline`` passes after the analysis's own MPC finished, the remaining candidates are
-    skipped rather than the analysis failed. Progress counts the windows of all runs together;
-    ``make_solver(formulation)`` builds a window solver."""
+    """Run every candidate MPC, re-simulate its plan, and return (the best by the objective, all of them
+    with the no-control candidate last, the labels of those the time budget left out). Ties go to the
+    earlier candidate (the analysis's own MPC first, no control last). When ``deadline`` passes after the
+    analysis's own MPC finished, the remaining candidates are skipped rather than the analysis failed.
+    Progress counts the windows of all runs together; ``make_solver(formulation)`` builds a window solver;
+    ``uncontrolled`` is the plant without control (simulated here when not given)."""
     specs = candidate_specs(options)
     n_p, n_c = options.horizons
     per_run = len(range(0, scenario.steps, n_c))
@@ -119,9 +133,19 @@ def run_candidates(
         traj = simulate_plan(scenario, plan)
         value = float(objective.value(EXACT, scenario.params, traj))
         out.append(Candidate(spec, run, plan, traj, value, time.perf_counter() - t0))
-    best = min(out, key=lambda c: c.value)  # min keeps the first of equal values
     skipped += [spec.label for spec in specs[len(out) + len(skipped):]]
+    out.append(no_control_candidate(scenario, options, uncontrolled))
+    best = min(out, key=lambda c: c.value)  # min keeps the first of equal values
     return best, out, skipped
+
+
+def no_control_candidate(scenario: Scenario, options: AnalysisOptions,
+                         uncontrolled: Trajectory | None = None) -> Candidate:
+    """No control: the plan posts each control's no-control value (limits at their maximum, ramps at their
+    capacity) and its trajectory is the uncontrolled run itself, so its share of every measure is 0."""
+    traj = uncontrolled if uncontrolled is not None else simulate_plan(scenario, None)
+    value = float(MEASURES[options.measure].value(EXACT, scenario.params, traj))
+    return Candidate(CandidateSpec((), options.measure), None, complete_plan(scenario, options, {}), traj, value, 0.0)
 
 
 def complete_plan(scenario: Scenario, options: AnalysisOptions, plan: Plan) -> Plan:
@@ -137,7 +161,8 @@ def complete_plan(scenario: Scenario, options: AnalysisOptions, plan: Plan) -> P
 def candidates_report(scenario: Scenario, candidates: list[Candidate], chosen: Candidate,
                       measure_shares: Callable[[Trajectory], dict[str, float]]) -> list[dict[str, Any]]:
     """One row per candidate: what it controlled and minimised, every measure's controllable share of its
-    plan (``controllable``: {measure: share}), its failed windows and wall time, and whether it was chosen."""
+    plan (``controllable``: {measure: share}), its failed windows and wall time, and whether it was chosen
+    (the no-control row: no interventions, label "no-control", shares 0)."""
     rows = []
     for c in candidates:
         rows.append({
@@ -146,7 +171,7 @@ def candidates_report(scenario: Scenario, candidates: list[Candidate], chosen: C
             "label": c.spec.label,
             "objective_value": c.value,
             "controllable": measure_shares(c.trajectory),
-            "windows_failed": c.run.windows_failed,
+            "windows_failed": c.run.windows_failed if c.run is not None else 0,
             "wall_s": round(c.seconds, 2),
             "chosen": c is chosen,
         })

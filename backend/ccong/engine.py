@@ -80,8 +80,10 @@ def run_analysis(
     _check_interventions(scenario, options)
     chosen, candidates, skipped = run_candidates(
         scenario, options, lambda formulation: make_solver(options.backend, formulation),
-        progress=progress, should_cancel=should_cancel, deadline=deadline)
-    run = chosen.run
+        progress=progress, should_cancel=should_cancel, deadline=deadline, uncontrolled=uncontrolled)
+    # the windows reported are those of the MPC whose plan is applied, the analysis's own where no control won
+    run = chosen.run if chosen.run is not None else candidates[0].run
+    assert run is not None
     # the reported metric comes from the applied plan re-simulated on the exact model
     controlled = chosen.trajectory
     metrics = metrics_of(scenario, uncontrolled, controlled)
@@ -94,6 +96,13 @@ def run_analysis(
         if broken:
             notes.append(f"applied limits break operational constraints: {broken}")
     notes += _queue_notes(scenario, options, controlled)
+    if chosen.run is None:
+        mpcs = [c for c in candidates if c.run is not None]
+        best_mpc = min(mpcs, key=lambda c: c.value)
+        notes.append(f"no control beat every MPC's plan re-simulated on the exact model (the best, "
+                     f"{best_mpc.spec.label}, reached {best_mpc.value:.6g} against {chosen.value:.6g} "
+                     f"{MEASURES[options.measure].unit} without control): the result is no control, and its "
+                     "controllable share is 0 (plan_from: no-control)")
     if skipped:
         notes.append(f"the time budget (max_total_s) ran out before the candidate MPCs {', '.join(skipped)}; "
                      "the result is the best of those that ran (raise max_total_s for all)")
@@ -121,6 +130,7 @@ def run_analysis(
         "measure": options.measure,
         "bound": bound,
         "plan_from": chosen.spec.label,
+        "no_control_won": chosen.run is None,
         "candidates": candidates_report(scenario, candidates, chosen, lambda traj: {
             key: row["controllable"] for key, row in measures_of(scenario, uncontrolled, traj).items()}),
         "ramps": ramps_of(scenario, options),

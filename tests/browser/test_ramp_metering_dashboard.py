@@ -72,9 +72,10 @@ def test_vsl_and_ramp_metering_from_the_form(page: Any, server: Server) -> None:
     assert stopped == ("yes: raise max_iter or max_cpu_s" if s["bound"]["limit_stopped_a_solve"] else "no")
     assert "upper bound" in bound.locator("[data-testid=upper-bound-note]").inner_text()
 
-    # VSL alone, RM alone and both: one row per MPC the analysis ran, the reported one marked
+    # VSL alone, RM alone and both: one row per MPC the analysis ran, then no control, the reported one marked
     rows = page.locator("[data-testid=candidates] tbody tr")
-    assert rows.count() == len(s["candidates"]) == 3
+    assert rows.count() == len(s["candidates"]) == 4
+    assert "no control" in rows.nth(3).inner_text()
     for c in s["candidates"]:
         row = page.locator(f'[data-testid=candidates] tr[data-candidate="{c["label"]}"]')
         assert f"{100 * c['controllable']['tts']:.1f}" in row.inner_text().replace("\u2212", "-").replace(",", "")

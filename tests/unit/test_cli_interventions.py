@@ -38,7 +38,7 @@ def test_measure_co2_optimises_co2() -> None:
     assert s["bound"]["mpc"] == s["controllable_co2"]
     # the delay-optimal plans of the same interventions are plans for CO2 too: the reported one is no worse
     labels = [c["label"] for c in s["candidates"]]
-    assert labels == ["vsl,rm / co2", "vsl / co2", "rm / co2", "vsl,rm / tts", "vsl / tts", "rm / tts"]
+    assert labels == ["vsl,rm / co2", "vsl / co2", "rm / co2", "vsl,rm / tts", "vsl / tts", "rm / tts", "no-control"]
     assert s["controllable_co2"] >= max(c["controllable"]["co2"] for c in s["candidates"]) - 1e-12
 
 

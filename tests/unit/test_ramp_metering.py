@@ -94,7 +94,8 @@ def test_vsl_and_metering_together_do_at_least_as_well_as_either() -> None:
     assert alone["rm"]["controllable_congestion"] > 0.0
     assert both["controllable_congestion"] >= max(a["controllable_congestion"] for a in alone.values()) - 1e-12
     shares = {tuple(c["interventions"]): c["controllable"]["tts"] for c in both["candidates"]}
-    assert set(shares) == {("vsl", "rm"), ("vsl",), ("rm",)}
+    assert set(shares) == {("vsl", "rm"), ("vsl",), ("rm",), ()}  # () = the no-control plan, share 0
+    assert shares[()] == 0.0 and not both["no_control_won"]
     for name, a in alone.items():  # the same MPC inside the analysis and on its own
         assert shares[(name,)] == pytest.approx(a["controllable_congestion"], abs=1e-9)
     assert both["controllable_congestion"] == pytest.approx(max(shares.values()), abs=1e-12)
@@ -102,12 +103,22 @@ def test_vsl_and_metering_together_do_at_least_as_well_as_either() -> None:
     assert len(chosen) == 1 and both["plan_from"] == chosen[0]["label"]
 
 
-def test_candidate_plans_none_runs_the_analysis_own_mpc_only() -> None:
+def test_candidate_plans_none_runs_its_own_mpc_only_and_no_control_wins_over_a_worse_plan() -> None:
+    """With ``candidate_plans = "none"`` only the analysis's own MPC runs, beside the no-control plan. Here
+    (40 steps, Np 10) the VSL+RM MPC's myopic plan re-simulates 8e-5 worse than no control; the result is
+    no control: CC exactly 0, not negative, and the result says so (issue 29)."""
     s = synthetic_merge(steps=40)
     summary = run_analysis(s, AnalysisOptions(np=10, nc=5, interventions=["vsl", "rm"],
                                               candidate_plans="none")).summary
-    assert [c["label"] for c in summary["candidates"]] == ["vsl,rm / tts"]
-    assert summary["plan_from"] == "vsl,rm / tts"
+    own, none = summary["candidates"]
+    assert (own["label"], none["label"]) == ("vsl,rm / tts", "no-control")
+    assert summary["congested"] and own["controllable"]["tts"] < 0.0
+    assert none["chosen"] and not own["chosen"] and summary["no_control_won"]
+    assert summary["plan_from"] == "no-control"
+    assert summary["controllable_congestion"] == 0.0
+    assert summary["controlled_tts_veh_h"] == summary["uncontrolled_tts_veh_h"]
+    assert any("no control beat every MPC" in w for w in summary["warnings"])
+    assert summary["windows"] == len(range(0, 40, 5))  # the windows reported are the own MPC's
 
 
 def test_a_maximum_ramp_queue_is_kept() -> None:
@@ -152,5 +163,6 @@ def test_a_time_budget_spent_after_the_own_mpc_skips_the_other_candidates(monkey
         return make_solver("casadi", formulation)
 
     best, ran, skipped = run_candidates(s, options, solver, deadline=start + 1e6)
-    assert [c.spec.label for c in ran] == ["vsl,rm / tts"] and best is ran[0]
+    assert [c.spec.label for c in ran] == ["vsl,rm / tts", "no-control"]
+    assert best is min(ran, key=lambda c: c.value)  # here no control (the test above)
     assert skipped == ["vsl / tts", "rm / tts"]

@@ -85,9 +85,11 @@ class BoundReport(_Open):
 
 
 class CandidateReport(_Open):
-    """One MPC the analysis ran and chose among (``ccong.candidate_plans``)."""
+    """One MPC the analysis ran and chose among (``ccong.candidate_plans``), or the no-control plan (the
+    last row: no interventions, label "no-control", every share 0)."""
 
-    interventions: list[str] | None = Field(default=None, description="what this MPC controlled")
+    interventions: list[str] | None = Field(default=None, description="what this MPC controlled (none: the "
+                                            "no-control plan)")
     measure: str | None = Field(default=None, description="what it minimised")
     label: str | None = None
     objective_value: Num = Field(default=None, description="the analysis's measure of its plan, re-simulated "
@@ -153,9 +155,13 @@ class ResultSummary(_Open):
         "controllable_<key> repeats each share at the top level")
     bound: BoundReport | None = None
     plan_from: str | None = Field(default=None, description="the candidate whose plan is reported: "
-                                  "'interventions / measure'")
+                                  "'interventions / measure', or 'no-control' where every MPC's plan "
+                                  "re-simulated worse than no control (controllable shares 0)")
+    no_control_won: bool | None = Field(default=None, description="the no-control plan beat every MPC's, so "
+                                        "the result is no control (plan_from 'no-control', a warning says so)")
     candidates: list[CandidateReport] | None = Field(
-        default=None, description="every MPC the analysis ran, in the order run (its own first)")
+        default=None, description="every MPC the analysis ran, in the order run (its own first), then the "
+        "no-control plan")
     ramps: list[RampReport] | None = Field(default=None, description="the queued on-ramps (ramp_* fields' columns)")
     warnings: list[str] | None = None
     wall_s: Num = None

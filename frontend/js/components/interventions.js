@@ -131,28 +131,30 @@ export function boundPanel(summary) {
 
 /**
  * The MPCs the analysis chose among (summary.candidates): each single intervention of a VSL + RM analysis,
- * and the delay-optimal plan of an emission analysis, since each is also a plan of the analysis's problem.
- * A planner reads VSL alone, RM alone and both side by side; null when only the analysis's own MPC ran.
+ * and the delay-optimal plan of an emission analysis, since each is also a plan of the analysis's problem,
+ * then the no-control plan (a plan of every problem). A planner reads VSL alone, RM alone and both side by
+ * side; null when only the analysis's own MPC ran and it beat no control.
  */
 export function candidatesPanel(summary) {
   const list = summary && Array.isArray(summary.candidates) ? summary.candidates : [];
-  if (list.length < 2) return null;
+  const isNoControl = (c) => c.label === 'no-control';
+  if (list.filter((c) => !isNoControl(c)).length < 2 && !(summary && summary.no_control_won)) return null;
   const optimised = summary.measure || 'tts';
   const label = (k) => (MEASURE_CHOICES.find(([key]) => key === k) || [k, k])[1];
   const extra = optimised !== 'tts' ? [optimised] : [];
   return h('section.panel', { 'aria-labelledby': 'cand-h', dataset: { panel: 'candidates' } },
     h('h2#cand-h', 'Which controls, which objective'),
     h('p.hint', 'Each row is one MPC run of this analysis, its plan re-simulated on the exact model. A plan of one intervention is a plan of both, and a delay-optimal plan is a plan for any measure, so the result reports the best row by ',
-      label(optimised), '.'),
+      label(optimised), '. The last row is no control (nothing posted): where it is reported, every MPC’s plan did worse.'),
     h('div.table-wrap', h('table.compact', { dataset: { testid: 'candidates' } },
-      h('caption', 'MPC runs of this analysis'),
+      h('caption', 'MPC runs of this analysis, and no control'),
       h('thead', h('tr', h('th', { scope: 'col' }, 'controls'), h('th', { scope: 'col' }, 'minimised'),
         h('th.num', { scope: 'col' }, 'controllable congestion'),
         ...extra.map((k) => h('th.num', { scope: 'col' }, `controllable ${label(k)}`)),
         h('th.num', { scope: 'col' }, 'failed windows'), h('th.num', { scope: 'col' }, 'time (s)'))),
       h('tbody', list.map((c) => h('tr', { dataset: { candidate: c.label || '' }, class: c.chosen ? 'optimised' : '' },
-        h('th', { scope: 'row' }, interventionsText(c.interventions), c.chosen ? h('span.badge.optimised', 'reported') : ''),
-        h('td', label(c.measure)),
+        h('th', { scope: 'row' }, isNoControl(c) ? 'no control' : interventionsText(c.interventions), c.chosen ? h('span.badge.optimised', 'reported') : ''),
+        h('td', isNoControl(c) ? '–' : label(c.measure)),
         h('td.num', pct((c.controllable || {}).tts)),
         ...extra.map((k) => h('td.num', pct((c.controllable || {})[k]))),
         h('td.num', String(c.windows_failed ?? '–')), h('td.num', num(c.wall_s, 0))))))));
