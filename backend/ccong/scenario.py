@@ -244,7 +244,8 @@ class Scenario(BaseModel):
         # speed reacts to the density gradient (anticipation) and density to the speed gradient, so the
         # pair acts like diffusion of density with number nu*delta^2/(tau*L^2) * rho/(rho+kappa); the
         # explicit update oscillates when it is large (synthetic bottleneck at peak 5500: nu = 30 -> 0.24
-        # stable, nu = 45 -> 0.36 visibly oscillating, nu = 60 -> 0.47 diverges to NaN).
+        # stable, nu = 45 -> 0.36 visibly oscillating, nu = 60 -> 0.47 diverged to NaN without the speed floor and
+        # oscillates to a standstill with it, nu = 80 -> 0.63 diverges).
         number = (
             a.nu_km2_h * self.step_h**2 / (a.tau_s / 3600.0) / a.length_km**2
             * self.rho_max_veh_km_lane / (self.rho_max_veh_km_lane + a.kappa_veh_km_lane)

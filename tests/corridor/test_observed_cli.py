@@ -87,3 +87,24 @@ def test_fields_from_stations_cli_writes_a_directory_the_calibration_reads(
     assert main(["fields", "--stations", str(stations), "--direction", "north", "--from-mile", "10",
                  "--to-mile", "11", "--out", str(out)]) == 2
     assert "--meta" in capsys.readouterr().err
+
+
+def test_a_perturbed_i24_fit_that_diverged_is_finite_under_the_speed_floor(tmp_path: Path,
+                                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """rho_cr of segment 12 up 2 % (the shipped I-24 fit, ramp series held): without the speed floor a speed
+    at the jam front went below zero and `ccong simulate --observed` stopped with "the model diverges"
+    (segment 9 at step 88, -10.6 veh/km/lane). With the floor the first 100 steps run, speeds held at 0."""
+    from fixtures.observed import truncated_i24
+
+    from ccong.calibration.observed_model import fit_report
+
+    fields, params_path = truncated_i24(tmp_path, steps=100)
+    params = json.loads(params_path.read_text())
+    params["segments"][12]["rho_cr_veh_km_lane"] *= 1.02
+    params_path.write_text(json.dumps(params))
+    report, traj = fit_report(load_observed(fields), CalibratedParams.model_validate(params))
+    assert traj.finite and traj.rho.min() >= 0.0
+    assert traj.v[1:].min() == 0.0  # the floor was what held it
+    assert main(["simulate", "--observed", str(fields), "--params", str(params_path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["mape_speed"] == pytest.approx(report["mape_speed"])
