@@ -46,6 +46,7 @@ from ccong.calibration.observed_model import (
 )
 from ccong.calibration.options import CAPACITY, PARAM_NAMES, RHO_MAX, CalibrationBounds, CalibrationOptions
 from ccong.calibration.solve import solve_nlp
+from ccong.calibration.stability import stability
 from ccong.io.errors import DataFormatError
 from ccong.io.observed import ObservedFields
 from ccong.io.observed_scenario import scenario_from_fields, scenario_from_observed
@@ -89,7 +90,7 @@ class CalibrationResult:
             "first_step": self.params.first_step,
         }
         out.update({k: v for k, v in self.extra.items()
-                    if k.startswith("holdout_") or k in ("on_bounds", "solver", "barrier")})
+                    if k.startswith("holdout_") or k in ("on_bounds", "solver", "barrier", "stability")})
         return out
 
 
@@ -131,13 +132,17 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         for o in cp.off_ramps:
             o.split_ratio = [0.0] * first + list(o.split_ratio)  # type: ignore[arg-type]
         cp.first_step = first
+    stable = None
+    if opt.stability_perturbation and opt.fixed_segments is None:  # a hold-out's fixed segments were checked
+        stable = stability(full, cp, opt.stability_perturbation)
+        cp.fit["stability"] = stable
     return CalibrationResult(
         params=cp, tts_error=errs["tts_error"], mape_speed=errs["mape_speed"], mape_density=errs["mape_density"],
         tts_observed_veh_h=errs["tts_observed_veh_h"], tts_simulated_veh_h=errs["tts_simulated_veh_h"],
         wall_s=wall, solver_status=status, iterations=iters, simulated=traj,
         extra={"objective": stats["objective"], "tts_nlp_veh_h": tts_nlp, "max_density_drift_veh_km_lane": drift,
                "on_bounds": on_bounds, "problem": problem, "x": xs, "solver": opt.solver,
-               "barrier": stats.get("barrier", "")},
+               "barrier": stats.get("barrier", ""), **({"stability": stable} if stable is not None else {})},
     )
 
 
@@ -208,7 +213,8 @@ def calibrate_with_holdout(obs: ObservedFields, options: CalibrationOptions | No
     res = calibrate(obs, opt)
     t0 = time.perf_counter()
     split = int(round(fit_fraction * obs.steps))
-    head = calibrate(observed_rows(obs, 0, split), opt)
+    # the parameters written are the whole day's: only their stability is checked
+    head = calibrate(observed_rows(obs, 0, split), replace(opt, stability_perturbation=None))
     hold = holdout_errors(obs, head.params, split - 1, opt)
     hold.update({"holdout_first_step": float(split - 1), "holdout_fit_tts_error": head.tts_error,
                  "holdout_fit_mape_speed": head.mape_speed, "holdout_fit_mape_density": head.mape_density,

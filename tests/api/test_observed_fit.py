@@ -27,6 +27,8 @@ def test_the_scenario_of_an_observed_day_reports_its_fit(client: TestClient, tmp
     for key in ("tts_error", "mape_speed", "mape_density", "tts_observed_veh_h", "tts_simulated_veh_h"):
         assert got[key] == pytest.approx(expected[key])
     assert len(got["segment_mape_speed"]) == sc["n_segments"]
+    assert got["stability"]["tried"] == expected["stability"]["tried"] == 178  # 14 x 6 x 2, 5 ramps x 2
+    assert got["stability"]["stable"] is expected["stability"]["stable"]
 
 
 def test_a_npy_file_as_parameters_is_refused_with_the_import_command(client: TestClient, tmp_path: Path) -> None:
@@ -35,3 +37,22 @@ def test_a_npy_file_as_parameters_is_refused_with_the_import_command(client: Tes
                                                                              "application/octet-stream"))])
     assert r.status_code == 422
     assert "v_free.npy" in r.text and "import-params" in r.text
+
+
+def test_a_fit_on_a_stability_edge_is_flagged_in_the_scenario_s_fit_report(client: TestClient, tmp_path: Path) -> None:
+    from corridor.conftest import EDGE_TAU_S, synthetic_day, true_params
+
+    from ccong.io.observed import save_observed
+    from ccong.io.params import save_params
+
+    obs, truth = synthetic_day()
+    fields = save_observed(obs, tmp_path / "day")
+    for name, tau, stable in (("edge", EDGE_TAU_S, False), ("true", None, True)):
+        params = save_params(true_params(obs, truth, **({"tau_s": tau} if tau else {})), tmp_path / f"{name}.json")
+        r = client.post("/api/v1/corridors", files=[*parts(fields), ("params", (params.name, params.read_bytes(),
+                                                                                 "application/json"))])
+        assert r.status_code == 201, r.text
+        got = client.get(f"/api/v1/scenarios/{r.json()['scenario_id']}").json()["observed"]["fit_report"]["stability"]
+        expected = fit_report(obs, load_params(params))[0]["stability"]
+        assert got["stable"] is stable and got["tried"] == expected["tried"] == 64
+        assert got["diverged"] == expected["diverged"] and got["worst"]["parameter"] == expected["worst"]["parameter"]

@@ -35,6 +35,10 @@ def test_the_scenario_of_an_observed_day_shows_its_model_fit(page: Any, server: 
     for key in ("tts_error", "mape_speed", "mape_density"):
         shown = page.locator(f"[data-testid=fit-report] [data-key={key}]").inner_text()
         assert shown == f"{100 * expected[key]:.1f} %", (key, shown)
+    stability = page.locator("[data-testid=fit-report] [data-key=stability]")
+    assert stability.get_attribute("data-stable") == str(expected["stability"]["stable"]).lower()
+    assert f"{expected['stability']['tried']} changes of ±2 %" in stability.inner_text()
+    assert page.locator("[data-testid=fit-unstable]").count() == (0 if expected["stability"]["stable"] else 1)
     rows = page.locator("[data-testid=fit-report] tbody tr")
     assert rows.count() == len(expected["segment_mape_speed"]) == 14
     shot(page, "new-analysis-observed-fit")

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from ccong.io.observed import ObservedFields
+from ccong.io.params import CalibratedParams, OffRampFit, OnRampFit
 from ccong.model.metanet import Params, State
 from ccong.model.simulate import Exogenous, simulate
+from ccong.scenario import SegmentParams
 
 REPO = Path(__file__).resolve().parents[2]
 I24 = REPO.parent / "shared" / "data" / "i24-westbound-2022-11-30"
@@ -65,6 +67,20 @@ def synthetic_day(steps: int = 150, n: int = 5) -> tuple[ObservedFields, dict[st
     obs = ObservedFields(flow_veh_h=q, density_veh_km=k, speed_kmh=v, lanes=all_lanes, on_ramp=on, off_ramp=off,
                          cell_km=0.4, step_s=10.0, meta={"name": "synthetic"}, source="synthetic")
     return obs.validate(), {"ramp": ramps[:, 1], "split": split[:, 3]}
+
+
+#: a relaxation time near half the 10 s step: the explicit speed update barely damps (|1 - delta/tau| ~ 0.6)
+#: and the synthetic day still runs, but small changes of many parameters make it oscillate until a cell empties
+EDGE_TAU_S = 6.3
+
+
+def true_params(obs: ObservedFields, truth: dict[str, np.ndarray], **segment: float) -> CalibratedParams:
+    """The synthetic day's true parameter file, with ``segment``'s values on every segment instead."""
+    seg = SegmentParams(**{**TRUE, **segment})
+    return CalibratedParams(
+        segments=[seg] * obs.n_segments,
+        on_ramps=[OnRampFit(segment=1, inflow_veh_h=[float(x) for x in truth["ramp"][:-1]])],
+        off_ramps=[OffRampFit(segment=3, split_ratio=[float(x) for x in truth["split"][:-1]])])
 
 
 @pytest.fixture(scope="session")

@@ -137,10 +137,50 @@ class ScenarioOut(Out):
     warnings: list[str] = Field(default_factory=list)
 
 
+class StabilityOut(BaseModel):
+    """A fit's stability check (``ccong.calibration.stability``): each fitted parameter of each segment and
+    each ramp series moved by -+``perturbation``, the exact model re-run on the observed day."""
+
+    model_config = ConfigDict(extra="allow")
+
+    perturbation: float = Field(description="the change tried, as a share of each value (0.02 = 2 %)")
+    tried: int = Field(description="runs tried: 2 per parameter per segment and 2 per ramp series")
+    diverged: int = Field(description="runs whose density left [0, rho_max] or turned non-finite")
+    stable: bool = Field(description="false flags a fit on a stability edge: some change diverged")
+    worst: dict[str, Any] | None = Field(
+        default=None, description="the change that broke first (segment, parameter, sign, step, at_segment), or "
+        "when none diverged the one that moved the model's TTS most (tts_change)")
+    diverged_by_parameter: dict[str, int] = Field(default_factory=dict)
+    diverging: list[dict[str, Any]] = Field(default_factory=list, description="each diverging change")
+
+
+class FitReportOut(BaseModel):
+    """The uncontrolled model against the uploaded observed day, as ``ccong simulate --observed`` reports it."""
+
+    model_config = ConfigDict(extra="allow")
+
+    tts_error: float = Field(description="|TTS model - TTS observed| / TTS observed")
+    mape_speed: float
+    mape_density: float
+    tts_observed_veh_h: float
+    tts_simulated_veh_h: float
+    segment_mape_speed: list[float] = Field(default_factory=list)
+    segment_mape_density: list[float] = Field(default_factory=list)
+    stability: StabilityOut | None = Field(default=None, description="the fit's stability check")
+
+
+class ObservedOut(BaseModel):
+    """What an observed scenario came from: its observed rows, segments, files and the fit report."""
+
+    model_config = ConfigDict(extra="allow")
+
+    fit_report: FitReportOut | None = Field(default=None, description="None when the model could not run")
+
+
 class ScenarioDetail(ScenarioOut):
     scenario: dict[str, Any]
-    observed: dict[str, Any] | None = Field(
-        default=None, description="an observed scenario: steps (its observed rows, one more than the scenario's steps), segments and the files its observed fields came from")
+    observed: ObservedOut | None = Field(
+        default=None, description="an observed scenario: steps (its observed rows, one more than the scenario's steps), segments, the files its observed fields came from and its fit report")
 
 
 # ---- analyses ----

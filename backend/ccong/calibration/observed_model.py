@@ -141,12 +141,22 @@ def simulate_observed(obs: ObservedFields, cp: CalibratedParams) -> Trajectory:
     return traj
 
 
-def check_divergence(traj: Trajectory, p: Params, exo: Exogenous) -> None:
-    """Refuse a run whose density leaves [0, rho_max] or turns non-finite, naming where and what to do."""
+def first_divergence(traj: Trajectory, p: Params) -> tuple[int, int] | None:
+    """(step, segment) of the first state whose density leaves [0, rho_max] or turns non-finite (or whose
+    speed does), or None: the one rule of a diverged run."""
     bad = ~np.isfinite(traj.rho) | (traj.rho < -1e-6) | (traj.rho > p.rho_max + 1e-6) | ~np.isfinite(traj.v)
     if not bad.any():
-        return
+        return None
     k, i = (int(x) for x in np.argwhere(bad)[0])
+    return k, i
+
+
+def check_divergence(traj: Trajectory, p: Params, exo: Exogenous) -> None:
+    """Refuse a run whose density leaves [0, rho_max] or turns non-finite, naming where and what to do."""
+    where = first_divergence(traj, p)
+    if where is None:
+        return
+    k, i = where
     value = traj.rho[k, i]
     split = float(np.max(exo.split_ratio[:k, i])) if k else 0.0
     anticipation = float(p.nu_km2_h[i] * p.step_h**2 / (p.tau_h[i] * p.length_km[i] ** 2))
@@ -182,18 +192,25 @@ def fit_errors(obs: ObservedFields, traj: Trajectory, p: Params) -> dict[str, fl
     }
 
 
-def fit_report(obs: ObservedFields, cp: CalibratedParams,
-               params_source: str = "parameter file") -> tuple[dict[str, Any], Trajectory]:
+def fit_report(obs: ObservedFields, cp: CalibratedParams, params_source: str = "parameter file",
+               stability_perturbation: float | None = 0.02) -> tuple[dict[str, Any], Trajectory]:
     """The uncontrolled model of an observed day against the day: the three errors, per-segment speed and
-    density MAPE, observed vs model TTS, and the exact-plant trajectory (T rows, from the observed first row).
-    Errors in the parameters name ``params_source``."""
+    density MAPE, observed vs model TTS, the fit's ``stability``
+    (:func:`ccong.calibration.stability.stability` at ``stability_perturbation``; None: not checked) and
+    the exact-plant trajectory (T rows, from the observed first row). Errors in the parameters name
+    ``params_source``."""
+    from ccong.calibration.stability import stability
+
     try:
         traj = simulate_observed(obs, cp)
+        checked = stability(obs, cp, stability_perturbation) if stability_perturbation else None
         obs = observed_day(obs, cp)
         p = _numeric_params(obs, cp)
     except DataFormatError as e:
         raise DataFormatError(params_source, e.problem, e.fix, e.row, e.column) from e
     report: dict[str, Any] = fit_errors(obs, traj, p)
+    if checked is not None:
+        report["stability"] = checked
     v_obs, k_obs = obs.speed_kmh[1:, 1:-1], obs.density_per_lane[1:, 1:-1]
     report["segment_mape_speed"] = [float(x) for x in np.mean(np.abs(traj.v[1:] - v_obs) / v_obs, axis=0)]
     report["segment_mape_density"] = [float(x) for x in np.mean(np.abs(traj.rho[1:] - k_obs) / k_obs, axis=0)]

@@ -116,6 +116,10 @@ class CalibrationOptions:
     #: calibration work; kept so a benchmark can compare the two in one run). The same NLP and the same
     #: optimality conditions; only IPOPT's path to them changes (see SOLVER_SETTINGS)
     solver: Literal["fast", "baseline"] = "fast"
+    #: after the fit, move each fitted parameter of each segment and each ramp series by -+ this share and
+    #: count the exact-model runs that diverge (``fit["stability"]``, :mod:`ccong.calibration.stability`);
+    #: None: not checked
+    stability_perturbation: float | None = 0.02
     max_iter: int = 3000
     max_wall_s: float = 540.0
     tol: float = 1e-6

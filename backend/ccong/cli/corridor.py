@@ -87,6 +87,10 @@ def register(subparsers: Subparsers) -> None:
     cal.add_argument("--solver", choices=["fast", "baseline"], default="fast",
                      help="IPOPT's path to the fit: fast (default: Gauss-Newton Hessian, monotone barrier) or "
                      "baseline (exact Hessian, adaptive barrier; the configuration before, ~5-8x slower)")
+    cal.add_argument("--stability-perturbation", type=float, default=0.02,
+                     help="after the fit, move each fitted parameter of each segment and each ramp series by "
+                     "-+ this share and count the runs of the exact model that diverge (the fit's 'stability'; "
+                     "default 0.02; 0 = not checked)")
     cal.add_argument("--verbose", action="store_true", help="print IPOPT's iterations")
     cal.set_defaults(func=cmd_calibrate)
 
@@ -126,6 +130,7 @@ def cmd_fields(args: argparse.Namespace) -> int:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from ccong.calibrate import CalibrationOptions, calibrate, calibrate_with_holdout
     from ccong.calibration.options import CalibrationBounds, with_bounds
+    from ccong.calibration.stability import stability_line
     from ccong.io.observed import load_observed
     from ccong.io.params import save_params
 
@@ -142,7 +147,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     opts = CalibrationOptions(
         bounds=bounds, max_wall_s=args.max_wall_s, print_level=5 if args.verbose else 0,
         weight_speed=args.weight_speed, weight_density=args.weight_density, weight_tts=args.weight_tts,
-        solver=args.solver,
+        solver=args.solver, stability_perturbation=args.stability_perturbation or None,
     )
     if args.error_scale:
         opts.error_scale = args.error_scale
@@ -165,4 +170,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             print(f"ccong calibrate: out of sample (last {1 - args.holdout:.0%}): TTS error "
                   f"{summary['holdout_tts_error']:.1%}, MAPE speed {summary['holdout_mape_speed']:.1%}, "
                   f"MAPE density {summary['holdout_mape_density']:.1%}")
+        if "stability" in summary:
+            print(f"ccong calibrate: {stability_line(summary['stability'])}")
     return 0

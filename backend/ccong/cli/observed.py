@@ -14,6 +14,7 @@ from ccong.cli.common import UsageError, write_outputs
 
 def simulate_observed_day(args: argparse.Namespace) -> int:
     from ccong.calibrate import fit_report, scenario_from_fields
+    from ccong.calibration.stability import stability_line
     from ccong.engine import geometry_of, state_fields
     from ccong.io.observed import load_observed
     from ccong.io.params import load_params
@@ -46,4 +47,6 @@ def simulate_observed_day(args: argparse.Namespace) -> int:
               f"{report['tts_simulated_veh_h']:.1f} (error {report['tts_error']:.1%}); MAPE speed "
               f"{report['mape_speed']:.1%}, density {report['mape_density']:.1%}; worst speed fit segment {worst} "
               f"({report['segment_mape_speed'][worst]:.1%})")
+        if "stability" in report:
+            print(f"{scenario.name}: {stability_line(report['stability'])}")
     return 0
