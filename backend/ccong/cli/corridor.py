@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 from ccong.cli.common import Subparsers
 from ccong.io.errors import DataFormatError
@@ -91,6 +92,11 @@ def register(subparsers: Subparsers) -> None:
                      help="after the fit, move each fitted parameter of each segment and each ramp series by "
                      "-+ this share and count the runs of the exact model that diverge (the fit's 'stability'; "
                      "default 0.02; 0 = not checked)")
+    cal.add_argument("--ensemble", type=int, default=None, metavar="K",
+                     help="K fits from different bound sets (tau, kappa) and starts, each with its errors in and out "
+                     "of sample and its stability; --out is then a folder (ensemble.json and member-NN.json); the "
+                     "members kept meet the error goals and pass the stability check (docs/formats.md, Ensemble)")
+    cal.add_argument("--workers", type=int, default=1, help="with --ensemble: fit the members in N processes")
     cal.add_argument("--verbose", action="store_true", help="print IPOPT's iterations")
     cal.set_defaults(func=cmd_calibrate)
 
@@ -157,6 +163,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         opts.boundary_moving_average = args.boundary_average
     if args.first_step not in (None, "auto"):
         opts.first_step = int(args.first_step)
+    if args.ensemble is not None:
+        return _calibrate_ensemble(args, obs, opts)
     res = calibrate_with_holdout(obs, opts, args.holdout) if args.holdout > 0 else calibrate(obs, opts)
     save_params(res.params, args.out)
     summary = {**res.summary(), "out": args.out}
@@ -172,4 +180,39 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                   f"MAPE density {summary['holdout_mape_density']:.1%}")
         if "stability" in summary:
             print(f"ccong calibrate: {stability_line(summary['stability'])}")
+    return 0
+
+
+def _calibrate_ensemble(args: argparse.Namespace, obs: Any, opts: Any) -> int:
+    from ccong.calibration.ensemble import calibrate_ensemble, save_ensemble
+    from ccong.cli.common import analyses_progress
+
+    if args.ensemble < 1 or args.workers < 1:
+        print(f"ccong calibrate: --ensemble {args.ensemble} --workers {args.workers}: give 1 or more of each",
+              file=sys.stderr)
+        return 2
+    if not opts.stability_perturbation:
+        print("ccong calibrate: --ensemble keeps only members that pass the stability check: give "
+              "--stability-perturbation above 0", file=sys.stderr)
+        return 2
+    report = analyses_progress("ccong calibrate --ensemble")
+    doc = calibrate_ensemble(obs, args.ensemble, opts, args.holdout, args.workers,
+                             progress=None if args.json else lambda d, t, s: report(d, t, s))
+    out = save_ensemble(doc, args.out)
+    rows = [{k: v for k, v in m.items() if k != "params"} for m in doc["members"]]
+    if args.json:
+        print(json.dumps({**{k: v for k, v in doc.items() if k != "members"}, "members": rows, "out": str(out)},
+                         default=float))
+        return 0
+    for r in rows:
+        if r.get("error"):
+            print(f"  member {r['member']} ({r['label']}): failed: {r['error']}")
+            continue
+        st = r["stability"]
+        print(f"  member {r['member']} ({r['label']}): TTS {r['tts_error']:.2%}, speed {r['mape_speed']:.1%}, "
+              f"density {r['mape_density']:.1%}; {st['diverged']} of {st['tried']} perturbations diverge; "
+              + ("kept" if r["kept"] else "not kept (" + ", ".join(
+                  w for w, bad in (("error goals", not r["meets_goals"]), ("unstable", not r["stable"])) if bad) + ")"))
+    print(f"ccong calibrate: {len(doc['kept'])} of {len(rows)} members kept (goals TTS <= 2.3 %, speed <= 20 %, "
+          f"density <= 18 %, stable); wrote {out}")
     return 0
