@@ -40,15 +40,15 @@ def test_a_npy_file_as_parameters_is_refused_with_the_import_command(client: Tes
 
 
 def test_a_fit_on_a_stability_edge_is_flagged_in_the_scenario_s_fit_report(client: TestClient, tmp_path: Path) -> None:
-    from corridor.conftest import EDGE_TAU_S, synthetic_day, true_params
+    from corridor.conftest import edge_fit, synthetic_day, true_params
 
     from ccong.io.observed import save_observed
     from ccong.io.params import save_params
 
     obs, truth = synthetic_day()
     fields = save_observed(obs, tmp_path / "day")
-    for name, tau, stable in (("edge", EDGE_TAU_S, False), ("true", None, True)):
-        params = save_params(true_params(obs, truth, **({"tau_s": tau} if tau else {})), tmp_path / f"{name}.json")
+    for name, fit, stable in (("edge", edge_fit(obs, truth), False), ("true", true_params(obs, truth), True)):
+        params = save_params(fit, tmp_path / f"{name}.json")
         r = client.post("/api/v1/corridors", files=[*parts(fields), ("params", (params.name, params.read_bytes(),
                                                                                  "application/json"))])
         assert r.status_code == 201, r.text

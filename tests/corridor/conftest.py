@@ -69,11 +69,6 @@ def synthetic_day(steps: int = 150, n: int = 5) -> tuple[ObservedFields, dict[st
     return obs.validate(), {"ramp": ramps[:, 1], "split": split[:, 3]}
 
 
-#: a relaxation time near half the 10 s step: the explicit speed update barely damps (|1 - delta/tau| ~ 0.6)
-#: and the synthetic day still runs, but small changes of many parameters make it oscillate until a cell empties
-EDGE_TAU_S = 6.3
-
-
 def true_params(obs: ObservedFields, truth: dict[str, np.ndarray], **segment: float) -> CalibratedParams:
     """The synthetic day's true parameter file, with ``segment``'s values on every segment instead."""
     seg = SegmentParams(**{**TRUE, **segment})
@@ -81,6 +76,29 @@ def true_params(obs: ObservedFields, truth: dict[str, np.ndarray], **segment: fl
         segments=[seg] * obs.n_segments,
         on_ramps=[OnRampFit(segment=1, inflow_veh_h=[float(x) for x in truth["ramp"][:-1]])],
         off_ramps=[OffRampFit(segment=3, split_ratio=[float(x) for x in truth["split"][:-1]])])
+
+
+def edge_fit(obs: ObservedFields, truth: dict[str, np.ndarray]) -> CalibratedParams:
+    """The true parameters with the shortest relaxation time (to 0.01 s) at which the synthetic day still runs
+    on the exact model: near half the 10 s step the explicit speed update barely damps, so the fit runs but
+    small changes of many parameters make it oscillate until a cell empties (found by bisection, so it holds
+    whatever floor or detail of the model moves the edge: 6.25 s without a speed floor, 6.15 s with 7 km/h)."""
+    from ccong.calibrate import simulate_observed
+    from ccong.io.errors import DataFormatError
+
+    def runs(tau: float) -> bool:
+        try:
+            simulate_observed(obs, true_params(obs, truth, tau_s=tau))
+        except DataFormatError:
+            return False
+        return True
+
+    lo, hi = 3.0, 10.0
+    assert runs(hi) and not runs(lo)
+    while hi - lo > 0.01:
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if runs(mid) else (mid, hi)
+    return true_params(obs, truth, tau_s=hi)
 
 
 @pytest.fixture(scope="session")

@@ -16,7 +16,7 @@ from ccong.io.errors import DataFormatError
 from ccong.io.observed import ObservedFields
 from ccong.io.params import CalibratedParams
 
-from .conftest import EDGE_TAU_S, true_params
+from .conftest import edge_fit, true_params
 
 
 def _moved(cp: CalibratedParams, n: int, change: dict[str, object], rel: float) -> CalibratedParams:
@@ -61,7 +61,7 @@ def test_the_true_parameters_of_the_synthetic_day_are_stable(
 def test_a_fit_on_a_stability_edge_is_caught_and_every_count_is_what_simulate_refuses(
         synthetic: tuple[ObservedFields, dict[str, np.ndarray]]) -> None:
     obs, truth = synthetic
-    edge = true_params(obs, truth, tau_s=EDGE_TAU_S)
+    edge = edge_fit(obs, truth)
     assert not _diverges(obs, edge)  # the fit itself runs: its errors could be reported
     report = stability(obs, edge)
     assert report["stable"] is False and 0 < report["diverged"] < report["tried"]
@@ -82,7 +82,7 @@ def test_a_fit_on_a_stability_edge_is_caught_and_every_count_is_what_simulate_re
 def test_the_fit_report_and_the_calibration_carry_the_stability(
         synthetic: tuple[ObservedFields, dict[str, np.ndarray]]) -> None:
     obs, truth = synthetic
-    report, _ = fit_report(obs, true_params(obs, truth, tau_s=EDGE_TAU_S))
+    report, _ = fit_report(obs, edge_fit(obs, truth))
     assert report["stability"]["stable"] is False
     assert "stability" not in fit_report(obs, true_params(obs, truth), stability_perturbation=None)[0]
     res = calibrate(obs, CalibrationOptions())
