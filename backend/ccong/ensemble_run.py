@@ -52,9 +52,6 @@ def run_members(obs: ObservedFields, doc: dict[str, Any], params: dict[int, Cali
         members.append({"member": member, **{k: fit.get(k) for k in FIT_KEYS},
                         "stability_diverged": (fit.get("stability") or {}).get("diverged"),
                         **{k: v for k, v in results[member].items() if k != "member"}})
-    cc = np.array([m["controllable_congestion"] for m in members], dtype=float)
-    cc_range = {"min": float(cc.min()), "median": float(np.median(cc)), "max": float(cc.max()),
-                "width": float(cc.max() - cc.min()), "members": members}
     all_rows = []
     for m in doc.get("members", []):
         row = {k: v for k, v in m.items() if k != "params"}
@@ -65,13 +62,20 @@ def run_members(obs: ObservedFields, doc: dict[str, Any], params: dict[int, Cali
         "scenario": str(obs.meta.get("name") or obs.source or "observed day"),
         "observed": obs.source,
         "ensemble": {k: doc.get(k) for k in ("members_tried", "kept", "goals", "stability_perturbation", "holdout")},
-        "controllable_congestion_range": cc_range,
+        "controllable_congestion_range": cc_range(members),
         "spread_drivers": spread_drivers(params, {m["member"]: m["controllable_congestion"] for m in members},
                                          obs.n_segments),
         "members": all_rows,
         "workers": workers,
         "wall_s": time.perf_counter() - started,
     }
+
+
+def cc_range(members: list[dict[str, Any]]) -> dict[str, Any]:
+    """{min, median, max, width, members} of the members' ``controllable_congestion`` (one or more)."""
+    cc = np.array([m["controllable_congestion"] for m in members], dtype=float)
+    return {"min": float(cc.min()), "median": float(np.median(cc)), "max": float(cc.max()),
+            "width": float(cc.max() - cc.min()), "members": members}
 
 
 def _features(cp: CalibratedParams, n: int) -> dict[tuple[int, str], float]:

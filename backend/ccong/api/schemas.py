@@ -18,7 +18,8 @@ from ccong.units import UnitSystem
 
 BuiltinName = Literal["synthetic-bottleneck", "synthetic-merge"]
 SweepParameter = Literal[
-    "peak_demand_veh_h", "hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh"
+    "peak_demand_veh_h", "hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh",
+    "ensemble_member",
 ]
 CONSTRAINT_PARAMETERS = ("hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh")
 Units = UnitSystem
@@ -306,9 +307,14 @@ class SweepCreate(Strict):
     )
     parameter: SweepParameter = Field(
         default="peak_demand_veh_h",
-        description="peak_demand_veh_h (a stored scenario's demand is scaled so its maximum is the value) or a "
-        "constraint of options.constraints",
+        description="peak_demand_veh_h (a stored scenario's demand is scaled so its maximum is the value), a "
+        "constraint of options.constraints, or ensemble_member: the same analysis on each member of a calibration "
+        "ensemble (scenario_ids), reported as controllable_congestion_range",
     )
+    scenario_ids: list[str] | None = Field(
+        default=None, min_length=1, max_length=50,
+        description="parameter ensemble_member only: the observed scenarios of the ensemble's kept members (the day "
+        "uploaded once per member-NN.json of `ccong calibrate --ensemble`), one per value (the member numbers)")
     values: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1, max_length=200)
     options: AnalysisOptions = Field(default_factory=AnalysisOptions)
     callback_url: CallbackUrl | None = Field(default=None, description=CALLBACK_DESCRIPTION.format(
@@ -316,8 +322,22 @@ class SweepCreate(Strict):
 
     @model_validator(mode="after")
     def _check(self) -> SweepCreate:
-        _check_source(self.scenario_id, self.builtin, self.peak_demand_veh_h if self.scenario_id else None,
-                      self.steps)
+        if self.parameter == "ensemble_member":
+            if self.scenario_ids is None or self.scenario_id is not None or self.builtin is not None:
+                raise ValueError("an ensemble_member sweep runs on scenario_ids (one observed scenario per member), "
+                                 "not on scenario_id or builtin")
+            if len(self.scenario_ids) != len(self.values):
+                raise ValueError(f"scenario_ids has {len(self.scenario_ids)} scenarios but values {len(self.values)} "
+                                 "member numbers: give one member number per scenario")
+            if any(v != int(v) or v < 0 for v in self.values):
+                raise ValueError("values: ensemble member numbers are whole numbers >= 0")
+            if self.steps is not None or self.peak_demand_veh_h is not None:
+                raise ValueError("steps and peak_demand_veh_h apply to a builtin scenario only")
+        elif self.scenario_ids is not None:
+            raise ValueError("scenario_ids is for parameter ensemble_member only; give scenario_id or builtin")
+        else:
+            _check_source(self.scenario_id, self.builtin, self.peak_demand_veh_h if self.scenario_id else None,
+                          self.steps)
         if self.parameter == "peak_demand_veh_h" and self.peak_demand_veh_h is not None:
             raise ValueError("peak_demand_veh_h is the swept parameter; give the peaks in values")
         if self.parameter == "peak_demand_veh_h" and any(v < 0 for v in self.values):
@@ -358,6 +378,10 @@ class SweepOut(Out):
     counts: dict[str, int]
     analyses: list[str]
     table: list[SweepRow]
+    controllable_congestion_range: dict[str, Any] | None = Field(
+        default=None, description="parameter ensemble_member: min, median, max and width of the members' "
+        "controllable congestion (fractions) over the analyses that succeeded, members (member, analysis_id, "
+        "controllable_congestion) and complete (every member's analysis succeeded)")
     created_at: datetime
 
 

@@ -342,5 +342,18 @@ def sweep_out(repo: Repo, sweep: Sweep) -> SweepOut:
         counts=counts,
         analyses=[a.id for a in analyses],
         table=rows,
+        controllable_congestion_range=_member_range(rows) if sweep.parameter == "ensemble_member" else None,
         created_at=sweep.created_at,
     )
+
+
+def _member_range(rows: list[SweepRow]) -> dict[str, Any] | None:
+    """The range of an ensemble sweep's CC over its members' analyses that succeeded (None before any did)."""
+    from ccong.ensemble_run import cc_range
+
+    done = [{"member": int(r.value), "analysis_id": r.analysis_id, "controllable_congestion": cc}
+            for r in rows if r.status == AnalysisStatus.SUCCEEDED
+            and (cc := getattr(r, "controllable_congestion", None)) is not None]
+    if not done:
+        return None
+    return {**cc_range(done), "complete": len(done) == len(rows)}

@@ -29,6 +29,8 @@ T = TypeVar("T")
 def create_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep, response: Response,
                  _strict: Annotated[None, Depends(strict_body(SweepCreate))],
                  idempotency_key: IdempotencyKey = None) -> SweepOut:
+    if body.parameter == "ensemble_member":
+        return _create_ensemble_sweep(body, repo, settings, queue, response)
     base_row = None
     if body.scenario_id is not None:
         base_row = repo.get_scenario(body.scenario_id)
@@ -69,6 +71,32 @@ def create_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue:
         analyses.append(services.new_analysis(repo, settings, row, options, label, sweep, value))
     if not analyses:
         raise ApiError(422, "values is empty; give at least one value", "values")
+    services.enqueue_committed(repo, queue, analyses)
+    response.headers["Location"] = f"/api/v1/sweeps/{sweep.id}"
+    response.headers.update(quota)
+    return services.sweep_out(repo, sweep)
+
+
+def _create_ensemble_sweep(body: SweepCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep,
+                           response: Response) -> SweepOut:
+    """One analysis per ensemble member, each on the member's own observed scenario (separate jobs on the
+    workers); the sweep reports their controllable_congestion_range."""
+    assert body.scenario_ids is not None
+    rows = []
+    for i, scenario_id in enumerate(body.scenario_ids):
+        row = repo.get_scenario(scenario_id)
+        if row is None:
+            raise ApiError(404, f"scenario_ids[{i}] = {scenario_id!r}: no such scenario of this agency; upload the day "
+                           "with the member's parameters first (POST /api/v1/corridors)", f"scenario_ids[{i}]")
+        _at_value(i, body.values[i], limits.check_scenario, settings, Scenario.model_validate(row.body))
+        rows.append(row)
+    options = limits.check_options(settings, body.options)
+    quota = limits.check_active(repo, settings, len(body.values))
+    sweep = repo.add_sweep(rows[0].id, None, body.parameter, list(body.values), body.options.model_dump(mode="json"))
+    if body.callback_url is not None:
+        sweep.callback_url, sweep.webhook_state = body.callback_url, webhooks.PENDING
+    analyses = [services.new_analysis(repo, settings, row, options, f"{row.name}, ensemble member {value:g}", sweep,
+                                      value) for row, value in zip(rows, body.values, strict=True)]
     services.enqueue_committed(repo, queue, analyses)
     response.headers["Location"] = f"/api/v1/sweeps/{sweep.id}"
     response.headers.update(quota)
