@@ -15,6 +15,8 @@ const PARAMS = {
   min_speed_limit_kmh: { label: 'Lowest speed limit', kind: 'speed', example: [20, 40, 60] },
   max_spatial_step_kmh: { label: 'Largest change between adjacent segments', kind: 'speed', example: [10, 20, 40] },
   max_temporal_step_kmh: { label: 'Largest change per step', kind: 'speed', example: [5, 10, 20] },
+  // issue 29: one analysis per kept member of a calibration ensemble (submitted with scenario_ids, not from the form)
+  ensemble_member: { label: 'Ensemble member', kind: null, unitText: 'member', example: null, api: true },
 };
 const paramUnit = (p) => (PARAMS[p]?.kind ? unit(PARAMS[p].kind) : PARAMS[p]?.unitText || '');
 const paramValue = (p, v) => (PARAMS[p]?.kind ? conv(PARAMS[p].kind, v) : v);
@@ -52,7 +54,7 @@ export async function list(root, ctx) {
     for (const s of sc) scenarioOptions.push([s.id, `${c.name}: ${s.name}`]);
   }
   const form = h('form', { novalidate: true });
-  const paramSel = field({ name: 'parameter', label: 'Swept parameter', options: Object.entries(PARAMS).map(([k, v]) => [k, v.label]), value: 'peak_demand_veh_h' });
+  const paramSel = field({ name: 'parameter', label: 'Swept parameter', options: Object.entries(PARAMS).filter(([, v]) => !v.api).map(([k, v]) => [k, v.label]), value: 'peak_demand_veh_h' });
   const valuesId = 'sweep-values';
   const valuesInput = h('input', { type: 'text', id: valuesId, name: 'values', 'aria-describedby': `${valuesId}-hint` });
   const valuesUnit = h('span.unit');
@@ -164,6 +166,16 @@ export async function detail(root, ctx) {
     const ended = Object.entries(sw.counts).filter(([k]) => TERMINAL.has(k)).reduce((a, [, v]) => a + v, 0);
     head.append(h('div.row', h('h1', `Sweep of ${PARAMS[sw.parameter]?.label.toLowerCase() || sw.parameter}`), badge(sw.status)),
       h('p.muted', `${sw.builtin || `scenario ${sw.scenario_id}`} · values ${sw.values.map((v) => fmt(paramValue(sw.parameter, v), 0)).join(', ')} ${paramUnit(sw.parameter)} · submitted ${fmtDate(sw.created_at)}`));
+    const band = sw.controllable_congestion_range;
+    if (band) {  // an ensemble: CC as a range over the members, beside the members' table below
+      head.append(h('div.msg', { role: 'note', dataset: { testid: 'cc-range' } },
+        h('strong', `Controllable congestion ${fmt(100 * band.min, 1)}–${fmt(100 * band.max, 1)} %`),
+        ` (median ${fmt(100 * band.median, 1)} %, width ${fmt(100 * band.width, 1)} points) over ${band.members.length} `
+        + `member${band.members.length === 1 ? '' : 's'} of the calibration ensemble`
+        + (band.complete ? '' : ' so far (not every member has finished)')
+        + '. Each member is a calibration of the same day that meets the error goals and is stable: the spread is how '
+        + 'much the answer depends on the fit.'));
+    }
     clear(prog);
     if (ended < sw.analyses.length) {
       prog.append(h('section.panel', h('div.progress', h('strong', `${ended} of ${sw.analyses.length} analyses ended`),
