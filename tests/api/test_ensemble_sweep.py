@@ -51,6 +51,9 @@ def test_an_ensemble_sweep_runs_each_member_and_reports_the_range(
     assert [m["controllable_congestion"] for m in cc["members"]] == values
     assert cc["min"] == min(values) and cc["max"] == max(values) and cc["median"] == pytest.approx(np.median(values))
     assert cc["width"] == pytest.approx(max(values) - min(values))
+    # the members' scenarios are the planner's uploads: deleting the sweep keeps them
+    assert client.delete(f"/api/v1/sweeps/{sweep['id']}").status_code == 204
+    assert all(client.get(f"/api/v1/scenarios/{i}").status_code == 200 for i in ids)
 
 
 def test_an_ensemble_sweep_is_refused_without_its_members(client: TestClient, tmp_path: Path) -> None:
