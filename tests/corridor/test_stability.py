@@ -103,3 +103,16 @@ def test_calibrate_cli_prints_the_stability(tmp_path: Path, synthetic: tuple[Obs
     assert "stable: none of 64 changes of +-5 % diverges" in capsys.readouterr().out
     fit = json.loads((tmp_path / "p.json").read_text())["fit"]
     assert fit["stability"]["perturbation"] == 0.05 and fit["stability"]["tried"] == 64
+
+
+def test_the_shipped_i24_fit_survives_every_perturbation() -> None:
+    """Issue 29: with METANET's speed floor the shipped fit of 11/30 (before it, 91 of the 168 segment-parameter
+    changes diverged the model) survives all 178 changes, segment parameters and ramp series."""
+    from ccong.io.observed import load_observed
+    from ccong.io.params import load_params
+
+    from .conftest import EXAMPLES, I24
+
+    report = stability(load_observed(I24), load_params(EXAMPLES / "i24-2022-11-30-params.json"))
+    assert report["tried"] == 14 * 6 * 2 + (3 + 2) * 2
+    assert report["stable"] is True and report["diverged"] == 0, report["worst"]
