@@ -61,7 +61,8 @@ def run_members(obs: ObservedFields, doc: dict[str, Any], params: dict[int, Cali
     return {
         "scenario": str(obs.meta.get("name") or obs.source or "observed day"),
         "observed": obs.source,
-        "ensemble": {k: doc.get(k) for k in ("members_tried", "kept", "goals", "stability_perturbation", "holdout")},
+        "ensemble": {k: doc.get(k) for k in ("members_tried", "complete", "kept", "goals", "stability_perturbation",
+                                             "holdout")},
         "controllable_congestion_range": cc_range(members),
         "spread_drivers": spread_drivers(params, {m["member"]: m["controllable_congestion"] for m in members},
                                          obs.n_segments),

@@ -63,7 +63,7 @@ def test_calibrate_ensemble_writes_every_member_and_keeps_those_that_meet_the_go
     assert main(["calibrate", str(day), "--ensemble", "3", "--workers", "2", "--out", str(out), "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     doc, kept = load_ensemble(out)
-    assert printed["kept"] == doc["kept"] and doc["members_tried"] == 3 and doc["workers"] == 2
+    assert printed["kept"] == doc["kept"] and doc["members_tried"] == 3 and doc["workers"] == 2 and doc["complete"]
     for row in doc["members"]:
         assert row["kept"] == (meets_goals(row) and row["stability"]["stable"])
         assert {"holdout_tts_error", "holdout_mape_speed", "holdout_mape_density"} <= row.keys()
@@ -154,3 +154,14 @@ def test_spread_drivers_name_the_parameter_the_range_follows() -> None:
     # parameters equal in every member cannot explain a spread: not listed
     assert all(d["parameter"] in ("rho_cr_veh_km_lane", "alpha") for d in report["top"])
     assert spread_drivers({0: base, 1: base}, {0: 0.1, 1: 0.2}, obs.n_segments)["top"] == []
+
+
+def test_each_member_is_handed_over_as_it_finishes(short_day: tuple[ObservedFields, Path]) -> None:
+    from ccong.calibration.ensemble import calibrate_ensemble
+
+    obs, _ = short_day
+    partial: list[dict[str, object]] = []
+    doc = calibrate_ensemble(obs, 2, holdout=0, on_member=partial.append)
+    # the first member's document (what the CLI saves), then the whole ensemble as the answer
+    assert [(p["members_tried"], p["complete"]) for p in partial] == [(1, False)]
+    assert doc["complete"] is True and doc["members_tried"] == 2

@@ -128,40 +128,51 @@ def fit_member(obs: ObservedFields, spec: MemberSpec, base: CalibrationOptions, 
 
 def calibrate_ensemble(obs: ObservedFields, k: int, options: CalibrationOptions | None = None,
                        holdout: float = 2 / 3, workers: int = 1,
-                       progress: Callable[[int, int, float], None] | None = None) -> dict[str, Any]:
+                       progress: Callable[[int, int, float], None] | None = None,
+                       on_member: Callable[[dict[str, Any]], object] | None = None) -> dict[str, Any]:
     """``k`` fits of ``obs`` (:func:`member_specs`) in ``workers`` processes: the ensemble document
-    (``ccong-ensemble/1``: every member's row and parameters, the goals, the kept members)."""
+    (``ccong-ensemble/1``: every member's row and parameters, the goals, the kept members; ``complete``).
+    ``on_member(document so far)`` after each member (the CLI saves it, so a long ensemble stopped early
+    keeps the members it fitted)."""
     base = options or CalibrationOptions()
     if not base.stability_perturbation:
         raise ValueError("an ensemble keeps only stable members: give a stability perturbation above 0")
     specs = member_specs(k, base.bounds)
     started = time.perf_counter()
     fits: list[dict[str, Any]] = []
+
+    def document() -> dict[str, Any]:
+        done = sorted(fits, key=lambda f: int(f["row"]["member"]))
+        return {
+            "format": ENSEMBLE_FORMAT,
+            "observed": obs.source,
+            "members_tried": len(done),
+            "complete": len(done) == len(specs),
+            "goals": dict(ERROR_GOALS),
+            "stability_perturbation": base.stability_perturbation,
+            "holdout": holdout,
+            "kept": [f["row"]["member"] for f in done if f["row"]["kept"]],
+            "members": [{**f["row"], "params": f["params"]} for f in done],
+            "wall_s": time.perf_counter() - started,
+            "workers": workers,
+        }
+
+    def finished(fit: dict[str, Any]) -> None:
+        fits.append(fit)
+        if progress:
+            progress(len(fits), len(specs), time.perf_counter() - started)
+        if on_member and len(fits) < len(specs):
+            on_member(document())
+
     if workers <= 1:
-        for i, spec in enumerate(specs, start=1):
-            fits.append(fit_member(obs, spec, base, holdout))
-            if progress:
-                progress(i, len(specs), time.perf_counter() - started)
+        for spec in specs:
+            finished(fit_member(obs, spec, base, holdout))
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             futures = [pool.submit(fit_member, obs, spec, base, holdout) for spec in specs]
-            for i, fut in enumerate(as_completed(futures), start=1):
-                fits.append(fut.result())
-                if progress:
-                    progress(i, len(specs), time.perf_counter() - started)
-    fits.sort(key=lambda f: int(f["row"]["member"]))
-    return {
-        "format": ENSEMBLE_FORMAT,
-        "observed": obs.source,
-        "members_tried": len(fits),
-        "goals": dict(ERROR_GOALS),
-        "stability_perturbation": base.stability_perturbation,
-        "holdout": holdout,
-        "kept": [f["row"]["member"] for f in fits if f["row"]["kept"]],
-        "members": [{**f["row"], "params": f["params"]} for f in fits],
-        "wall_s": time.perf_counter() - started,
-        "workers": workers,
-    }
+            for fut in as_completed(futures):
+                finished(fut.result())
+    return document()
 
 
 def member_file(index: int) -> str:

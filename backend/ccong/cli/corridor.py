@@ -197,7 +197,8 @@ def _calibrate_ensemble(args: argparse.Namespace, obs: Any, opts: Any) -> int:
         return 2
     report = analyses_progress("ccong calibrate --ensemble")
     doc = calibrate_ensemble(obs, args.ensemble, opts, args.holdout, args.workers,
-                             progress=None if args.json else lambda d, t, s: report(d, t, s))
+                             progress=None if args.json else lambda d, t, s: report(d, t, s),
+                             on_member=lambda partial: save_ensemble(partial, args.out))
     out = save_ensemble(doc, args.out)
     rows = [{k: v for k, v in m.items() if k != "params"} for m in doc["members"]]
     if args.json:
