@@ -36,7 +36,6 @@ from ccong.calibration.observed_model import (
     _numeric_params,
     check_divergence,
     fit_errors,
-    fit_report,
     moving_average,
     observed_day,
     observed_rows,
@@ -45,6 +44,7 @@ from ccong.calibration.observed_model import (
     warmup_rows,
 )
 from ccong.calibration.options import CAPACITY, PARAM_NAMES, RHO_MAX, CalibrationBounds, CalibrationOptions
+from ccong.calibration.report import fit_report
 from ccong.calibration.solve import solve_nlp
 from ccong.calibration.stability import stability
 from ccong.io.errors import DataFormatError

@@ -192,25 +192,19 @@ def fit_errors(obs: ObservedFields, traj: Trajectory, p: Params) -> dict[str, fl
     }
 
 
-def fit_report(obs: ObservedFields, cp: CalibratedParams, params_source: str = "parameter file",
-               stability_perturbation: float | None = 0.02) -> tuple[dict[str, Any], Trajectory]:
+def fit_report(obs: ObservedFields, cp: CalibratedParams,
+               params_source: str = "parameter file") -> tuple[dict[str, Any], Trajectory]:
     """The uncontrolled model of an observed day against the day: the three errors, per-segment speed and
-    density MAPE, observed vs model TTS, the fit's ``stability``
-    (:func:`ccong.calibration.stability.stability` at ``stability_perturbation``; None: not checked) and
-    the exact-plant trajectory (T rows, from the observed first row). Errors in the parameters name
-    ``params_source``."""
-    from ccong.calibration.stability import stability
-
+    density MAPE, observed vs model TTS, and the exact-plant trajectory (T rows, from the observed first row).
+    Errors in the parameters name ``params_source``. (``ccong.calibrate.fit_report`` adds the fit's
+    stability: :func:`ccong.calibration.report.fit_report`.)"""
     try:
         traj = simulate_observed(obs, cp)
-        checked = stability(obs, cp, stability_perturbation) if stability_perturbation else None
         obs = observed_day(obs, cp)
         p = _numeric_params(obs, cp)
     except DataFormatError as e:
         raise DataFormatError(params_source, e.problem, e.fix, e.row, e.column) from e
     report: dict[str, Any] = fit_errors(obs, traj, p)
-    if checked is not None:
-        report["stability"] = checked
     v_obs, k_obs = obs.speed_kmh[1:, 1:-1], obs.density_per_lane[1:, 1:-1]
     report["segment_mape_speed"] = [float(x) for x in np.mean(np.abs(traj.v[1:] - v_obs) / v_obs, axis=0)]
     report["segment_mape_density"] = [float(x) for x in np.mean(np.abs(traj.rho[1:] - k_obs) / k_obs, axis=0)]
