@@ -141,12 +141,22 @@ def simulate_observed(obs: ObservedFields, cp: CalibratedParams) -> Trajectory:
     return traj
 
 
-def check_divergence(traj: Trajectory, p: Params, exo: Exogenous) -> None:
-    """Refuse a run whose density leaves [0, rho_max] or turns non-finite, naming where and what to do."""
+def first_divergence(traj: Trajectory, p: Params) -> tuple[int, int] | None:
+    """(step, segment) of the first state whose density leaves [0, rho_max] or turns non-finite (or whose
+    speed does), or None: the one rule of a diverged run."""
     bad = ~np.isfinite(traj.rho) | (traj.rho < -1e-6) | (traj.rho > p.rho_max + 1e-6) | ~np.isfinite(traj.v)
     if not bad.any():
-        return
+        return None
     k, i = (int(x) for x in np.argwhere(bad)[0])
+    return k, i
+
+
+def check_divergence(traj: Trajectory, p: Params, exo: Exogenous) -> None:
+    """Refuse a run whose density leaves [0, rho_max] or turns non-finite, naming where and what to do."""
+    where = first_divergence(traj, p)
+    if where is None:
+        return
+    k, i = where
     value = traj.rho[k, i]
     split = float(np.max(exo.split_ratio[:k, i])) if k else 0.0
     anticipation = float(p.nu_km2_h[i] * p.step_h**2 / (p.tau_h[i] * p.length_km[i] ** 2))
@@ -186,7 +196,8 @@ def fit_report(obs: ObservedFields, cp: CalibratedParams,
                params_source: str = "parameter file") -> tuple[dict[str, Any], Trajectory]:
     """The uncontrolled model of an observed day against the day: the three errors, per-segment speed and
     density MAPE, observed vs model TTS, and the exact-plant trajectory (T rows, from the observed first row).
-    Errors in the parameters name ``params_source``."""
+    Errors in the parameters name ``params_source``. (``ccong.calibrate.fit_report`` adds the fit's
+    stability: :func:`ccong.calibration.report.fit_report`.)"""
     try:
         traj = simulate_observed(obs, cp)
         obs = observed_day(obs, cp)
