@@ -63,9 +63,12 @@ def test_a_fit_with_them_reaches_casadis_optimum(synthetic: tuple[ObservedFields
     fits = {d: calibrate(obs, CalibrationOptions(derivatives=d, first_step=0)) for d in ("assembled", "casadi")}
     new, ref = fits["assembled"], fits["casadi"]
     assert new.solver_status == ref.solver_status
-    assert new.extra["objective"] == pytest.approx(ref.extra["objective"], rel=1e-6)
-    assert new.mape_speed == pytest.approx(ref.mape_speed, abs=1e-6)
-    assert new.tts_error == pytest.approx(ref.tts_error, abs=1e-6)
+    # the noise-free day is fitted to ~3.5e-8 (errors of a few 1e-6): both solves stop within IPOPT's
+    # tolerance of that optimum, and since the speed floor's smooth maximum entered the step they stop at
+    # points 6e-11 apart in objective and ~1e-6 in speed MAPE. Wrong derivatives stop orders of magnitude away.
+    assert new.extra["objective"] == pytest.approx(ref.extra["objective"], rel=1e-6, abs=1e-10)
+    assert new.mape_speed == pytest.approx(ref.mape_speed, abs=1e-5)
+    assert new.tts_error == pytest.approx(ref.tts_error, abs=1e-5)
 
 
 @pytest.mark.parametrize("layout", LAYOUTS[:3], ids=lambda d: ",".join(d) or "default")
