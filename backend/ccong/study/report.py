@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import html
+import io
 import json
 import os
 import shutil
@@ -33,10 +34,17 @@ def _cell(value: Any) -> Any:
 
 def write_table_csv(rows: list[dict[str, Any]], path: Path) -> None:
     with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow([f"{k} ({u})" if u else k for k, u in COLUMNS.items()])
-        for r in rows:
-            w.writerow([_cell(r.get(k)) for k in COLUMNS])
+        f.write(table_csv_text(rows))
+
+
+def table_csv_text(rows: list[dict[str, Any]]) -> str:
+    """The day table as CSV text (units in the header)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\r\n")
+    w.writerow([f"{k} ({u})" if u else k for k, u in COLUMNS.items()])
+    for r in rows:
+        w.writerow([_cell(r.get(k)) for k in COLUMNS])
+    return buf.getvalue()
 
 
 def tick_label(row: dict[str, Any]) -> str:

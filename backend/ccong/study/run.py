@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -31,6 +32,7 @@ from ccong.io.observed import ObservedFields, save_observed
 from ccong.metrics import UNCONGESTED_DELAY_MIN_PER_VEH
 from ccong.options import AnalysisOptions
 from ccong.result import AnalysisResult
+from ccong.scenario import Scenario
 from ccong.study.days import StudyDay
 
 #: the fit quality bar: a day whose calibrated model misses the observed total time spent by more than this
@@ -84,9 +86,15 @@ def code_fingerprint() -> str:
 
 def content_key(day: StudyDay, options: StudyOptions) -> str:
     """The hash of everything a day's result depends on (not its date or where it came from)."""
+    params = Path(day.params_path).read_bytes() if day.params_path else None
+    return content_key_of(day.observed, params, options)
+
+
+def content_key_of(o: ObservedFields, params: bytes | None, options: StudyOptions) -> str:
+    """:func:`content_key` from the day's fields and its parameter file's bytes (None: calibrated), as the
+    service keeps them (no folder)."""
     h = hashlib.sha256()
     h.update(f"{CACHE_FORMAT} ccong {ccong.__version__} {code_fingerprint()}\n".encode())
-    o = day.observed
     for arr in (o.flow_veh_h, o.density_veh_km, o.speed_kmh, o.lanes, o.on_ramp, o.off_ramp):
         a = np.ascontiguousarray(arr, dtype=float)
         h.update(str(a.shape).encode())
@@ -94,10 +102,29 @@ def content_key(day: StudyDay, options: StudyOptions) -> str:
     meta = {k: v for k, v in o.meta.items() if k != "date"}
     h.update(json.dumps({"cell_km": o.cell_km, "step_s": o.step_s, "meta": meta}, sort_keys=True,
                         default=str).encode())
-    if day.params_path:
-        h.update(Path(day.params_path).read_bytes())
+    if params is not None:
+        h.update(params)
     h.update(json.dumps(options.as_dict(), sort_keys=True, default=str).encode())
     return h.hexdigest()[:24]
+
+
+def observed_bytes(o: ObservedFields) -> bytes:
+    """A day's fields as one npz (arrays, and the grid and meta.json as JSON): what the service stores for a
+    day's job, read back by :func:`observed_from_bytes` to the same content key."""
+    buf = io.BytesIO()
+    head = json.dumps({"cell_km": o.cell_km, "step_s": o.step_s, "meta": o.meta, "source": o.source}, default=str)
+    np.savez_compressed(buf, flow=o.flow_veh_h, density=o.density_veh_km, speed=o.speed_kmh, lanes=o.lanes,
+                        on_ramp=o.on_ramp, off_ramp=o.off_ramp, head=np.frombuffer(head.encode(), dtype=np.uint8))
+    return buf.getvalue()
+
+
+def observed_from_bytes(data: bytes) -> ObservedFields:
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        head = json.loads(bytes(z["head"]).decode())
+        return ObservedFields(flow_veh_h=z["flow"], density_veh_km=z["density"], speed_kmh=z["speed"],
+                              lanes=z["lanes"], on_ramp=z["on_ramp"], off_ramp=z["off_ramp"],
+                              cell_km=float(head["cell_km"]), step_s=float(head["step_s"]), meta=head["meta"],
+                              source=head.get("source", ""))
 
 
 # ---- one day (in a worker process) ----
@@ -122,26 +149,45 @@ def run_day(job: dict[str, Any]) -> dict[str, Any]:
     return {"key": key, "label": job["label"], "status": "done", "wall_s": time.perf_counter() - started}
 
 
-def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, tmp: Path,
-                 final: Path) -> None:
+@dataclass
+class ComputedDay:
+    """What one day's engine call gives: how its parameters came, its fit (with the quality flag), the
+    analysis (or the no-MPC result of an uncongested day) and the scenario it ran."""
+
+    calibration: dict[str, Any]
+    fit: dict[str, Any]
+    result: AnalysisResult
+    scenario: Scenario
+    wall_s: float
+
+    def record(self) -> dict[str, Any]:
+        """The day's ``day.json`` (the study's cache; the service stores the same)."""
+        return {"format": CACHE_FORMAT, "calibration": self.calibration, "fit": self.fit,
+                "summary": self.result.summary, "wall_s": self.wall_s}
+
+
+def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, work: Path,
+                progress: Callable[..., None] | None = None,
+                should_cancel: Callable[[], bool] | None = None) -> ComputedDay:
+    """Calibrate (or read the given parameters), report the fit, flag it, run the analysis (or CC 0 without
+    congestion). ``work`` receives ``params.json``; ``progress`` and ``should_cancel`` go to the MPC (the
+    service's job reports each window and stops at a cancel). The one engine call of a study's day, for
+    ``ccong study`` and the service's jobs alike."""
     from ccong.calibrate import calibrate, fit_report, scenario_from_fields
     from ccong.engine import geometry_of, metrics_of, run_analysis, simulate_plan, state_fields
     from ccong.io.params import load_params, save_params
 
     started = time.perf_counter()
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    save_observed(obs, tmp / "observed")
+    work.mkdir(parents=True, exist_ok=True)
     calibration: dict[str, Any] = {"params": "given" if params_path else "calibrated"}
     if params_path:
-        shutil.copyfile(params_path, tmp / "params.json")
+        shutil.copyfile(params_path, work / "params.json")
     else:
         fitted = calibrate(obs, options.calibration)
-        save_params(fitted.params, tmp / "params.json")
+        save_params(fitted.params, work / "params.json")
         calibration.update(wall_s=fitted.wall_s, solver_status=fitted.solver_status, iterations=fitted.iterations)
     # the analysis reads the parameters back from the file, as `ccong run --observed DIR --params P.json` does
-    cp = load_params(tmp / "params.json")
+    cp = load_params(work / "params.json")
     report, _ = fit_report(obs, cp, params_source="params.json")
     scenario, observed = scenario_from_fields(obs, cp, params_source="params.json")
     if options.ramp_capacity_veh_h is not None:
@@ -157,15 +203,25 @@ def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpt
         result = AnalysisResult(summary=summary, windows=[], fields=fields, geometry=geometry_of(scenario),
                                 observed=observed)
     else:
-        result = run_analysis(scenario, options.analysis, observed=observed)
+        result = run_analysis(scenario, options.analysis, observed=observed, progress=progress,
+                              should_cancel=should_cancel)
         result.summary.update(mpc=True, reason=None)
     fit = {k: report[k] for k in ("tts_error", "mape_speed", "mape_density", "tts_observed_veh_h",
                                   "tts_simulated_veh_h", "segment_mape_speed", "segment_mape_density")}
     fit["poor"] = bool(report["tts_error"] > options.fit_tts_error_bar)
     fit["bar"] = options.fit_tts_error_bar
-    day = {"format": CACHE_FORMAT, "calibration": calibration, "fit": fit, "summary": result.summary,
-           "wall_s": time.perf_counter() - started}
-    (tmp / "day.json").write_text(json.dumps(day, indent=1, default=float))
+    return ComputedDay(calibration, fit, result, scenario, time.perf_counter() - started)
+
+
+def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, tmp: Path,
+                 final: Path) -> None:
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_observed(obs, tmp / "observed")
+    day = compute_day(obs, params_path, options, tmp)
+    result = day.result
+    (tmp / "day.json").write_text(json.dumps(day.record(), indent=1, default=float))
     (tmp / "geometry.json").write_text(json.dumps(result.geometry.__dict__))
     (tmp / "fields.npz").write_bytes(result.fields_npz())
     if final.exists():  # another study computed the same day meanwhile: the same content

@@ -54,14 +54,22 @@ FLAGS = {
 def day_row(o: DayOutcome) -> dict[str, Any]:
     """One row of the day table."""
     d = o.day
+    return row_of(d.label, d.weekday, d.synthetic, d.source, o.record if o.status == "done" else None,
+                  reused=o.reused, wall_s=o.wall_s, error=o.error)
+
+
+def row_of(date: str, weekday: str, synthetic: bool, source: str, record: dict[str, Any] | None,
+           reused: bool = False, wall_s: float = 0.0, error: str | None = None) -> dict[str, Any]:
+    """A row of the day table from a day's ``day.json`` record (None: the day failed or has not ended), for
+    ``ccong study`` and the service (whose days are rows of its database)."""
     row: dict[str, Any] = dict.fromkeys(COLUMNS)
-    row.update(date=d.label, weekday=d.weekday, synthetic=d.synthetic, source=d.source, reused=o.reused,
-               wall_s=o.wall_s if not o.reused else 0.0, error=o.error)
-    flags = ["synthetic"] if d.synthetic else []
-    if o.status != "done" or o.record is None:
+    row.update(date=date, weekday=weekday, synthetic=synthetic, source=source, reused=reused,
+               wall_s=wall_s if not reused else 0.0, error=error)
+    flags = ["synthetic"] if synthetic else []
+    if record is None:
         row["flags"] = flags + ["failed"]
         return row
-    rec = o.record
+    rec = record
     s, fit = rec["summary"], rec["fit"]
     row.update(params=rec["calibration"]["params"], tts_error=fit["tts_error"], mape_speed=fit["mape_speed"],
                mape_density=fit["mape_density"], reason=s.get("reason"))
@@ -183,7 +191,12 @@ def yearly(rows: list[dict[str, Any]], period: ReportingPeriod) -> dict[str, Any
 def study_summary(outcomes: list[DayOutcome], period: ReportingPeriod | None = None,
                   pair_tolerance: float = PAIR_DELAY_TOLERANCE) -> dict[str, Any]:
     """The table and every figure of the study, as plain data (the JSON report)."""
-    rows = [day_row(o) for o in outcomes]
+    return summary_of_rows([day_row(o) for o in outcomes], period, pair_tolerance)
+
+
+def summary_of_rows(rows: list[dict[str, Any]], period: ReportingPeriod | None = None,
+                    pair_tolerance: float = PAIR_DELAY_TOLERANCE) -> dict[str, Any]:
+    """:func:`study_summary` from the day table's rows."""
     mean = weighted_mean_cc(rows)
     corr = correlation(rows)
     return {
