@@ -20,7 +20,17 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from ccong.api import egress, errors, guard, idempotency, offload, openapi, webhooks
 from ccong.api.limits import BodyLimit
-from ccong.api.routes import admin, analyses, charts, corridors, evaluations, health, stations, sweeps
+from ccong.api.routes import (
+    admin,
+    analyses,
+    charts,
+    corridors,
+    evaluations,
+    health,
+    stations,
+    studies,
+    sweeps,
+)
 from ccong.api.routes import webhooks as webhook_routes
 from ccong.db import migrate
 from ccong.db.repo import Agencies
@@ -112,6 +122,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     routers = [(API_PREFIX, r) for r in (corridors.router, analyses.router, sweeps.router, charts.router)]
     routers.append((API_PREFIX, evaluations.router))
     routers.append((API_PREFIX, stations.router))
+    routers.append((API_PREFIX, studies.router))
     routers.append((API_PREFIX, admin.router))
     routers.append((API_PREFIX, webhook_routes.router))
     routers.append(("", health.router))

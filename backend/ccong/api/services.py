@@ -200,8 +200,8 @@ def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False,
         step_s=float(body["step_s"]),
         n_segments=len(body["segments"]),
         created_at=row.created_at,
-        warnings=(scenario_warnings(Scenario.model_validate(body)) if (detail or warnings) else [])
-        + list(extra_warnings or []),
+        warnings=(scenario_warnings(Scenario.model_validate(body)) if (detail or warnings) and not
+                  body.get("pending") else []) + list(extra_warnings or []),
     ).model_dump(mode="json")
     if detail:
         out["scenario"] = body

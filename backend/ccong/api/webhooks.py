@@ -30,6 +30,7 @@ import logging
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from datetime import datetime
 from typing import Any
 
@@ -45,6 +46,8 @@ from ccong.db.models import (
     Analysis,
     AnalysisResultRow,
     AnalysisStatus,
+    Study,
+    StudyDayRow,
     Sweep,
     WebhookDelivery,
     new_id,
@@ -116,6 +119,23 @@ def _sweep_event(s: Session, sweep: Sweep) -> dict[str, Any] | None:
             "values": list(sweep.values), "url": f"/api/v1/sweeps/{sweep.id}"}
 
 
+def _study_event(s: Session, study: Study) -> dict[str, Any] | None:
+    """The study's event once every day of it has ended; None before."""
+    rows = s.execute(select(Analysis.status, func.count()).join(StudyDayRow, StudyDayRow.analysis_id == Analysis.id)
+                     .where(StudyDayRow.study_id == study.id).group_by(Analysis.status)).all()
+    counts = {str(st): int(n) for st, n in rows}
+    if not counts or any(st not in TERMINAL for st in counts):
+        return None
+    synthetic = s.scalar(select(func.count()).select_from(StudyDayRow)
+                         .where(StudyDayRow.study_id == study.id, StudyDayRow.synthetic.is_(True))) or 0
+    return {"event": "study.ended", "id": study.id, "name": study.name, "counts": counts,
+            "synthetic_days": int(synthetic), "url": f"/api/v1/studies/{study.id}"}
+
+
+_EVENTS: dict[str, Callable[[Session, Any], dict[str, Any] | None]] = {
+    "analysis": _analysis_event, "sweep": _sweep_event, "study": _study_event}
+
+
 class Dispatcher:
     """Finds ended analyses and sweeps with a pending webhook and delivers them (see the module doc)."""
 
@@ -135,7 +155,7 @@ class Dispatcher:
         """At start: deliveries a stopped process was sending go back to pending (at-least-once: a receiver
         may see one twice, with the same event id)."""
         with self.maker() as s:
-            for model in (Analysis, Sweep):
+            for model in (Analysis, Sweep, Study):
                 s.execute(update(model).where(model.webhook_state == SENDING).values(webhook_state=PENDING))
             s.commit()
 
@@ -143,7 +163,7 @@ class Dispatcher:
         """One pass; returns how many deliveries were attempted."""
         attempted = 0
         now = time.monotonic()
-        for model, kind in ((Analysis, "analysis"), (Sweep, "sweep")):
+        for model, kind in ((Analysis, "analysis"), (Sweep, "sweep"), (Study, "study")):
             with self.maker() as s:
                 ids = self._claimable(model, s)
             for id_ in ids:
@@ -157,9 +177,9 @@ class Dispatcher:
             row = s.get(model, id_)
             if row is None or row.webhook_state != PENDING:
                 return 0
-            event = _analysis_event(s, row) if kind == "analysis" else _sweep_event(s, row)
+            event = _EVENTS[kind](s, row)
             if event is None:
-                return 0  # a sweep with analyses still running
+                return 0  # a sweep or study with analyses still running
             claimed = s.execute(update(model).where(model.id == id_, model.webhook_state == PENDING)
                                 .values(webhook_state=SENDING))
             s.commit()
@@ -167,12 +187,13 @@ class Dispatcher:
                 return 0
             url, agency_id = row.callback_url, row.agency_id
             attempt = 1 + int(s.scalar(select(func.count()).select_from(WebhookDelivery).where(
-                (WebhookDelivery.analysis_id if kind == "analysis" else WebhookDelivery.sweep_id) == id_)) or 0)
+                getattr(WebhookDelivery, f"{kind}_id") == id_)) or 0)
             secret = agency_secret(s, agency_id)
         body = json.dumps(event, allow_nan=False, default=str).encode()
         delivery = WebhookDelivery(id=new_id(), agency_id=agency_id, event=event["event"], url=url, attempt=attempt,
                                    analysis_id=id_ if kind == "analysis" else None,
-                                   sweep_id=id_ if kind == "sweep" else None)
+                                   sweep_id=id_ if kind == "sweep" else None,
+                                   study_id=id_ if kind == "study" else None)
         headers = {"Content-Type": "application/json", "Ccong-Event": event["event"],
                    "Ccong-Delivery": f"{kind}:{id_}", "Ccong-Attempt": str(attempt),
                    "Ccong-Signature": signature(secret, int(time.time()), body), "User-Agent": "ccong-webhooks/1"}

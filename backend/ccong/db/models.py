@@ -232,10 +232,69 @@ class WebhookDelivery(Base):
     agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"), index=True)
     analysis_id: Mapped[str | None] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"), index=True)
     sweep_id: Mapped[str | None] = mapped_column(ForeignKey("sweeps.id", ondelete="CASCADE"), index=True)
+    study_id: Mapped[str | None] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
     event: Mapped[str] = mapped_column(String(40))
     url: Mapped[str] = mapped_column(String(2000))
     attempt: Mapped[int] = mapped_column(Integer)
     status_code: Mapped[int | None] = mapped_column(Integer, default=None)
     error: Mapped[str | None] = mapped_column(Text, default=None)
     ok: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class Study(Base):
+    """Many days of one corridor with one set of options (issue 28): each day is an analysis whose job is the
+    study's per-day engine call (``ccong.study.run.compute_day``), linked by :class:`StudyDayRow`."""
+
+    __tablename__ = "studies"
+    __table_args__ = (Index("ix_studies_webhook_state", "webhook_state"),)
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"), index=True)
+    corridor_id: Mapped[str | None] = mapped_column(ForeignKey("corridors.id", ondelete="SET NULL"), index=True)
+    name: Mapped[str] = mapped_column(String(200))
+    #: ``ccong.study.run.StudyOptions.as_dict()``
+    options: Mapped[dict[str, Any]] = mapped_column(JSON)
+    #: the study's corridor as its first day has it (cells, cell_km, step_s, lanes, ramps)
+    geometry: Mapped[dict[str, Any]] = mapped_column(JSON)
+    #: POSTed once every day of the study has ended (``ccong.api.webhooks``)
+    callback_url: Mapped[str | None] = mapped_column(String(2000), default=None)
+    webhook_state: Mapped[str | None] = mapped_column(String(16), default=None)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class StudyDayRow(Base):
+    """One day of a study: its date, where it came from, and the analysis that computes it (shared with
+    another study of the same day and options: the content key)."""
+
+    __tablename__ = "study_days"
+    __table_args__ = (UniqueConstraint("study_id", "date", name="uq_study_days_study_id_date"),)
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"), index=True)
+    study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"), index=True)
+    analysis_id: Mapped[str] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"), index=True)
+    date: Mapped[str] = mapped_column(String(10))
+    source: Mapped[str] = mapped_column(String(300))
+    synthetic: Mapped[bool] = mapped_column(Boolean, default=False)
+    #: found computed (or being computed) for an earlier study under the same content key
+    reused: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class StudyDayInput(Base):
+    """What a study day's job reads (one row per such analysis): the day's observed fields
+    (``ccong.study.run.observed_bytes``), its given parameters (or None: calibrated by the job), the study's
+    options and the content key; and, once the job ended, the day's record (calibration, fit)."""
+
+    __tablename__ = "study_day_inputs"
+    __table_args__ = (UniqueConstraint("analysis_id", name="uq_study_day_inputs_analysis_id"),
+                      Index("ix_study_day_inputs_agency_key", "agency_id", "content_key"))
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"))
+    analysis_id: Mapped[str] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"))
+    content_key: Mapped[str] = mapped_column(String(64))
+    observed_npz: Mapped[bytes] = mapped_column(LargeBinary)
+    params: Mapped[bytes | None] = mapped_column(LargeBinary, default=None)
+    options: Mapped[dict[str, Any]] = mapped_column(JSON)
+    #: day.json of ``ccong study``: {format, calibration, fit, summary, wall_s}; written with the result
+    record: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)

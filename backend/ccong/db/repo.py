@@ -25,6 +25,9 @@ from ccong.db.models import (
     Corridor,
     ScenarioObserved,
     ScenarioRow,
+    Study,
+    StudyDayInput,
+    StudyDayRow,
     Sweep,
     utcnow,
 )
@@ -354,3 +357,81 @@ class Repo:
             .where(Analysis.agency_id == self.agency_id, Analysis.sweep_id == sweep_id)
             .order_by(Analysis.sweep_value, Analysis.id)
         ).all()
+
+    # ---- studies ----
+    def add_study(self, name: str, corridor_id: str | None, options: dict[str, Any],
+                  geometry: dict[str, Any]) -> Study:
+        return self._add(Study(name=name, corridor_id=corridor_id, options=options, geometry=geometry))
+
+    def get_study(self, id_: str) -> Study | None:
+        return self._get(Study, id_)
+
+    def list_studies(self, limit: int = 100, offset: int = 0) -> Sequence[Study]:
+        return self.s.scalars(
+            select(Study).where(Study.agency_id == self.agency_id)
+            .order_by(Study.created_at.desc(), Study.id).limit(limit).offset(offset)
+        ).all()
+
+    def count_studies(self) -> int:
+        return self._count(Study)
+
+    def add_study_day(self, study_id: str, analysis_id: str, date: str, source: str, synthetic: bool,
+                      reused: bool) -> StudyDayRow:
+        return self._add(StudyDayRow(study_id=study_id, analysis_id=analysis_id, date=date, source=source[:300],
+                                     synthetic=synthetic, reused=reused))
+
+    def study_days(self, study_id: str) -> Sequence[tuple[StudyDayRow, Analysis]]:
+        """The study's days by date, each with its analysis."""
+        rows = self.s.execute(
+            select(StudyDayRow, Analysis).join(Analysis, Analysis.id == StudyDayRow.analysis_id)
+            .where(StudyDayRow.agency_id == self.agency_id, StudyDayRow.study_id == study_id)
+            .order_by(StudyDayRow.date)
+        ).all()
+        return [(r[0], r[1]) for r in rows]
+
+    def add_study_input(self, analysis_id: str, content_key: str, observed_npz: bytes, params: bytes | None,
+                        options: dict[str, Any]) -> StudyDayInput:
+        return self._add(StudyDayInput(analysis_id=analysis_id, content_key=content_key,
+                                       observed_npz=observed_npz, params=params, options=options))
+
+    def reusable_day(self, content_key: str) -> Analysis | None:
+        """The agency's analysis of a study day under ``content_key`` that succeeded or is on its way (queued,
+        running): a study with that day and those options reads it instead of computing it again. A failed
+        or cancelled one is not reused (it is computed again)."""
+        return self.s.scalar(
+            select(Analysis).join(StudyDayInput, StudyDayInput.analysis_id == Analysis.id)
+            .where(StudyDayInput.agency_id == self.agency_id, StudyDayInput.content_key == content_key,
+                   Analysis.status.in_((AnalysisStatus.SUCCEEDED, AnalysisStatus.QUEUED, AnalysisStatus.RUNNING)))
+            .order_by((Analysis.status == AnalysisStatus.SUCCEEDED).desc(), Analysis.created_at.desc())
+            .limit(1)
+        )
+
+    def study_records(self, analysis_ids: Sequence[str]) -> dict[str, dict[str, Any] | None]:
+        """Each study-day analysis's record (calibration and fit; None before its job stored it)."""
+        if not analysis_ids:
+            return {}
+        rows = self.s.execute(
+            select(StudyDayInput.analysis_id, StudyDayInput.record)
+            .where(StudyDayInput.agency_id == self.agency_id, StudyDayInput.analysis_id.in_(list(analysis_ids)))
+        ).all()
+        return {r[0]: r[1] for r in rows}
+
+    def studies_of_analysis(self, analysis_id: str) -> list[str]:
+        """The studies one analysis is a day of."""
+        return list(self.s.scalars(
+            select(StudyDayRow.study_id).where(StudyDayRow.agency_id == self.agency_id,
+                                               StudyDayRow.analysis_id == analysis_id)))
+
+    def retry_analysis(self, analysis_id: str) -> bool:
+        """CAS: a failed or cancelled analysis queued again with its attempts renewed (the retry of a study's
+        day); False when it is not failed or cancelled (any more)."""
+        res = self.s.execute(
+            update(Analysis)
+            .where(Analysis.id == analysis_id, Analysis.agency_id == self.agency_id,
+                   Analysis.status.in_((AnalysisStatus.FAILED, AnalysisStatus.CANCELLED)))
+            .values(status=AnalysisStatus.QUEUED, attempts=0, error=None, finished_at=None, started_at=None,
+                    cancel_requested=False, windows_done=0, windows_total=None, eta_s=None, elapsed_s=None,
+                    run_token=None, enqueued_at=utcnow())
+        )
+        self.s.flush()
+        return bool(getattr(res, "rowcount", 0))

@@ -126,6 +126,8 @@ class _Attempt:
         return status if store.finish(self.url, self.claim, status, error, self.elapsed_s()) else SUPERSEDED
 
     def run(self) -> str:
+        if self.claim.study is not None:
+            return self.run_study_day(self.claim.study)
         try:
             run_analysis = self.load_engine()
             inputs = self.read_inputs()
@@ -151,6 +153,65 @@ class _Attempt:
             log.error("analysis %s failed: %s\n%s", self.claim.analysis_id, msg, traceback.format_exc())
             return self.end(AnalysisStatus.FAILED, f"the analysis failed: {msg}")
         return self.store_result(result, inputs.scenario, progress.windows_total)
+
+    def run_study_day(self, job: store.StudyJob) -> str:
+        """A study's day: the study's per-day engine call (``ccong.study.run.compute_day``: calibrate or take
+        the given parameters, the fit report and its flag, the analysis or CC 0 without congestion), its
+        result stored as an analysis's, with the day's record and the scenario it ran."""
+        import json
+        import tempfile
+        from pathlib import Path
+
+        try:
+            from ccong.calibration.options import CalibrationOptions
+            from ccong.result import arrays_npz
+            from ccong.study.run import StudyOptions, compute_day, observed_from_bytes
+        except ImportError as e:
+            return self.end(AnalysisStatus.FAILED, f"the engine could not be loaded on worker {worker_name()}: {e}")
+        try:
+            opts = job.options
+            options = StudyOptions(analysis=AnalysisOptions.model_validate(opts["analysis"]),
+                                   calibration=CalibrationOptions(**_calibration_fields(opts.get("calibration"))),
+                                   ramp_capacity_veh_h=opts.get("ramp_capacity_veh_h"),
+                                   fit_tts_error_bar=float(opts["fit_tts_error_bar"]),
+                                   no_congestion_delay_min=float(opts["no_congestion_delay_min"]))
+            obs = observed_from_bytes(job.observed_npz)
+        except Exception as e:  # noqa: BLE001 - stored inputs that cannot be read: the day fails, with why
+            return self.end(AnalysisStatus.FAILED, f"the stored study day cannot be read ({type(e).__name__}: {e})")
+        progress = ProgressReporter(self.url, self.claim, self.started, options.analysis.max_total_s)
+        try:
+            with tempfile.TemporaryDirectory(prefix="ccong-study-day-") as tmp:
+                params_path = None
+                if job.params is not None:
+                    params_path = str(Path(tmp) / "given-params.json")
+                    Path(params_path).write_bytes(job.params)
+                day = compute_day(obs, params_path, options, Path(tmp) / "work", progress=progress.report,
+                                  should_cancel=progress.should_cancel)
+        except Cancelled:
+            return self.end(AnalysisStatus.CANCELLED, None)
+        except BudgetExceeded as e:
+            return self.end(AnalysisStatus.FAILED, str(e))
+        except store.LostClaim:
+            return SUPERSEDED
+        except self.time_limit_errors:
+            raise
+        except Exception as e:  # a failed day does not fail the study: its row says why
+            if self.beat.lost:
+                return SUPERSEDED
+            log.error("study day %s failed: %s\n%s", self.claim.analysis_id, e, traceback.format_exc())
+            return self.end(AnalysisStatus.FAILED, f"the study day failed: {type(e).__name__}: {e}")
+        result = day.result
+        data, npz = result.to_dict(), result.fields_npz()
+        observed = result.observed or {}
+        rows = int(next(iter(observed.values())).shape[0]) if observed else 0
+        outcome = store.StudyOutcome(record=json.loads(json.dumps(day.record(), default=float)),
+                                     scenario=day.scenario.model_dump(mode="json"),
+                                     observed_npz=arrays_npz(observed) if observed else b"", observed_rows=rows,
+                                     n_segments=day.scenario.n_segments)
+        windows = int(result.summary.get("windows") or 0)
+        ok = store.store_result(self.url, self.claim, dict(result.summary), data, npz, windows, self.elapsed_s(),
+                                study_figures(data, npz), study=outcome)
+        return AnalysisStatus.SUCCEEDED if ok else SUPERSEDED
 
     @staticmethod
     def load_engine() -> Callable[..., AnalysisResult]:
@@ -186,6 +247,20 @@ class _Attempt:
         return AnalysisStatus.SUCCEEDED if ok else SUPERSEDED
 
 
+def _calibration_fields(stored: dict[str, Any] | None) -> dict[str, Any]:
+    """``CalibrationOptions`` keyword arguments from their stored ``dataclasses.asdict`` (bounds nested)."""
+    from ccong.calibration.options import CalibrationBounds
+
+    fields = dict(stored or {})
+    if isinstance(fields.get("bounds"), dict):
+        fields["bounds"] = CalibrationBounds(**{k: tuple(v) if isinstance(v, list) else v
+                                                for k, v in fields["bounds"].items()})
+    for key in ("shared_params",):
+        if isinstance(fields.get(key), list):
+            fields[key] = tuple(fields[key])
+    return fields
+
+
 #: the units the worker builds figures in (the dashboard's default); other units are built on request
 FIGURE_UNITS = "metric"
 
@@ -205,6 +280,24 @@ def stored_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], by
     except Exception:  # noqa: BLE001 - figures are a convenience; the result must be stored regardless
         log.exception("the figures of the result could not be built; they will be built on request")
         return {}
+
+
+def study_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], bytes]:
+    """A study day's figures, each built on its own: an uncongested day ran no MPC, so it has no speed limits
+    to draw (its time-space diagram and the rest are stored)."""
+    import json
+
+    from ccong.figures import NAMES, figure_text
+    from ccong.result import AnalysisResult
+
+    stored = AnalysisResult.from_stored(json.loads(json.dumps(store.finite_json(data))), npz)
+    out = {}
+    for name in NAMES:
+        try:
+            out[(name, FIGURE_UNITS)] = figure_text(name, stored, FIGURE_UNITS)
+        except Exception as e:  # noqa: BLE001 - a figure the day has no data for is left out
+            log.info("study day figure %s not built: %s: %s", name, type(e).__name__, e)
+    return out
 
 
 def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 10.0, db_retry_s: float = 60.0,

@@ -26,6 +26,7 @@ from ccong.db.models import (
     AnalysisStatus,
     ScenarioObserved,
     ScenarioRow,
+    StudyDayInput,
     new_id,
     utcnow,
 )
@@ -85,6 +86,30 @@ class Claim:
     options: dict[str, Any]
     #: the observed fields of an observed scenario (``ccong.result.arrays_npz``), else None
     observed_npz: bytes | None = None
+    #: a study's day: what its job reads (``StudyDayInput``), else None
+    study: StudyJob | None = None
+
+
+@dataclass
+class StudyJob:
+    """The inputs of a study day's job: the day's fields (``ccong.study.run.observed_bytes``), its given
+    parameter file (None: the job calibrates) and the study's options (``StudyOptions.as_dict()``)."""
+
+    observed_npz: bytes
+    params: bytes | None
+    options: dict[str, Any]
+
+
+@dataclass
+class StudyOutcome:
+    """What a study day's job writes besides the result: the day's record (calibration, fit), the scenario
+    it ran (the calibrated one replaces the stored body) and its observed fields over the segments."""
+
+    record: dict[str, Any]
+    scenario: dict[str, Any]
+    observed_npz: bytes
+    observed_rows: int
+    n_segments: int
 
 
 def _rowcount(res: Any) -> int:
@@ -128,7 +153,10 @@ def claim(url: str, analysis_id: str, worker: str) -> Claim | str:
                 .outerjoin(ScenarioObserved, ScenarioObserved.scenario_id == ScenarioRow.id)
                 .where(Analysis.id == analysis_id)
             ).one()
-            return Claim(analysis_id, row[0], token, int(row[1]), row[2], row[3], row[4])
+            study = s.execute(select(StudyDayInput.observed_npz, StudyDayInput.params, StudyDayInput.options)
+                              .where(StudyDayInput.analysis_id == analysis_id)).one_or_none()
+            job = StudyJob(study[0], study[1], study[2]) if study is not None else None
+            return Claim(analysis_id, row[0], token, int(row[1]), row[2], row[3], row[4], job)
         a = s.get(Analysis, analysis_id)
         if a is None:
             return "missing"
@@ -220,7 +248,7 @@ def finite_json(obj: Any) -> Any:
 @retrying
 def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, Any], npz: bytes,
                  windows_total: int | None, elapsed_s: float | None,
-                 figures: dict[tuple[str, str], bytes] | None = None) -> bool:
+                 figures: dict[tuple[str, str], bytes] | None = None, study: StudyOutcome | None = None) -> bool:
     """Write the result and its ``figures`` ((name, units) -> plotly JSON) and mark the analysis succeeded,
     in one transaction. A rerun replaces the rows (unique ``analysis_id``), so the database ends in the same
     state; a stale attempt writes nothing."""
@@ -255,7 +283,22 @@ def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, An
         for (name, units), body in (figures or {}).items():
             s.add(AnalysisFigureRow(analysis_id=c.analysis_id, agency_id=c.agency_id, name=name, units=units,
                                     body=body))
+        if study is not None:
+            _store_study_day(s, c, study)
     return True
+
+
+def _store_study_day(s: Session, c: Claim, study: StudyOutcome) -> None:
+    """A study day's record, its scenario as run (calibrated) and its observed fields, in the result's
+    transaction."""
+    s.execute(update(StudyDayInput).where(StudyDayInput.analysis_id == c.analysis_id)
+              .values(record=finite_json(study.record)))
+    scenario_id = s.scalar(select(Analysis.scenario_id).where(Analysis.id == c.analysis_id))
+    s.execute(update(ScenarioRow).where(ScenarioRow.id == scenario_id)
+              .values(body=study.scenario, name=str(study.scenario.get("name", "study day"))[:200]))
+    s.execute(delete(ScenarioObserved).where(ScenarioObserved.scenario_id == scenario_id))
+    s.add(ScenarioObserved(scenario_id=scenario_id, agency_id=c.agency_id, steps=study.observed_rows,
+                           n_segments=study.n_segments, fields_npz=study.observed_npz, meta={"study_day": True}))
 
 
 def fail_unsent(s: Session, analysis_id: str, error: str) -> bool:

@@ -1,4 +1,5 @@
-"""Webhooks of an agency: its signing secret, and the delivery attempts of an analysis's or a sweep's webhook."""
+"""Webhooks of an agency: its signing secret, and the delivery attempts of an analysis's, a sweep's or a study's
+webhook."""
 
 from __future__ import annotations
 
@@ -52,3 +53,12 @@ def list_sweep_webhooks(sweep_id: str, repo: RepoDep) -> WebhookDeliveries:
     if sweep is None:
         raise not_found("sweep", sweep_id)
     return _deliveries(repo, WebhookDelivery.sweep_id, sweep_id, sweep.webhook_state)
+
+
+@router.get("/studies/{study_id}/webhooks", response_model=WebhookDeliveries,
+            summary="The webhook of a study (study.ended, once every day has ended): its state and every attempt")
+def list_study_webhooks(study_id: str, repo: RepoDep) -> WebhookDeliveries:
+    study = repo.get_study(study_id)
+    if study is None:
+        raise not_found("study", study_id)
+    return _deliveries(repo, WebhookDelivery.study_id, study_id, study.webhook_state)

@@ -1,0 +1,337 @@
+"""What the study routes do apart from HTTP (issue 28): a study's days become analyses whose job is the
+study's per-day engine call (``ccong.study.run.compute_day``, run by ``ccong.jobs.runner``), a day already
+computed under the same content key (the same fields, parameters, options and engine) is linked instead of
+computed again; a study's rows are shaped into its day table, summary and report (``ccong.study.summary``
+and ``ccong.study.report``, the same as ``ccong study``)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from datetime import date
+from typing import Any
+
+from ccong.api import deletion, limits, services
+from ccong.api.errors import ApiError, not_found
+from ccong.api.schemas import ProgressOut
+from ccong.api.study_schema import StudyDayOut, StudyOptionsIn, StudyOut
+from ccong.api.study_upload import UploadedDay
+from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Corridor, Study, StudyDayRow
+from ccong.db.repo import Repo
+from ccong.jobs.queue import JobQueue
+from ccong.settings import Settings
+from ccong.study.days import WEEKDAYS
+from ccong.study.run import (
+    FIT_TTS_ERROR_BAR,
+    NO_CONGESTION_DELAY_MIN_PER_VEH,
+    StudyOptions,
+    content_key_of,
+    observed_bytes,
+)
+from ccong.study.summary import row_of, summary_of_rows
+
+SOURCE = "study-day"
+
+
+def study_options(settings: Settings, body: StudyOptionsIn) -> StudyOptions:
+    """The study's options within the service's limits (horizons, budgets)."""
+    analysis = limits.check_options(settings, body.analysis, "options.analysis")
+    return StudyOptions(
+        analysis=analysis, ramp_capacity_veh_h=body.ramp_capacity_veh_h,
+        fit_tts_error_bar=FIT_TTS_ERROR_BAR if body.fit_tts_error_bar is None else body.fit_tts_error_bar,
+        no_congestion_delay_min=(NO_CONGESTION_DELAY_MIN_PER_VEH if body.no_congestion_delay_min is None
+                                 else body.no_congestion_delay_min))
+
+
+def geometry_of(days: list[UploadedDay]) -> dict[str, Any]:
+    o = days[0].day.observed
+    return {"cells": int(o.cells), "segments": int(o.cells) - 2, "cell_km": float(o.cell_km),
+            "step_s": float(o.step_s), "lanes": [float(x) for x in o.lanes],
+            "on_ramp_cells": [int(i) for i, x in enumerate(o.on_ramp) if x],
+            "off_ramp_cells": [int(i) for i, x in enumerate(o.off_ramp) if x]}
+
+
+def check_on_corridor(corridor: Corridor, days: list[UploadedDay]) -> None:
+    """Every day on the stored corridor: as many segments (the fields' cells less the two boundary cells),
+    their lengths, lanes and the step."""
+    segments = corridor.definition["segments"]
+    step = float(corridor.definition.get("step_s", 10.0))
+    for u in days:
+        o, label = u.day.observed, u.day.name
+        if o.cells - 2 != len(segments):
+            raise ApiError(422, f"day {label}: cells: {o.cells - 2} segments (cells between the boundary cells) but "
+                           f"corridor '{corridor.name}' has {len(segments)}. Fix: give days of this corridor, or "
+                           "study them without corridor_id", f"{u.field}.cells")
+        if abs(o.step_s - step) > 1e-9:
+            raise ApiError(422, f"day {label}: step_s: {o.step_s:g} s but corridor '{corridor.name}' has {step:g} s. "
+                           "Fix: build the day's fields at the corridor's step", f"{u.field}.step_s")
+        for i, seg in enumerate(segments):
+            lanes = float(o.lanes[i + 1])
+            if abs(lanes - float(seg.get("lanes", lanes))) > 0.01:
+                raise ApiError(422, f"day {label}: lane_mapping: segment {i} has {lanes:g} lanes but corridor "
+                               f"'{corridor.name}' has {seg['lanes']:g}. Fix: give days of this corridor",
+                               f"{u.field}.lane_mapping")
+            if abs(float(seg.get("length_km", o.cell_km)) - o.cell_km) > 1e-6:
+                raise ApiError(422, f"day {label}: cell_km: {o.cell_km:g} km cells but corridor '{corridor.name}''s "
+                               f"segment {i} is {seg['length_km']:g} km. Fix: build the fields on the corridor's "
+                               "segments", f"{u.field}.cell_km")
+
+
+def _pending_scenario(u: UploadedDay, name: str) -> dict[str, Any]:
+    """The scenario row of a day until its job stored the scenario it ran (calibrated: unknown before)."""
+    o = u.day.observed
+    return {"name": name, "pending": "the scenario is the day's calibrated model, stored when its job ends",
+            "steps": int(o.steps) - 1, "step_s": float(o.step_s), "segments": []}
+
+
+def day_label(study_name: str, u: UploadedDay) -> str:
+    return f"{study_name} {u.day.label}" + (" (synthetic)" if u.day.synthetic else "")
+
+
+def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedDay], body: StudyOptionsIn,
+           name: str | None, corridor_id: str | None, callback_url: str | None) -> tuple[Study, dict[str, str]]:
+    """The study, its days' analyses (the new ones) and their inputs in one transaction, then the jobs
+    sent; a day computed before under the same content key is linked, not computed again."""
+    corridor = None
+    if corridor_id is not None:
+        corridor = repo.get_corridor(corridor_id)
+        if corridor is None:
+            raise not_found("corridor", corridor_id)
+        check_on_corridor(corridor, days)
+    options = study_options(settings, body)
+    for u in days:
+        limits.check_segments(settings, u.day.observed.cells - 2, f"{u.field}.cells")
+        if u.day.observed.steps - 1 > settings.max_steps:
+            raise ApiError(422, f"day {u.day.name}: steps: {u.day.observed.steps - 1} steps; the limit is "
+                           f"{settings.max_steps} (CCONG_MAX_STEPS)", f"{u.field}.steps")
+    keys = [content_key_of(u.day.observed, u.params, options) for u in days]
+    found = [repo.reusable_day(k) for k in keys]
+    quota = limits.check_active(repo, settings, sum(1 for f in found if f is None))
+    study_name = name or f"study of {len(days)} day(s) from {days[0].day.label}"
+    study = repo.add_study(study_name, corridor_id, options.as_dict(), geometry_of(days))
+    if callback_url is not None:
+        from ccong.api import webhooks
+
+        study.callback_url, study.webhook_state = callback_url, webhooks.PENDING
+    new: list[Analysis] = []
+    for u, key, reused in zip(days, keys, found, strict=True):
+        if reused is None:
+            label = day_label(study_name, u)
+            scenario = repo.add_scenario(label[:200], SOURCE, _pending_scenario(u, label), corridor_id)
+            a = repo.add_analysis(scenario.id, options.analysis.model_dump(mode="json"), label[:300],
+                                  settings.max_attempts)
+            repo.add_study_input(a.id, key, observed_bytes(u.day.observed), u.params, options.as_dict())
+            new.append(a)
+            analysis_id = a.id
+        else:
+            analysis_id = reused.id
+        repo.add_study_day(study.id, analysis_id, u.day.label, u.day.source, u.day.synthetic, reused is not None)
+    services.enqueue_committed(repo, queue, new)
+    return study, quota
+
+
+# ---- reading a study ----
+
+
+def day_status(a: Analysis) -> str:
+    if a.status == AnalysisStatus.RUNNING and a.windows_total is None:
+        return "calibrating"
+    return str(a.status)
+
+
+def status_of(counts: dict[str, int]) -> str:
+    total = sum(counts.values())
+    if counts.get(AnalysisStatus.QUEUED, 0) == total:
+        return "queued"
+    if counts.get(AnalysisStatus.QUEUED, 0) or counts.get(AnalysisStatus.RUNNING, 0):
+        return "running"
+    for s in TERMINAL:
+        if counts.get(s, 0) == total:
+            return str(s)
+    return "partial"
+
+
+@dataclass
+class StudyView:
+    """A study read once: its days with their analyses, records and summaries."""
+
+    study: Study
+    days: list[tuple[StudyDayRow, Analysis]]
+    records: dict[str, dict[str, Any] | None]
+
+    @property
+    def ended(self) -> bool:
+        return all(a.status in TERMINAL for _, a in self.days)
+
+    def rows(self) -> list[dict[str, Any]]:
+        """The day table (``ccong.study.summary.row_of``): a day that did not succeed is a failed row."""
+        out = []
+        for d, a in self.days:
+            record = self.records.get(a.id) if a.status == AnalysisStatus.SUCCEEDED else None
+            error = a.error if a.status != AnalysisStatus.SUCCEEDED else None
+            if record is None and error is None:
+                error = f"the day's analysis is {a.status}"
+            out.append(row_of(d.date, WEEKDAYS[date.fromisoformat(d.date).weekday()], d.synthetic, d.source,
+                              record, reused=d.reused, wall_s=float((record or {}).get("wall_s") or 0.0),
+                              error=error))
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return summary_of_rows(self.rows())
+
+
+def view(repo: Repo, study_id: str) -> StudyView:
+    study = repo.get_study(study_id)
+    if study is None:
+        raise not_found("study", study_id)
+    days = list(repo.study_days(study.id))
+    return StudyView(study, days, repo.study_records([a.id for _, a in days]))
+
+
+def etag(v: StudyView, *parts: str) -> str | None:
+    """The ETag of a study whose days have all ended (None while one can change)."""
+    if not v.ended:
+        return None
+    items = [v.study.id, *parts] + [f"{a.id}:{a.status}:{a.finished_at.isoformat() if a.finished_at else ''}"
+                                     for _, a in v.days]
+    return '"' + hashlib.sha256("|".join(items).encode()).hexdigest()[:32] + '"'
+
+
+def study_out(v: StudyView) -> StudyOut:
+    counts: dict[str, int] = {}
+    days = []
+    for d, a in v.days:
+        counts[a.status] = counts.get(a.status, 0) + 1
+        days.append(StudyDayOut(
+            date=d.date, weekday=WEEKDAYS[date.fromisoformat(d.date).weekday()], source=d.source,
+            synthetic=d.synthetic, analysis_id=a.id, url=f"/api/v1/analyses/{a.id}", status=day_status(a),  # type: ignore[arg-type]
+            progress=ProgressOut(windows_done=a.windows_done, windows_total=a.windows_total, elapsed_s=a.elapsed_s,
+                                 eta_s=a.eta_s),
+            reused=d.reused, error=a.error if a.status != AnalysisStatus.SUCCEEDED else None, attempts=a.attempts))
+    summary = json.loads(json.dumps(v.summary(), default=float)) if v.ended else None
+    return StudyOut(id=v.study.id, name=v.study.name, corridor_id=v.study.corridor_id, options=v.study.options,
+                    geometry=v.study.geometry, status=status_of(counts), counts=counts, days=days,  # type: ignore[arg-type]
+                    table=summary["days"] if summary else None,
+                    summary={k: val for k, val in summary.items() if k != "days"} if summary else None,
+                    synthetic_days=sum(1 for d, _ in v.days if d.synthetic), created_at=v.study.created_at)
+
+
+# ---- cancel, retry, delete ----
+
+
+def own_analyses(repo: Repo, v: StudyView) -> list[Analysis]:
+    """The study's analyses no other study links to (a day reused by another study stays with it)."""
+    return [a for _, a in v.days if repo.studies_of_analysis(a.id) == [v.study.id]]
+
+
+def cancel(repo: Repo, study_id: str) -> None:
+    v = view(repo, study_id)
+    if v.ended:
+        raise ApiError(409, f"every day of study '{study_id}' has ended; there is nothing to cancel", "study_id")
+    deletion.cancel_all(repo, own_analyses(repo, v))
+    repo.s.commit()
+
+
+def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
+    """The day's analysis queued again (a failed or cancelled day), alone."""
+    v = view(repo, study_id)
+    match = [a for d, a in v.days if d.date == day]
+    if not match:
+        dates = ", ".join(d.date for d, _ in v.days)
+        raise ApiError(404, f"study '{study_id}' has no day {day} (its days: {dates})", "date")
+    a = match[0]
+    if a.status not in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED):
+        raise ApiError(409, f"day {day} of study '{study_id}' is {a.status}; only a failed or cancelled day is "
+                       "retried", "date")
+    if not repo.retry_analysis(a.id):
+        raise ApiError(409, f"day {day} of study '{study_id}' changed meanwhile; read the study again", "date")
+    if v.study.callback_url is not None:
+        from ccong.api import webhooks
+
+        v.study.webhook_state = webhooks.PENDING  # the study ends again: its webhook is sent again
+    services.enqueue_committed(repo, queue, [a])
+
+
+def delete(repo: Repo, study_id: str) -> None:
+    """The study, with its days' analyses, results and scenarios that no other study links to (running
+    ones: cancelled first, 409 with Retry-After until they stop)."""
+    v = view(repo, study_id)
+    own = own_analyses(repo, v)
+    scenario_ids = {a.scenario_id for a in own}
+    deletion._delete_after_cancel(repo, v.study, "study", study_id, own)
+    for scenario_id in scenario_ids:
+        scenario = repo.get_scenario(scenario_id)
+        if scenario is not None and scenario.source == SOURCE:
+            repo.delete(scenario)  # cascades its analysis, result and inputs
+    repo.s.commit()
+
+
+# ---- the report and its figures ----
+
+
+def _ended_view(repo: Repo, study_id: str) -> StudyView:
+    v = view(repo, study_id)
+    if not v.ended:
+        left = sum(1 for _, a in v.days if a.status not in TERMINAL)
+        raise ApiError(409, f"study '{study_id}' has {left} day(s) still queued or running; its report is made once "
+                       "every day has ended (GET the study for their progress)", "study_id",
+                       {"Retry-After": "5"})
+    return v
+
+
+def pair_figures(repo: Repo, v: StudyView, summary: dict[str, Any], units: str) -> list[Any]:
+    """The pair's time-space diagrams (observed, without control, with control), as ``ccong study``'s."""
+    from ccong import figures
+    from ccong.result import AnalysisResult
+
+    pair = summary.get("pair")
+    if not pair:
+        return []
+    by_date = {d.date: (d, a) for d, a in v.days}
+    out = []
+    for day in pair["dates"]:
+        d, a = by_date[day]
+        row = repo.get_result(a.id)
+        if row is None:
+            continue
+        fig = figures.time_space(AnalysisResult.from_stored(row.data, row.fields_npz), units)
+        tag = " (synthetic day)" if d.synthetic else ""
+        cc = float(row.summary.get("controllable_congestion") or 0.0)
+        weekday = WEEKDAYS[date.fromisoformat(day).weekday()]
+        fig.update_layout(title=f"{day} ({weekday}){tag}: controllable congestion {100 * cc:.0f} %")
+        out.append(fig)
+    return out
+
+
+def figure_json(repo: Repo, study_id: str, name: str, units: str) -> bytes:
+    from ccong.study.report import bar_chart
+
+    v = _ended_view(repo, study_id)
+    summary = v.summary()
+    if name == "delay-bars":
+        return str(bar_chart(summary["days"], units).to_json()).encode()
+    figs = pair_figures(repo, v, summary, units)
+    index = int(name.rsplit("-", 1)[1]) - 1
+    if index >= len(figs):
+        raise ApiError(404, f"study '{study_id}' has no pair of congested days (it needs two), so no figure "
+                       f"'{name}'", "name")
+    return str(figs[index].to_json()).encode()
+
+
+def report(repo: Repo, study_id: str, fmt: str, units: str) -> tuple[bytes, str]:
+    """The report as ``ccong study`` writes it: one offline HTML document, the day table as CSV, or the
+    JSON of the table and every figure; with its media type."""
+    from ccong.study.report import bar_chart, report_html, table_csv_text
+
+    v = _ended_view(repo, study_id)
+    summary = v.summary()
+    if fmt == "csv":
+        return table_csv_text(summary["days"]).encode(), "text/csv; charset=utf-8"
+    if fmt == "json":
+        doc = {**summary, "id": v.study.id, "name": v.study.name, "options": v.study.options,
+               "fit_tts_error_bar": v.study.options.get("fit_tts_error_bar"),
+               "no_congestion_delay_min": v.study.options.get("no_congestion_delay_min")}
+        return json.dumps(doc, default=float).encode(), "application/json"
+    page = report_html(summary, bar_chart(summary["days"], units), pair_figures(repo, v, summary, units))
+    return page.encode(), "text/html; charset=utf-8"

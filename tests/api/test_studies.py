@@ -1,0 +1,334 @@
+"""/api/v1/studies on real PostgreSQL and Redis: a study of observed days (11/30, cut short, and synthetic days
+made by its calibrated model, tests/fixtures/study_days.py), each day's job run by the job function the
+workers run (``run_job``); its table, summary, report and figures; a re-submission that computes only the day
+added; a failed day kept and retried alone; cancel and delete; and the bad input refused with nothing stored."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from fixtures.observed import truncated_i24
+from fixtures.study_days import STUDY_DAYS, make_day
+from sqlalchemy import func, select
+
+from ccong.api.schemas import CORRIDOR_FIELDS
+from ccong.builtin import synthetic_bottleneck
+from ccong.db.models import Analysis, ScenarioRow, Study, StudyDayInput
+from ccong.db.session import session_scope
+from ccong.jobs.runner import run_job
+from ccong.options import AnalysisOptions
+from ccong.settings import Settings
+from ccong.study.days import day_from_folder
+from ccong.study.run import StudyOptions, run_study
+from ccong.study.summary import study_summary
+
+STEPS = 30
+OPTIONS = {"analysis": {"np": 10, "nc": 5}}
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+LIGHT, MILD, QUIET = STUDY_DAYS[0], STUDY_DAYS[2], STUDY_DAYS[3]
+
+
+def zipped(folder: Path, name: str | None = None) -> tuple[str, bytes, str]:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.iterdir()):
+            z.write(p, p.name)
+    return (name or f"{folder.name}.zip", buf.getvalue(), "application/zip")
+
+
+@pytest.fixture(scope="module")
+def days(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """11/30 (real) and three synthetic days, each a folder with the calibrated parameters beside the fields
+    (given parameters: the days are not calibrated, which keeps the test short)."""
+    root = tmp_path_factory.mktemp("study-days")
+    fields, params = truncated_i24(root / "src", steps=STEPS)
+    real = root / "i24-westbound-2022-11-30"
+    shutil.copytree(fields, real)
+    out = {"2022-11-30": real}
+    for spec in (LIGHT, MILD, QUIET):
+        folder = make_day(spec, root, STEPS)
+        out[spec.date] = folder
+    for folder in out.values():
+        shutil.copyfile(params, folder / "params.json")
+    return out
+
+
+def post(client: TestClient, parts: list[tuple[str, tuple[str, bytes, str]]], **data: str) -> Any:
+    return client.post("/api/v1/studies", files=parts, data={"options": json.dumps(OPTIONS), **data})
+
+
+def run_days(settings: Settings, study: dict[str, Any]) -> None:
+    for day in study["days"]:
+        if day["status"] == "queued":
+            run_job(day["analysis_id"], settings.database_url, 1.0)
+
+
+def stored(settings: Settings, agency_id: str) -> tuple[int, int, int, int]:
+    with session_scope(settings.database_url) as s:
+        return tuple(int(s.scalar(select(func.count()).select_from(m).where(m.agency_id == agency_id)) or 0)
+                     for m in (Study, Analysis, ScenarioRow, StudyDayInput))  # type: ignore[return-value]
+
+
+def test_a_study_runs_one_job_per_day_and_reports_as_ccong_study(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path], tmp_path: Path
+) -> None:
+    chosen = ["2022-11-30", LIGHT.date, QUIET.date]
+    r = post(client, [("days", zipped(days[d])) for d in chosen], name="I-24 three days")
+    assert r.status_code == 202, r.text
+    study = r.json()
+    assert r.headers["Location"] == f"/api/v1/studies/{study['id']}"
+    assert study["status"] == "queued" and study["table"] is None and study["summary"] is None
+    assert [d["date"] for d in study["days"]] == chosen
+    assert [d["synthetic"] for d in study["days"]] == [False, True, True] and study["synthetic_days"] == 2
+    assert all(d["status"] == "queued" and not d["reused"] for d in study["days"])
+    assert study["geometry"]["cells"] == 16 and study["options"]["analysis"]["np"] == 10
+
+    run_days(api_settings, study)
+    r = client.get(f"/api/v1/studies/{study['id']}")
+    assert r.status_code == 200
+    done = r.json()
+    assert done["status"] == "succeeded", done
+    assert all(d["status"] == "succeeded" and d["progress"]["windows_done"] == d["progress"]["windows_total"]
+               for d in done["days"])
+    rows = {row["date"]: row for row in done["table"]}
+    assert rows[QUIET.date]["controllable_congestion"] == 0.0 and "uncongested" in rows[QUIET.date]["flags"]
+    assert "no MPC" in rows[QUIET.date]["reason"]
+    assert "synthetic" in rows[LIGHT.date]["flags"] and "synthetic" not in rows["2022-11-30"]["flags"]
+    assert rows["2022-11-30"]["params"] == "given" and rows["2022-11-30"]["controllable_congestion"] > 0
+
+    # each day links to its analysis, whose result is the day's row
+    for day in done["days"]:
+        a = client.get(day["url"]).json()
+        assert a["status"] == "succeeded"
+        assert a["result"]["controllable_congestion"] == rows[day["date"]]["controllable_congestion"]
+
+    # the same days through `ccong study`'s engine (run_study): the same table, to the digit
+    local = [day_from_folder(days[d]) for d in chosen]
+    options = StudyOptions(analysis=AnalysisOptions.model_validate({**OPTIONS["analysis"],
+                                                                    "max_total_s": api_settings.max_analysis_s}))
+    engine = study_summary(run_study(local, options, tmp_path / "cache"))
+    for row in engine["days"]:
+        for key in ("uncontrolled_tts_veh_h", "controlled_tts_veh_h", "controllable_congestion", "tts_error",
+                    "delay_per_vehicle_min", "flags"):
+            assert rows[row["date"]][key] == row[key], (row["date"], key)
+    assert done["summary"]["weighted_mean_cc"] == engine["weighted_mean_cc"]
+    assert done["summary"]["synthetic_days"] == 2 and done["summary"]["yearly"]["synthetic_days"] == 2
+
+    # an ended study is immutable: its ETag answers 304
+    tag = r.headers["ETag"]
+    assert client.get(f"/api/v1/studies/{study['id']}", headers={"If-None-Match": tag}).status_code == 304
+
+    html = client.get(f"/api/v1/studies/{study['id']}/report")
+    assert html.status_code == 200 and html.headers["content-type"].startswith("text/html")
+    assert "2 of 3 days are synthetic" in html.text and "plotly" in html.text.lower()
+    csv_text = client.get(f"/api/v1/studies/{study['id']}/report", params={"format": "csv"}).text
+    assert csv_text.splitlines()[0].startswith("date,weekday,synthetic") and len(csv_text.splitlines()) == 4
+    doc = client.get(f"/api/v1/studies/{study['id']}/report", params={"format": "json"}).json()
+    assert [row["date"] for row in doc["days"]] == chosen and doc["options"]["analysis"]["np"] == 10
+    bars = client.get(f"/api/v1/studies/{study['id']}/figures/delay-bars")
+    assert bars.status_code == 200 and bars.json()["data"]
+    # two congested days: the pair is 11/30 and the light day, each as time-space diagrams
+    assert sorted(done["summary"]["pair"]["dates"]) == ["2022-11-30", LIGHT.date]
+    pair = client.get(f"/api/v1/studies/{study['id']}/figures/pair-1").json()
+    assert pair["data"] and "controllable congestion" in pair["layout"]["title"]["text"]
+
+    listed = client.get("/api/v1/studies").json()
+    assert listed["total"] == 1 and listed["items"][0]["id"] == study["id"]
+
+
+def test_a_resubmission_with_one_more_day_computes_that_day_only(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path]
+) -> None:
+    first = post(client, [("days", zipped(days[d])) for d in ("2022-11-30", QUIET.date)]).json()
+    run_days(api_settings, first)
+    before = stored(api_settings, agency[0])
+    again = post(client, [("days", zipped(days[d])) for d in ("2022-11-30", QUIET.date, MILD.date)])
+    assert again.status_code == 202, again.text
+    body = again.json()
+    assert [d["reused"] for d in body["days"]] == [True, False, True]  # by date: 11/30, 12/07, 12/08
+    assert [d["status"] for d in body["days"]] == ["succeeded", "queued", "succeeded"]
+    after = stored(api_settings, agency[0])
+    assert after[1] - before[1] == 1 and after[3] - before[3] == 1  # one analysis and its inputs, no more
+    run_days(api_settings, body)
+    assert client.get(f"/api/v1/studies/{body['id']}").json()["status"] == "succeeded"
+    # other options are other days
+    other = client.post("/api/v1/studies", files=[("days", zipped(days[QUIET.date]))],
+                        data={"options": json.dumps({"analysis": {"np": 12, "nc": 6}})}).json()
+    assert [d["reused"] for d in other["days"]] == [False]
+
+
+def test_a_failed_day_does_not_fail_the_study_and_is_retried_alone(
+    client: TestClient, api_settings: Settings, days: dict[str, Path], tmp_path: Path
+) -> None:
+    bad = tmp_path / "2022-12-01"
+    shutil.copytree(days["2022-11-30"], bad)
+    p = json.loads((bad / "params.json").read_text())
+    p["segments"] = p["segments"][:3]  # 3 segments for 14 modelled cells: the day's job fails
+    (bad / "params.json").write_text(json.dumps(p))
+    study = post(client, [("days", zipped(days[QUIET.date])), ("days", zipped(bad))]).json()
+    run_days(api_settings, study)
+    body = client.get(f"/api/v1/studies/{study['id']}").json()
+    assert body["status"] == "partial"
+    failed = next(d for d in body["days"] if d["date"] == "2022-12-01")
+    assert failed["status"] == "failed" and "segments" in failed["error"]
+    row = next(r for r in body["table"] if r["date"] == "2022-12-01")
+    assert "failed" in row["flags"] and row["error"] == failed["error"]
+    assert body["summary"]["failed_days"] == 1
+    assert client.get(f"/api/v1/studies/{study['id']}/report").status_code == 200  # a failed day is in the report
+
+    r = client.post(f"/api/v1/studies/{study['id']}/days/2022-12-01/retry")
+    assert r.status_code == 202, r.text
+    retried = next(d for d in r.json()["days"] if d["date"] == "2022-12-01")
+    assert retried["status"] == "queued" and retried["attempts"] == 0 and r.json()["status"] == "running"
+    quiet = next(d for d in r.json()["days"] if d["date"] == QUIET.date)
+    assert quiet["status"] == "succeeded"  # the other day is untouched
+    ok = client.post(f"/api/v1/studies/{study['id']}/days/{QUIET.date}/retry")
+    assert ok.status_code == 409 and ok.json()["errors"][0]["field"] == "date"
+    assert client.post(f"/api/v1/studies/{study['id']}/days/2023-01-01/retry").status_code == 404
+    # the report waits for the retried day
+    assert client.get(f"/api/v1/studies/{study['id']}/report").status_code == 409
+
+
+def test_cancel_and_delete_a_study(
+    client: TestClient, other_client: TestClient, api_settings: Settings, agency: tuple[str, str],
+    days: dict[str, Path]
+) -> None:
+    study = post(client, [("days", zipped(days[d])) for d in ("2022-11-30", LIGHT.date)]).json()
+    assert other_client.get(f"/api/v1/studies/{study['id']}").status_code == 404
+    assert other_client.delete(f"/api/v1/studies/{study['id']}").status_code == 404
+    r = client.post(f"/api/v1/studies/{study['id']}/cancel")
+    assert r.status_code == 200 and r.json()["status"] == "cancelled"
+    assert client.post(f"/api/v1/studies/{study['id']}/cancel").status_code == 409
+    assert client.delete(f"/api/v1/studies/{study['id']}").status_code == 204
+    assert client.get(f"/api/v1/studies/{study['id']}").status_code == 404
+    assert stored(api_settings, agency[0]) == (0, 0, 0, 0)
+
+
+def test_a_retried_submission_with_an_idempotency_key_creates_one_study(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path]
+) -> None:
+    import httpx
+
+    request = httpx.Request("POST", "http://x/api/v1/studies", files=[("days", zipped(days[QUIET.date]))],
+                            data={"options": json.dumps(OPTIONS)})
+    body, ctype = request.read(), request.headers["content-type"]  # one body, sent twice
+    headers = {"Idempotency-Key": "study-once", "Content-Type": ctype}
+    first = client.post("/api/v1/studies", content=body, headers=headers)
+    second = client.post("/api/v1/studies", content=body, headers=headers)
+    assert first.status_code == second.status_code == 202
+    assert first.json()["id"] == second.json()["id"] and second.headers.get("Idempotent-Replayed") == "true"
+    assert stored(api_settings, agency[0])[0] == 1
+
+
+# ---- bad input: a 422 naming the day and the field; nothing stored ----
+
+
+def refused(client: TestClient, settings: Settings, agency_id: str,
+            parts: list[tuple[str, tuple[str, bytes, str]]], field: str, *words: str, **data: str) -> str:
+    r = client.post("/api/v1/studies", files=parts, data={"options": json.dumps(OPTIONS), **data})
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["errors"][0]["field"] == field, body
+    for w in words:
+        assert w in body["message"], (w, body["message"])
+    assert "Traceback" not in body["message"] and "/tmp" not in body["message"]
+    assert stored(settings, agency_id) == (0, 0, 0, 0)
+    return str(body["message"])
+
+
+def test_bad_days_are_refused_naming_the_day_and_the_field(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path], tmp_path: Path
+) -> None:
+    real = days["2022-11-30"]
+    ok = ("days", zipped(real))
+    other = tmp_path / "other-2022-12-01"
+    shutil.copytree(real, other)
+    for name in ("q_hat", "rho_hat", "v_hat"):
+        np.save(other / f"{name}.npy", np.load(other / f"{name}.npy")[:, :-1])
+    for name in ("lane_mapping", "on_ramp_mapping", "off_ramp_mapping"):
+        np.save(other / f"{name}.npy", np.load(other / f"{name}.npy")[:-1])
+    refused(client, api_settings, agency[0], [ok, ("days", zipped(other))], "days[1].cells",
+            "day 2022-12-01 (other-2022-12-01.zip)", "15 cells", "16")
+    # two days with one date
+    refused(client, api_settings, agency[0], [ok, ("days", zipped(real, "copy-2022-11-30.zip"))], "days[1].date",
+            "copy-2022-11-30.zip", "also the date of")
+    # an empty day: a zip without field files, and one with meta.json only
+    empty = tmp_path / "2022-12-02"
+    empty.mkdir()
+    (empty / "README").write_text("nothing here")
+    refused(client, api_settings, agency[0], [ok, ("days", zipped(empty))], "days[1]", "2022-12-02.zip",
+            "no observed-field file")
+    (empty / "meta.json").write_text("{}")
+    refused(client, api_settings, agency[0], [ok, ("days", zipped(empty))], "days[1].fields", "day 2022-12-02.zip",
+            "q_hat")
+    # no day at all, and bad options
+    refused(client, api_settings, agency[0], [("note", ("note.txt", b"no day", "text/plain"))], "days",
+            "at least one day")
+    r = client.post("/api/v1/studies", files=[ok], data={"options": json.dumps({"analysis": {"np": -1}})})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"].startswith("options.analysis")
+    # a station file with a gap
+    rows = (EXAMPLES / "pems-i24" / "stations.txt").read_text().splitlines()
+    gap = "\n".join(r for r in rows if not r.startswith("11/30/2022 08:15:00,400004,")) + "\n"
+    meta = ("meta.txt", (EXAMPLES / "pems-i24" / "meta.txt").read_bytes(), "text/plain")
+    refused(client, api_settings, agency[0], [("stations", ("stations.txt", gap.encode(), "text/plain")),
+                                              ("meta", meta)],
+            "stations[0].station 400004 timestamp", "day 2022-11-30", "08:15",
+            direction="W", from_mile="58.8", to_mile="62.8")
+    # a corridor the days do not fit
+    body = {k: v for k, v in synthetic_bottleneck(5500, steps=40).model_dump(mode="json").items()
+            if k in CORRIDOR_FIELDS}
+    c = client.post("/api/v1/corridors", json={**body, "name": "short"})
+    assert c.status_code == 201, c.text
+    r = client.post("/api/v1/studies", files=[ok], data={"options": json.dumps(OPTIONS),
+                                                           "corridor_id": c.json()["id"]})
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "days[0].cells"
+    assert "short" in r.json()["message"]
+
+
+def test_a_study_webhook_comes_once_every_day_ended(
+    client: TestClient, api_settings: Settings, days: dict[str, Path]
+) -> None:
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+    from threading import Thread
+
+    from fixtures.service import wait_for
+
+    got: list[bytes] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:  # noqa: N802
+            got.append(self.rfile.read(int(self.headers["Content-Length"])))
+            self.send_response(204)
+            self.end_headers()
+
+        def log_message(self, *args: Any) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/hook"
+        bad = client.post("/api/v1/studies", files=[("days", zipped(days[QUIET.date]))],
+                          data={"options": json.dumps(OPTIONS), "callback_url": "ftp://x/y"})
+        assert bad.status_code == 422 and bad.json()["errors"][0]["field"] == "callback_url"
+        study = post(client, [("days", zipped(days[d])) for d in ("2022-11-30", QUIET.date)], callback_url=url).json()
+        quiet = next(d for d in study["days"] if d["date"] == QUIET.date)
+        run_job(quiet["analysis_id"], api_settings.database_url, 1.0)
+        assert client.get(f"/api/v1/studies/{study['id']}/webhooks").json()["state"] == "pending"  # one day queued
+        assert client.post(f"/api/v1/studies/{study['id']}/cancel").json()["status"] == "partial"
+        wait_for(lambda: client.get(f"/api/v1/studies/{study['id']}/webhooks").json()["state"] == "delivered", 30,
+                 "the study's webhook")
+        assert len(got) == 1
+        event = json.loads(got[0])
+        assert event["event"] == "study.ended" and event["counts"] == {"succeeded": 1, "cancelled": 1}
+        assert event["synthetic_days"] == 1 and event["url"] == f"/api/v1/studies/{study['id']}"
+    finally:
+        server.shutdown()
