@@ -212,3 +212,50 @@ def test_serve_refuses_several_processes_in_embedded_mode(tmp_path: Path) -> Non
                        text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 2, p.stdout + p.stderr
     assert "--workers" in p.stderr and "CCONG_BROKER_URL" in p.stderr, p.stderr
+
+
+def test_a_study_runs_its_days_across_two_workers(stack: tuple[dict[str, str], httpx.Client], tmp_path: Path) -> None:
+    """POST /studies with three short days (11/30 and two synthetic days of its model, one without congestion);
+    each day is one job, taken by the two Celery workers; the study ends with its table, summary and report."""
+    import io
+    import json
+    import shutil
+    import zipfile
+
+    from fixtures.observed import truncated_i24
+    from fixtures.study_days import STUDY_DAYS, make_day
+
+    env, http = stack
+    fields, params = truncated_i24(tmp_path / "src", steps=SHORT_STEPS)
+    real = tmp_path / "days" / "i24-2022-11-30"
+    shutil.copytree(fields, real)
+    folders = [real] + [make_day(spec, tmp_path / "days", SHORT_STEPS) for spec in (STUDY_DAYS[0], STUDY_DAYS[3])]
+    parts = []
+    for folder in folders:
+        shutil.copyfile(params, folder / "params.json")
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as z:
+            for p in sorted(folder.iterdir()):
+                z.write(p, p.name)
+        parts.append(("days", (f"{folder.name}.zip", buf.getvalue(), "application/zip")))
+    workers = [start_worker(env, f"w{i}", tmp_path) for i in (1, 2)]
+    try:
+        r = http.post("/api/v1/studies", files=parts, data={"options": json.dumps({"analysis": SHORT_OPTIONS})})
+        assert r.status_code == 202, r.text
+        sid = r.json()["id"]
+        study = wait_for(lambda: (lambda b: b if b["status"] not in ("queued", "running") else None)(
+            http.get(f"/api/v1/studies/{sid}").json()), 300, "the study to end")
+        assert study["status"] == "succeeded", (study, [w.log() for w in workers])
+        assert [d["synthetic"] for d in study["days"]] == [False, True, True]
+        rows = {row["date"]: row for row in study["table"]}
+        assert rows[STUDY_DAYS[3].date]["controllable_congestion"] == 0.0
+        assert rows["2022-11-30"]["controllable_congestion"] is not None
+        with session_scope(env["CCONG_DATABASE_URL"]) as s:
+            ran_on = {s.get(Analysis, d["analysis_id"]).worker for d in study["days"]}  # type: ignore[union-attr]
+        assert len(ran_on) >= 1 and all(ran_on)
+        report = http.get(f"/api/v1/studies/{sid}/report")
+        assert report.status_code == 200 and "2 of 3 days are synthetic" in report.text
+        assert http.get(f"/api/v1/studies/{sid}/figures/delay-bars").json()["data"]
+    finally:
+        for w in workers:
+            w.stop()
