@@ -11,6 +11,7 @@ import * as analysis from './pages/analysis.js';
 import * as portfolio from './pages/portfolio.js';
 import * as sweeps from './pages/sweeps.js';
 import * as plan from './pages/plan.js';
+import * as studies from './pages/studies.js';
 
 const ROUTES = [
   [/^\/?$/, corridors.list, 'corridors'],
@@ -22,6 +23,8 @@ const ROUTES = [
   [/^\/portfolio\/?$/, portfolio.render, 'portfolio'],
   [/^\/sweeps\/?$/, sweeps.list, 'sweeps'],
   [/^\/sweeps\/([\w-]+)$/, sweeps.detail, 'sweeps'],
+  [/^\/studies\/?$/, studies.list, 'studies'],
+  [/^\/studies\/([\w-]+)$/, studies.detail, 'studies'],
   [/^\/scenarios\/([\w-]+)\/plan$/, plan.render, 'corridors'],
 ];
 
