@@ -232,7 +232,10 @@ GROUP_COLOURS = ("#1565c0", "#2e7d32", "#ef6c00", "#6a1b9a", "#00838f", "#ad1457
 
 def decision_group(point: dict[str, Any]) -> str:
     """A point's group on the decision chart: its intervention set and, when not TTS, the measure optimised
-    ("VSL", "VSL + RM", "VSL, CO2-optimal"); points without either (older analyses) are speed limits for TTS."""
+    ("VSL", "VSL + RM", "VSL, CO2-optimal"); points without either (older analyses) are speed limits for TTS.
+    A study's days are grouped by their corridor instead (``group``: "study days: <corridor>")."""
+    if point.get("group"):
+        return str(point["group"])
     names = point.get("interventions") or ["vsl"]
     text = " + ".join({"vsl": "VSL", "rm": "RM"}.get(str(n), str(n).upper()) for n in names)
     measure = point.get("measure") or "tts"
@@ -248,7 +251,8 @@ def decision_groups(points: list[dict[str, Any]]) -> list[tuple[str, list[dict[s
     out = []
     for i, (name, members) in enumerate(groups.items()):
         colour = GROUP_COLOURS[i % len(GROUP_COLOURS)]
-        out.append((name if len(groups) > 1 else "analyses", [{**p, "_colour": colour} for p in members]))
+        alone = len(groups) == 1 and not members[0].get("group")  # a study's days keep their corridor's name
+        out.append(("analyses" if alone else name, [{**p, "_colour": colour} for p in members]))
     return out
 
 

@@ -332,3 +332,21 @@ def test_a_study_webhook_comes_once_every_day_ended(
         assert event["synthetic_days"] == 1 and event["url"] == f"/api/v1/studies/{study['id']}"
     finally:
         server.shutdown()
+
+
+def test_a_study_day_is_not_deleted_or_analysed_on_its_own_and_groups_on_the_decision_chart(
+    client: TestClient, api_settings: Settings, days: dict[str, Path]
+) -> None:
+    study = post(client, [("days", zipped(days[d])) for d in ("2022-11-30", LIGHT.date)], name="I-24 pair").json()
+    day = study["days"][0]
+    scenario_id = client.get(day["url"]).json()["scenario_id"]
+    r = client.post("/api/v1/analyses", json={"scenario_id": scenario_id, "options": OPTIONS["analysis"]})
+    assert r.status_code == 409 and r.json()["errors"][0]["field"] == "scenario_id"
+    r = client.delete(day["url"])
+    assert r.status_code == 409 and study["id"] in r.json()["message"]
+    run_days(api_settings, study)
+    chart = client.get("/api/v1/decision-chart").json()
+    groups = {t.get("name") for t in chart["data"] if t.get("mode") == "markers+text"}
+    assert "study days: I-24 pair" in groups
+    # the day's scenario is its model as run now: a stored scenario like any other
+    assert client.get(f"/api/v1/scenarios/{scenario_id}").json()["n_segments"] == 14

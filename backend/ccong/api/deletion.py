@@ -32,7 +32,7 @@ def cancel_all(repo: Repo, analyses: Sequence[Analysis]) -> list[Analysis]:
     return running
 
 
-def _delete_after_cancel(repo: Repo, row: Base, what: str, id_: str, analyses: Sequence[Analysis]) -> None:
+def delete_after_cancel(repo: Repo, row: Base, what: str, id_: str, analyses: Sequence[Analysis]) -> None:
     running = cancel_all(repo, analyses)
     if running:
         repo.s.commit()  # the cancels hold even though nothing is deleted yet
@@ -48,14 +48,14 @@ def delete_corridor(repo: Repo, corridor_id: str) -> None:
     row = repo.get_corridor(corridor_id)
     if row is None:
         raise not_found("corridor", corridor_id)
-    _delete_after_cancel(repo, row, "corridor", corridor_id, repo.analyses_of(corridor_id=corridor_id))
+    delete_after_cancel(repo, row, "corridor", corridor_id, repo.analyses_of(corridor_id=corridor_id))
 
 
 def delete_scenario(repo: Repo, scenario_id: str) -> None:
     row = repo.get_scenario(scenario_id)
     if row is None:
         raise not_found("scenario", scenario_id)
-    _delete_after_cancel(repo, row, "scenario", scenario_id, repo.analyses_of(scenario_ids=[scenario_id]))
+    delete_after_cancel(repo, row, "scenario", scenario_id, repo.analyses_of(scenario_ids=[scenario_id]))
 
 
 def delete_analysis(repo: Repo, analysis_id: str) -> None:
@@ -65,7 +65,11 @@ def delete_analysis(repo: Repo, analysis_id: str) -> None:
     if row.sweep_id is not None:
         raise ApiError(409, f"analysis '{analysis_id}' is one value of sweep '{row.sweep_id}'; delete the sweep "
                        f"(DELETE /api/v1/sweeps/{row.sweep_id}) or cancel it", "analysis_id")
-    _delete_after_cancel(repo, row, "analysis", analysis_id, [row])
+    studies = repo.studies_of_analysis(analysis_id)
+    if studies:
+        raise ApiError(409, f"analysis '{analysis_id}' is a day of study '{studies[0]}'; delete the study "
+                       f"(DELETE /api/v1/studies/{studies[0]}) or cancel it", "analysis_id")
+    delete_after_cancel(repo, row, "analysis", analysis_id, [row])
 
 
 def delete_sweep(repo: Repo, sweep_id: str) -> None:
@@ -75,7 +79,7 @@ def delete_sweep(repo: Repo, sweep_id: str) -> None:
     analyses = repo.analyses_of(sweep_id=sweep_id)
     # the scenarios made for the sweep's values (not the stored scenario it was built from) go with it
     own = {a.scenario_id for a in analyses} - {row.scenario_id}
-    _delete_after_cancel(repo, row, "sweep", sweep_id, analyses)
+    delete_after_cancel(repo, row, "sweep", sweep_id, analyses)
     for scenario_id in own:
         scenario = repo.get_scenario(scenario_id)
         if scenario is not None and scenario.source != "json" and scenario.source != "observed" \

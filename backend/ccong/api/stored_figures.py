@@ -103,10 +103,13 @@ _POINTS: dict[str, dict[str, dict[str, Any] | None]] = {}
 _POINTS_LOCK = threading.Lock()
 
 
-def decision_point(a: Analysis, summary: dict[str, Any]) -> dict[str, Any] | None:
+def decision_point(a: Analysis, summary: dict[str, Any], corridor: str | None = None) -> dict[str, Any] | None:
+    """An analysis's point; ``corridor``: the corridor of the study it is a day of (the chart groups a
+    study's days by corridor)."""
     if summary.get("delay_per_vehicle_min") is None or summary.get("controllable_congestion") is None:
         return None
     return {
+        "group": f"study days: {corridor}" if corridor is not None else None,
         "id": a.id,
         "label": a.label,
         "sweep_id": a.sweep_id,
@@ -126,7 +129,9 @@ def decision_points(repo: Repo) -> list[dict[str, Any]]:
         known = dict(_POINTS.get(repo.agency_id, {}))
     missing = [i for i in ids if i not in known]
     if missing:
-        known.update((a.id, decision_point(a, summary)) for a, summary in repo.finished_with_summary(among=missing))
+        studies = repo.study_day_corridors(missing)
+        known.update((a.id, decision_point(a, summary, studies.get(a.id)))
+                     for a, summary in repo.finished_with_summary(among=missing))
     current = {i: known[i] for i in ids if i in known}
     with _POINTS_LOCK:
         _POINTS[repo.agency_id] = current

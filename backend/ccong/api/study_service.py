@@ -259,7 +259,7 @@ def delete(repo: Repo, study_id: str) -> None:
     v = view(repo, study_id)
     own = own_analyses(repo, v)
     scenario_ids = {a.scenario_id for a in own}
-    deletion._delete_after_cancel(repo, v.study, "study", study_id, own)
+    deletion.delete_after_cancel(repo, v.study, "study", study_id, own)
     for scenario_id in scenario_ids:
         scenario = repo.get_scenario(scenario_id)
         if scenario is not None and scenario.source == SOURCE:

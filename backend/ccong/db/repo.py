@@ -435,3 +435,20 @@ class Repo:
         )
         self.s.flush()
         return bool(getattr(res, "rowcount", 0))
+
+    def study_day_corridors(self, analysis_ids: Sequence[str]) -> dict[str, str]:
+        """For each of these analyses that is a study's day: its study's corridor as the decision chart names
+        it (the stored corridor's name, else the study's name), so that a study's days group by corridor."""
+        if not analysis_ids:
+            return {}
+        rows = self.s.execute(
+            select(StudyDayRow.analysis_id, Corridor.name, Study.name)
+            .join(Study, Study.id == StudyDayRow.study_id)
+            .outerjoin(Corridor, Corridor.id == Study.corridor_id)
+            .where(StudyDayRow.agency_id == self.agency_id, StudyDayRow.analysis_id.in_(list(analysis_ids)))
+            .order_by(Study.created_at)
+        ).all()
+        out: dict[str, str] = {}
+        for analysis_id, corridor, study in rows:
+            out.setdefault(analysis_id, corridor or study)
+        return out

@@ -53,6 +53,9 @@ def create_analysis(body: AnalysisCreate, repo: RepoDep, settings: SettingsDep, 
         found = repo.get_scenario(body.scenario_id)
         if found is None:
             raise not_found("scenario", body.scenario_id)
+        if found.body.get("pending"):
+            raise ApiError(409, f"scenario '{body.scenario_id}' is a study's day whose model is stored when its job "
+                           "ends (it is calibrated there); analyse it once the day has succeeded", "scenario_id")
         stored = Scenario.model_validate(found.body)
         limits.check_scenario(settings, stored, "scenario.")
         _check_interventions(stored, options.interventions)
