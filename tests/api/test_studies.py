@@ -350,3 +350,69 @@ def test_a_study_day_is_not_deleted_or_analysed_on_its_own_and_groups_on_the_dec
     assert "study days: I-24 pair" in groups
     # the day's scenario is its model as run now: a stored scenario like any other
     assert client.get(f"/api/v1/scenarios/{scenario_id}").json()["n_segments"] == 14
+
+
+def test_migration_0007_matches_the_models_and_goes_down_and_up(pg_url: str) -> None:
+    from alembic import command
+    from alembic.autogenerate import compare_metadata
+    from alembic.config import Config
+    from alembic.migration import MigrationContext
+    from fixtures.service import REPO, alembic_upgrade, create_database, drop_database
+    from sqlalchemy import create_engine, inspect
+
+    from ccong.db.models import Base
+
+    url = create_database("ccong_mig7")
+    try:
+        alembic_upgrade(url)
+        engine = create_engine(url)
+        with engine.connect() as conn:
+            assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
+        cfg = Config(str(REPO / "alembic.ini"))
+        cfg.set_main_option("sqlalchemy.url", url)
+        cfg.attributes["configure_logger"] = False
+        command.downgrade(cfg, "0006")
+        assert not {"studies", "study_days", "study_day_inputs"} & set(inspect(engine).get_table_names())
+        assert "study_id" not in {c["name"] for c in inspect(engine).get_columns("webhook_deliveries")}
+        command.upgrade(cfg, "head")
+        assert {"studies", "study_days", "study_day_inputs"} <= set(inspect(engine).get_table_names())
+        engine.dispose()
+    finally:
+        drop_database(url)
+
+
+def test_a_station_file_of_one_date_is_a_day_calibrated_by_its_job(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str]
+) -> None:
+    meta = ("meta.txt", (EXAMPLES / "pems-i24" / "meta.txt").read_bytes(), "text/plain")
+    stations = ("stations.txt", (EXAMPLES / "pems-i24" / "stations.txt").read_bytes(), "text/plain")
+    r = client.post("/api/v1/studies", files=[("stations", stations), ("meta", meta)],
+                    data={"direction": "W", "from_mile": "58.8", "to_mile": "62.8", "options": json.dumps(OPTIONS)})
+    assert r.status_code == 202, r.text
+    (day,) = r.json()["days"]
+    assert day["date"] == "2022-11-30" and day["source"] == "stations.txt 2022-11-30" and not day["synthetic"]
+    with session_scope(api_settings.database_url) as s:
+        params = s.scalar(select(StudyDayInput.params).where(StudyDayInput.analysis_id == day["analysis_id"]))
+    assert params is None  # no parameters: the day's job calibrates it
+    assert client.post(f"/api/v1/studies/{r.json()['id']}/cancel").json()["days"][0]["status"] == "cancelled"
+
+
+def test_a_day_without_parameters_is_calibrated_by_its_job_as_by_ccong_study(
+    client: TestClient, api_settings: Settings, tmp_path: Path
+) -> None:
+    fields, _ = truncated_i24(tmp_path / "src", steps=40)
+    folder = tmp_path / "i24-2022-11-30"
+    shutil.copytree(fields, folder)
+    study = post(client, [("days", zipped(folder))]).json()
+    (day,) = study["days"]
+    assert run_job(day["analysis_id"], api_settings.database_url, 1.0) == "succeeded"
+    (row,) = client.get(f"/api/v1/studies/{study['id']}").json()["table"]
+    assert row["params"] == "calibrated" and row["tts_error"] is not None
+    options = StudyOptions(analysis=AnalysisOptions.model_validate({**OPTIONS["analysis"],
+                                                                    "max_total_s": api_settings.max_analysis_s}))
+    (engine,) = study_summary(run_study([day_from_folder(folder)], options, tmp_path / "cache"))["days"]
+    for key in ("params", "tts_error", "mape_speed", "uncontrolled_tts_veh_h", "controllable_congestion"):
+        assert row[key] == engine[key], key
+    # the day's scenario is now the calibrated model it ran
+    scenario = client.get(f"/api/v1/scenarios/{client.get(day['url']).json()['scenario_id']}").json()
+    assert scenario["n_segments"] == 14 and scenario["source"] == "study-day"
