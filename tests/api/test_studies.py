@@ -125,6 +125,7 @@ def test_a_study_runs_one_job_per_day_and_reports_as_ccong_study(
     # an ended study is immutable: its ETag answers 304
     tag = r.headers["ETag"]
     assert client.get(f"/api/v1/studies/{study['id']}", headers={"If-None-Match": tag}).status_code == 304
+    assert "no-cache" in r.headers["Cache-Control"]  # revalidated: a retried day runs the study again
 
     html = client.get(f"/api/v1/studies/{study['id']}/report")
     assert html.status_code == 200 and html.headers["content-type"].startswith("text/html")
@@ -175,7 +176,8 @@ def test_a_failed_day_does_not_fail_the_study_and_is_retried_alone(
     (bad / "params.json").write_text(json.dumps(p))
     study = post(client, [("days", zipped(days[QUIET.date])), ("days", zipped(bad))]).json()
     run_days(api_settings, study)
-    body = client.get(f"/api/v1/studies/{study['id']}").json()
+    ended = client.get(f"/api/v1/studies/{study['id']}")
+    body, old_tag = ended.json(), ended.headers["ETag"]
     assert body["status"] == "partial"
     failed = next(d for d in body["days"] if d["date"] == "2022-12-01")
     assert failed["status"] == "failed" and "segments" in failed["error"]
@@ -188,6 +190,7 @@ def test_a_failed_day_does_not_fail_the_study_and_is_retried_alone(
     assert r.status_code == 202, r.text
     retried = next(d for d in r.json()["days"] if d["date"] == "2022-12-01")
     assert retried["status"] == "queued" and retried["attempts"] == 0 and r.json()["status"] == "running"
+    assert client.get(f"/api/v1/studies/{study['id']}", headers={"If-None-Match": old_tag}).status_code == 200
     quiet = next(d for d in r.json()["days"] if d["date"] == QUIET.date)
     assert quiet["status"] == "succeeded"  # the other day is untouched
     ok = client.post(f"/api/v1/studies/{study['id']}/days/{QUIET.date}/retry")

@@ -24,6 +24,18 @@ from ccong.api.study_upload import StudyUpload, read_days
 from ccong.study.days import StationGrid
 
 router = APIRouter(tags=["studies"])
+
+
+def _cache_headers(tag: str | None) -> dict[str, str]:
+    """An ended study's answers carry its ETag and are revalidated at each use (not immutable as an ended
+    analysis's: a retried day makes the study run, and end, again)."""
+    return caching.revalidated_headers(tag) if tag is not None else caching.headers(None)
+
+
+def _unchanged(tag: str | None, if_none_match: str | None) -> Response | None:
+    if tag is None or not caching.matches(tag, if_none_match):
+        return None
+    return Response(status_code=304, headers=_cache_headers(tag))
 ERRORS: dict[int | str, dict[str, Any]] = {s: {"model": ErrorOut} for s in (404, 409, 413, 415, 422, 429, 503)}
 FORM = {
     "requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {"type": "object", "properties": {
@@ -143,10 +155,10 @@ def get_study(study_id: str, repo: RepoDep, response: Response,
               if_none_match: caching.IfNoneMatch = None) -> StudyOut | Response:
     v = study_service.view(repo, study_id)
     tag = study_service.etag(v)
-    unchanged = caching.not_modified(tag, if_none_match)
+    unchanged = _unchanged(tag, if_none_match)
     if unchanged is not None:
         return unchanged
-    response.headers.update(caching.headers(tag))
+    response.headers.update(_cache_headers(tag))
     return study_service.study_out(v)
 
 
@@ -179,11 +191,11 @@ def delete_study(study_id: str, repo: RepoDep) -> Response:
 def get_study_report(study_id: str, repo: RepoDep, format: ReportFormat = "html", units: Units = "metric",
                if_none_match: caching.IfNoneMatch = None) -> Response:
     tag = study_service.etag(study_service.view(repo, study_id), "report", format, str(units))
-    unchanged = caching.not_modified(tag, if_none_match)
+    unchanged = _unchanged(tag, if_none_match)
     if unchanged is not None:
         return unchanged
     body, media = study_service.report(repo, study_id, format, str(units))
-    headers = caching.headers(tag)
+    headers = _cache_headers(tag)
     if format != "json":
         headers["Content-Disposition"] = f'inline; filename="study-{study_id[:8]}.{format}"'
     return Response(body, media_type=media, headers=headers)
@@ -195,8 +207,8 @@ def get_study_report(study_id: str, repo: RepoDep, format: ReportFormat = "html"
 def get_study_figure(study_id: str, name: StudyFigure, repo: RepoDep, units: Units = "metric",
                if_none_match: caching.IfNoneMatch = None) -> Response:
     tag = study_service.etag(study_service.view(repo, study_id), "figure", name, str(units))
-    unchanged = caching.not_modified(tag, if_none_match)
+    unchanged = _unchanged(tag, if_none_match)
     if unchanged is not None:
         return unchanged
     return Response(study_service.figure_json(repo, study_id, name, str(units)), media_type="application/json",
-                    headers=caching.headers(tag))
+                    headers=_cache_headers(tag))
