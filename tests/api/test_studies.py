@@ -419,3 +419,17 @@ def test_a_day_without_parameters_is_calibrated_by_its_job_as_by_ccong_study(
     # the day's scenario is now the calibrated model it ran
     scenario = client.get(f"/api/v1/scenarios/{client.get(day['url']).json()['scenario_id']}").json()
     assert scenario["n_segments"] == 14 and scenario["source"] == "study-day"
+
+
+def test_two_studies_of_one_new_day_submitted_at_once_compute_it_once(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path]
+) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    part = zipped(days[LIGHT.date])
+    with ThreadPoolExecutor(4) as pool:
+        answers = list(pool.map(lambda _: post(client, [("days", part)]), range(4)))
+    assert [a.status_code for a in answers] == [202] * 4
+    assert len({a.json()["days"][0]["analysis_id"] for a in answers}) == 1
+    assert sorted(a.json()["days"][0]["reused"] for a in answers) == [False, True, True, True]
+    assert stored(api_settings, agency[0])[3] == 1  # one day's inputs, one analysis

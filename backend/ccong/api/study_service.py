@@ -108,6 +108,9 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
     keys = [content_key_of(u.day.observed, u.params, options) for u in days]
     found = [repo.reusable_day(k) for k in keys]
     quota = limits.check_active(repo, settings, sum(1 for f in found if f is None))
+    # again under the agency's lock (check_active holds it until the commit): a study of the same new day
+    # submitted meanwhile has committed its analysis, which this one then links to instead of a second
+    found = [repo.reusable_day(k) for k in keys]
     study_name = name or f"study of {len(days)} day(s) from {days[0].day.label}"
     study = repo.add_study(study_name, corridor_id, options.as_dict(), geometry_of(days))
     if callback_url is not None:
