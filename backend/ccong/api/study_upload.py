@@ -104,7 +104,7 @@ def read_days(upload: StudyUpload, settings: Settings) -> list[UploadedDay]:
         try:
             ordered = checked([u.day for u in out])
         except StudyDayError as e:
-            culprit = next((u for src, u in by_source.items() if src in e.day), None)
+            culprit = next((u for src, u in by_source.items() if e.day.endswith(f"({src})")), None)
             raise ApiError(422, str(e), f"{culprit.field if culprit else 'days'}.{e.field}") from e
     by_id = {id(u.day): u for u in out}
     return [by_id[id(d)] for d in ordered]
