@@ -188,6 +188,12 @@ def view(repo: Repo, study_id: str) -> StudyView:
     study = repo.get_study(study_id)
     if study is None:
         raise not_found("study", study_id)
+    return view_of(repo, study)
+
+
+def view_of(repo: Repo, study: Study) -> StudyView:
+    """The view of a study row already read (a list's, which must not answer 404 for a study deleted
+    between the list's query and this one)."""
     days = list(repo.study_days(study.id))
     return StudyView(study, days, repo.study_records([a.id for _, a in days]))
 

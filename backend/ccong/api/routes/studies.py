@@ -145,7 +145,7 @@ async def create_study(request: Request, repo: RepoDep, settings: SettingsDep, q
 @router.get("/studies", response_model=StudyList)
 def list_studies(repo: RepoDep, limit: int = Query(100, ge=1, le=1000),
                  offset: int = Query(0, ge=0, le=1_000_000)) -> StudyList:
-    items = [study_service.study_out(study_service.view(repo, s.id)) for s in repo.list_studies(limit, offset)]
+    items = [study_service.study_out(study_service.view_of(repo, s)) for s in repo.list_studies(limit, offset)]
     return StudyList(items=items, total=repo.count_studies(), limit=limit, offset=offset)
 
 
