@@ -5,6 +5,7 @@ request answers 503 with Retry-After."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import pytest
@@ -49,11 +50,24 @@ def test_a_connection_used_moments_ago_is_not_pinged(pg_url: str, monkeypatch: p
     engine.dispose()
 
 
+def _quiet_background_passes(app: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The app's reaper (a pass every 2 s) and webhook sender (every 0.5 s) share the pool: whichever meets
+    the dropped connection first makes the pool discard every connection, and the request under test would
+    get a fresh one. Their passes are made no-ops, and one longest interval is waited out for a pass under way."""
+    from ccong.jobs import reaper
+
+    monkeypatch.setattr(reaper, "reap", lambda *args, **kwargs: None)
+    monkeypatch.setattr(reaper, "reconcile", lambda *args, **kwargs: None)
+    monkeypatch.setattr(app.state.webhooks.dispatcher, "run_once", lambda: None)
+    time.sleep(2.5)
+
+
 def test_a_request_that_meets_a_dropped_connection_answers_503_and_the_next_one_works(
-        client: TestClient, api_settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:
+        app: Any, client: TestClient, api_settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:
     """Within the idle limit nothing pings: a request on a connection the server has just dropped answers
     503 with Retry-After (never a 500), and the request sent again is served on a new connection."""
     monkeypatch.setattr(sessions, "PING_AFTER_IDLE_S", 3600.0)
+    _quiet_background_passes(app, monkeypatch)
     assert client.get("/api/v1/analyses").status_code == 200  # a pooled connection, used moments ago
     killer = sessions.make_engine(api_settings.database_url)
     with killer.connect() as k:
