@@ -8,6 +8,7 @@ import io
 import zipfile
 from pathlib import Path
 from tempfile import TemporaryDirectory
+from typing import NamedTuple
 
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
@@ -89,6 +90,33 @@ def _number(form: object, name: str, default: float | None = None) -> float:
         raise ApiError(422, f"form field '{name}' = {raw!r} is not a number", name) from None
 
 
+class StationGridForm(NamedTuple):
+    """The grid form fields of a station upload (the fields resource's and a study's)."""
+
+    direction: str
+    from_mile: float
+    to_mile: float
+    cell_m: float
+    step_s: float
+    density_from: str
+
+
+def station_grid_form(form: object) -> StationGridForm:
+    """The grid fields of a multipart form, each checked with a message naming it."""
+    direction = str(form.get("direction") or "")  # type: ignore[attr-defined]
+    if direction.strip().lower() not in ("north", "south", "east", "west", "n", "s", "e", "w"):
+        raise ApiError(422, f"form field 'direction' = {direction!r}: give north, south, east or west", "direction")
+    density_from = str(form.get("density_from") or "auto")  # type: ignore[attr-defined]
+    if density_from not in ("auto", "flow-speed", "occupancy"):
+        raise ApiError(422, f"form field 'density_from' = {density_from!r}: give auto, flow-speed or occupancy",
+                       "density_from")
+    cell_m, step_s = _number(form, "cell_m", 400.0), _number(form, "step_s", 10.0)
+    if not (50.0 <= cell_m <= 5000.0 and 1.0 <= step_s <= 300.0):
+        raise ApiError(422, "cell_m must be in 50..5000 m and step_s in 1..300 s", "cell_m")
+    return StationGridForm(direction, _number(form, "from_mile"), _number(form, "to_mile"), cell_m, step_s,
+                           density_from)
+
+
 @router.post(
     "/stations/fields",
     summary="Loop-detector stations (PeMS 5-minute + metadata) -> observed fields (zip)",
@@ -122,19 +150,10 @@ async def station_fields(request: Request, settings: SettingsDep, _agency: Agenc
             raise ApiError(422, f"form field '{key}' must be a file (the PeMS "
                            f"{'station 5-minute file' if key == 'stations' else 'station metadata'})", key)
         files[key] = (Path(value.filename or key).name, await value.read())
-    direction = str(form.get("direction") or "")
-    if direction.strip().lower() not in ("north", "south", "east", "west", "n", "s", "e", "w"):
-        raise ApiError(422, f"form field 'direction' = {direction!r}: give north, south, east or west", "direction")
-    density_from = str(form.get("density_from") or "auto")
-    if density_from not in ("auto", "flow-speed", "occupancy"):
-        raise ApiError(422, f"form field 'density_from' = {density_from!r}: give auto, flow-speed or occupancy",
-                       "density_from")
-    cell_m, step_s = _number(form, "cell_m", 400.0), _number(form, "step_s", 10.0)
-    if not (50.0 <= cell_m <= 5000.0 and 1.0 <= step_s <= 300.0):
-        raise ApiError(422, "cell_m must be in 50..5000 m and step_s in 1..300 s", "cell_m")
+    grid = station_grid_form(form)
     data, summary = await run_in_threadpool(
-        _fields_zip, files["stations"], files["meta"], direction, _number(form, "from_mile"),
-        _number(form, "to_mile"), cell_m, step_s, density_from)
+        _fields_zip, files["stations"], files["meta"], grid.direction, grid.from_mile, grid.to_mile, grid.cell_m,
+        grid.step_s, grid.density_from)
     accept = request.headers.get("accept", "").lower()
     media_type = ZIP_TYPES[1] if ZIP_TYPES[1] in accept and ZIP_TYPES[0] not in accept else ZIP_TYPES[0]
     return Response(content=data, media_type=media_type,

@@ -17,7 +17,7 @@ from ccong.api import egress as egress_rules
 from ccong.api.deps import EgressDep, IdempotencyKey, QueueDep, RepoDep, SettingsDep
 from ccong.api.errors import ApiError, ValidationItems, validation_items
 from ccong.api.observed_upload import Part
-from ccong.api.routes.stations import _number
+from ccong.api.routes.stations import station_grid_form
 from ccong.api.schemas import ErrorOut, Units
 from ccong.api.study_schema import ReportFormat, StudyFigure, StudyList, StudyOptionsIn, StudyOut
 from ccong.api.study_upload import StudyUpload, read_days
@@ -84,19 +84,10 @@ async def _grid(form: Any) -> StationGrid | None:
         return None
     if not isinstance(meta, UploadFile):
         raise ApiError(422, "form field 'meta' must be a file (the PeMS station metadata)", "meta")
-    direction = str(form.get("direction") or "")
-    if direction.strip().lower() not in ("north", "south", "east", "west", "n", "s", "e", "w"):
-        raise ApiError(422, f"form field 'direction' = {direction!r}: give north, south, east or west", "direction")
-    density_from = str(form.get("density_from") or "auto")
-    if density_from not in ("auto", "flow-speed", "occupancy"):
-        raise ApiError(422, f"form field 'density_from' = {density_from!r}: give auto, flow-speed or occupancy",
-                       "density_from")
-    cell_m, step_s = _number(form, "cell_m", 400.0), _number(form, "step_s", 10.0)
-    if not (50.0 <= cell_m <= 5000.0 and 1.0 <= step_s <= 300.0):
-        raise ApiError(422, "cell_m must be in 50..5000 m and step_s in 1..300 s", "cell_m")
-    return StationGrid(meta=(Path(meta.filename or "meta.txt").name, await meta.read()), direction=direction,
-                       from_mile=_number(form, "from_mile"), to_mile=_number(form, "to_mile"), cell_m=cell_m,
-                       step_s=step_s, density_from=density_from)
+    grid = station_grid_form(form)
+    return StationGrid(meta=(Path(meta.filename or "meta.txt").name, await meta.read()), direction=grid.direction,
+                       from_mile=grid.from_mile, to_mile=grid.to_mile, cell_m=grid.cell_m, step_s=grid.step_s,
+                       density_from=grid.density_from)
 
 
 def _options(text: str | None) -> StudyOptionsIn:
