@@ -19,11 +19,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ccong.calibration.options import PARAM_NAMES
+
 ROOT = Path(__file__).resolve().parents[1]
 I24 = ROOT.parent / "shared" / "data" / "i24-westbound-2022-11-30"
 I24_PARAMS = ROOT / "examples" / "i24-2022-11-30-params.json"
-#: the segment parameters a fit estimates (``ccong.calibration.options.PARAM_NAMES``)
-PARAMS = ("tau_s", "nu_km2_h", "kappa_veh_km_lane", "rho_cr_veh_km_lane", "v_free_kmh", "alpha")
+#: the segment parameters a fit estimates
+PARAMS = PARAM_NAMES
 
 
 def perturbation_rows(observed: Path, params: Path, amount: float) -> list[dict[str, Any]]:

@@ -36,7 +36,7 @@ def smooth_max(a: Any, b: Any, sqrt: Callable[[Any], Any] = np.sqrt, eps: float 
     0 <= smax(a, b) - max(a, b) <= sqrt(eps) / 2, the largest where a = b; |a - b| = d away it is
     eps / (4 d) at most (3e-7 km/h for a speed 80 km/h above the floor, eps = 1e-4).
     """
-    return (a + b + sqrt((a - b) ** 2 + eps)) / 2
+    return -smooth_min(-a, -b, sqrt, eps)
 
 
 class Ops:
