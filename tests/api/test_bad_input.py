@@ -240,7 +240,7 @@ def test_a_cancelled_analysis_figure_does_not_say_to_wait(client: TestClient) ->
 
 
 def test_large_uploads_parsed_in_the_parsing_process_are_refused_the_same_way(client: TestClient) -> None:
-    from ccong.api.offload import PROCESS_BYTES
+    from ccong.api.http.offload import PROCESS_BYTES
 
     body = corridor_body() | {"steps": 8000, "demand_veh_h": [3000.5] * 8000}
     body["segments"][0]["lanes"] = "3"

@@ -22,7 +22,9 @@ import pytest
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
-from ccong.api import deps, guard, idempotency, limits
+from ccong.api import deps
+from ccong.api.http import guard, idempotency
+from ccong.api.http.body_limit import BodyLimit
 
 pytestmark = pytest.mark.service
 #: constructors whose first argument (or ``status_code=``) is the status answered
@@ -32,13 +34,13 @@ STATUS_CONSTRUCTORS = {"ApiError", "JsonProblem", "error_response", "JSONRespons
 #: so they are no status of it), its JSON parse of a body, BodyLimit, and Idempotency on POSTs under /api
 MIDDLEWARE: dict[str, list[Callable[..., Any]]] = {
     "*": [guard.RouteGuard._check],
-    "POST": [guard.RouteGuard._check_json, limits.BodyLimit.__call__, limits.BodyLimit._refuse,
+    "POST": [guard.RouteGuard._check_json, BodyLimit.__call__, BodyLimit._refuse,
              idempotency.Idempotency.__call__, idempotency._answer_existing],
-    "PUT": [guard.RouteGuard._check_json, limits.BodyLimit.__call__, limits.BodyLimit._refuse],
-    "PATCH": [guard.RouteGuard._check_json, limits.BodyLimit.__call__, limits.BodyLimit._refuse],
+    "PUT": [guard.RouteGuard._check_json, BodyLimit.__call__, BodyLimit._refuse],
+    "PATCH": [guard.RouteGuard._check_json, BodyLimit.__call__, BodyLimit._refuse],
 }
 NOT_THE_OPERATIONS = {204, 405}
-#: dependencies that open a database session: OperationalError -> 503 (ccong.api.errors)
+#: dependencies that open a database session: OperationalError -> 503 (ccong.api.http.errors)
 DATABASE_DEPENDENCIES = {deps.get_repo, deps.get_session, deps.get_agency_id}
 
 
@@ -136,9 +138,9 @@ def route_statuses(route: APIRoute, path: str, method: str) -> dict[int, str]:
         found.setdefault(route.status_code, "the route's status_code")
     if route.dependant.path_params or route.dependant.query_params or route.dependant.header_params \
             or route.dependant.body_params or calls:
-        found.setdefault(422, "request validation (ccong.api.errors)")
+        found.setdefault(422, "request validation (ccong.api.http.errors)")
     if any(c in DATABASE_DEPENDENCIES for c in calls):
-        found.setdefault(503, "a database that went away (ccong.api.errors, OperationalError)")
+        found.setdefault(503, "a database that went away (ccong.api.http.errors, OperationalError)")
     return found
 
 
@@ -179,7 +181,7 @@ def test_the_walk_reads_the_statuses_of_the_code(app: Any) -> None:
 
 def test_an_undeclared_raise_is_caught() -> None:
     """A handler that raises a status nobody declared: the walk sees it, so the first test would fail."""
-    from ccong.api.errors import ApiError
+    from ccong.api.http.errors import ApiError
 
     def handler(analysis_id: str) -> None:
         if analysis_id == "busy":

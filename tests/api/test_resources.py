@@ -11,7 +11,7 @@ import redis
 from fastapi.testclient import TestClient
 
 from ccong.api.app import create_app
-from ccong.api.schemas import CORRIDOR_FIELDS
+from ccong.api.schemas.corridors import CORRIDOR_FIELDS
 from ccong.builtin import synthetic_bottleneck
 from ccong.db.migrate import NotMigrated
 from ccong.settings import Settings

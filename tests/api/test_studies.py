@@ -19,7 +19,7 @@ from fixtures.observed import truncated_i24
 from fixtures.study_days import STUDY_DAYS, make_day
 from sqlalchemy import func, select
 
-from ccong.api.schemas import CORRIDOR_FIELDS
+from ccong.api.schemas.corridors import CORRIDOR_FIELDS
 from ccong.builtin import synthetic_bottleneck
 from ccong.db.models import Analysis, ScenarioRow, Study, StudyDayInput
 from ccong.db.session import session_scope

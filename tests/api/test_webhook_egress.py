@@ -25,8 +25,8 @@ from fastapi.testclient import TestClient
 from fixtures.egress import Guard, Server, StubResolver, numeric_only
 from fixtures.service import wait_for
 
-from ccong.api import egress
-from ccong.api.egress import AllowList, EgressPolicy, Refused
+from ccong.webhooks import egress
+from ccong.webhooks.egress import AllowList, EgressPolicy, Refused
 
 pytestmark = pytest.mark.service
 SHORT = {"np": 10, "nc": 5}

@@ -76,7 +76,7 @@ def test_builtin_analysis_through_http_and_a_celery_worker(
         fig = http.get(url + "/figures/time-space")
         assert fig.status_code == 200 and fig.json()["data"]
         # the worker stored every figure with the result, the very text the API builds from the stored row
-        from ccong.api.stored_figures import figure_json
+        from ccong.api.services.figures import figure_json
 
         with session_scope(own_pg_url) as s:
             stored = s.execute(select(AnalysisFigureRow.name, AnalysisFigureRow.units, AnalysisFigureRow.body)

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from ccong.api.caching import BytesCache
+from ccong.api.http.caching import BytesCache
 
 
 def test_concurrent_readers_of_one_key_share_one_build() -> None:

@@ -1,4 +1,4 @@
-"""The address policy of webhooks (ccong.api.egress), without a connection: every class of address that is not
+"""The address policy of webhooks (ccong.webhooks.egress), without a connection: every class of address that is not
 globally routable is refused, under every spelling the operating system's resolver reads as that address
 (decimal, hex, octal, short IPv4; IPv4 inside IPv6); URLs with another scheme or userinfo are refused; the
 operator's allow list admits what it names and nothing else; a stored error is shown in fixed words only.
@@ -12,10 +12,10 @@ import pytest
 from fixtures.egress import StubResolver, numeric_only
 from pydantic import ValidationError
 
-from ccong.api import egress
-from ccong.api.egress import AllowList, EgressPolicy, Refused
 from ccong.cli.service import _describe
 from ccong.settings import Settings
+from ccong.webhooks import egress
+from ccong.webhooks.egress import AllowList, EgressPolicy, Refused
 
 #: (the URL's host, the class refused): every class, and the spellings of IPv4 that inet_aton takes
 REFUSED = [

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from ccong.api.jsonbody import MAX_DEPTH, JsonProblem, loads_strict
+from ccong.api.http.jsonbody import MAX_DEPTH, JsonProblem, loads_strict
 
 
 def refusal(text: str) -> JsonProblem:

@@ -16,10 +16,9 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
-from sqlalchemy.orm import Session, sessionmaker
 
-from ccong.api import egress, errors, guard, idempotency, offload, openapi, webhooks
-from ccong.api.limits import BodyLimit
+from ccong.api.http import errors, guard, idempotency, offload, openapi
+from ccong.api.http.body_limit import BodyLimit
 from ccong.api.routes import (
     admin,
     analyses,
@@ -30,31 +29,22 @@ from ccong.api.routes import (
     stations,
     studies,
     sweeps,
+    webhooks,
 )
-from ccong.api.routes import webhooks as webhook_routes
 from ccong.db import migrate
-from ccong.db.repo import Agencies
 from ccong.db.session import get_engine, get_sessionmaker, use_pool_size
 from ccong.jobs import store
 from ccong.jobs.queue import make_queue
 from ccong.jobs.reaper import ReaperThread
 from ccong.settings import Settings
+from ccong.webhooks import egress
+from ccong.webhooks.delivery import WebhookThread
 
 log = logging.getLogger("ccong.api")
 API_PREFIX = "/api/v1"
-
-
-def prepare_database(settings: Settings) -> str:
-    """Migrate (embedded) or check the migration (production); return the local agency's id."""
-    if settings.migrate_on_start:
-        migrate.upgrade(settings.database_url, settings.migrations_dir)
-    else:
-        migrate.check(settings.database_url, settings.migrations_dir)
-    sm: sessionmaker[Session] = get_sessionmaker(settings.database_url)
-    with sm() as s:
-        agency_id = Agencies(s).get_or_create(settings.local_agency).id
-        s.commit()
-    return agency_id
+#: every resource's router, served under API_PREFIX in this order (the order of the OpenAPI document's paths)
+RESOURCE_ROUTERS = [corridors.router, analyses.router, sweeps.router, charts.router, evaluations.router,
+                    stations.router, studies.router, admin.router, webhooks.router]
 
 
 @asynccontextmanager
@@ -67,7 +57,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
             queue.enqueue(analysis_id)
     reaper = ReaperThread.from_settings(settings, queue)
     reaper.start()
-    deliveries = webhooks.WebhookThread(app.state.sessionmaker, app.state.egress)
+    deliveries = WebhookThread(app.state.sessionmaker, app.state.egress)
     app.state.webhooks = deliveries
     deliveries.start()
     if app.state.egress.allow:
@@ -96,7 +86,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # against 342-395 (docs/service.md)
     sys.setswitchinterval(settings.gil_switch_interval_s)
     use_pool_size(settings.database_url, settings.db_pool_size)  # the reaper and job store share the pool
-    local_agency_id = prepare_database(settings)
+    local_agency_id = migrate.prepare_database(settings)
     app = FastAPI(
         title="ccong",
         version="0.1.0",
@@ -119,13 +109,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(guard.RouteGuard)  # inside BodyLimit: it reads bodies already bounded
     app.add_middleware(BodyLimit, settings=settings)
     app.add_middleware(guard.RequestId)  # outermost: every answer, a 413 too, carries the id
-    routers = [(API_PREFIX, r) for r in (corridors.router, analyses.router, sweeps.router, charts.router)]
-    routers.append((API_PREFIX, evaluations.router))
-    routers.append((API_PREFIX, stations.router))
-    routers.append((API_PREFIX, studies.router))
-    routers.append((API_PREFIX, admin.router))
-    routers.append((API_PREFIX, webhook_routes.router))
-    routers.append(("", health.router))
+    routers = [(API_PREFIX, r) for r in RESOURCE_ROUTERS] + [("", health.router)]
     for prefix, r in routers:
         app.include_router(r, prefix=prefix)
     app.state.routers = routers  # (prefix, router) of every route, for the guard's table and the tests

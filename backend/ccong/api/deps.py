@@ -15,12 +15,12 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
-from ccong.api.egress import EgressPolicy
-from ccong.api.errors import ApiError
-from ccong.api.idempotency import DESCRIPTION as IDEMPOTENCY_DESCRIPTION
+from ccong.api.http.errors import ApiError
+from ccong.api.http.idempotency import DESCRIPTION as IDEMPOTENCY_DESCRIPTION
 from ccong.db.repo import Agencies, Repo
 from ccong.jobs.queue import JobQueue
 from ccong.settings import Settings
+from ccong.webhooks.egress import EgressPolicy
 
 
 async def get_settings(request: Request) -> Settings:
@@ -118,6 +118,6 @@ def strict_body(model: type[BaseModel]) -> Callable[[Request], Awaitable[None]]:
     return check
 
 
-#: declared on the POSTs that create something; handled by ``ccong.api.idempotency`` before the route runs
+#: declared on the POSTs that create something; handled by ``ccong.api.http.idempotency`` before the route runs
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", min_length=1, max_length=200,
                                               description=IDEMPOTENCY_DESCRIPTION)]

@@ -64,7 +64,7 @@ def register(subparsers: Subparsers) -> None:
 def _describe(settings: Settings, host: str, port: int) -> str:
     from sqlalchemy.engine import make_url
 
-    from ccong.api.egress import AllowList
+    from ccong.webhooks.egress import AllowList
 
     url = make_url(settings.database_url)
     db = f"SQLite file {url.database}" if settings.is_sqlite else url.render_as_string(hide_password=True)
@@ -125,8 +125,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def _agency_settings(command: str) -> Settings | None:
     """The settings, with the database migrated (embedded) or checked; None (after saying why) if not."""
-    from ccong.api.app import prepare_database
-    from ccong.db.migrate import NotMigrated
+    from ccong.db.migrate import NotMigrated, prepare_database
 
     settings = Settings()
     try:

@@ -1,4 +1,5 @@
-"""Alembic from code: upgrade (embedded mode) and the start-up check (production)."""
+"""Alembic from code: upgrade (embedded mode) and the start-up check (production); the database set-up that
+the service runs at start and ``ccong migrate`` runs alone (:func:`prepare_database`)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,11 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
+from sqlalchemy.orm import Session, sessionmaker
 
-from ccong.db.session import get_engine
+from ccong.db.repo import Agencies
+from ccong.db.session import get_engine, get_sessionmaker
+from ccong.settings import Settings
 
 
 class NotMigrated(RuntimeError):
@@ -52,3 +56,16 @@ def _hide_password(url: str) -> str:
     from sqlalchemy.engine import make_url
 
     return make_url(url).render_as_string(hide_password=True)
+
+
+def prepare_database(settings: Settings) -> str:
+    """Migrate (embedded) or check the migration (production); return the local agency's id."""
+    if settings.migrate_on_start:
+        upgrade(settings.database_url, settings.migrations_dir)
+    else:
+        check(settings.database_url, settings.migrations_dir)
+    sm: sessionmaker[Session] = get_sessionmaker(settings.database_url)
+    with sm() as s:
+        agency_id = Agencies(s).get_or_create(settings.local_agency).id
+        s.commit()
+    return agency_id

@@ -85,7 +85,7 @@ class ApiKey(Base):
 
 class IdempotencyRecord(Base):
     """One ``Idempotency-Key`` of an agency: the request it was first used with (a fingerprint) and, once
-    that request succeeded, its answer, replayed to every retry with the same key (``ccong.api.idempotency``).
+    that request succeeded, its answer, replayed to every retry with the same key (``ccong.api.http.idempotency``).
     ``status`` is NULL while the first request is still being handled."""
 
     __tablename__ = "idempotency_keys"
@@ -154,7 +154,7 @@ class Sweep(Base):
     parameter: Mapped[str] = mapped_column(String(60))
     values: Mapped[list[Any]] = mapped_column(JSON)
     options: Mapped[dict[str, Any]] = mapped_column(JSON)
-    #: POSTed once every analysis of the sweep has ended (``ccong.api.webhooks``)
+    #: POSTed once every analysis of the sweep has ended (``ccong.webhooks.delivery``)
     callback_url: Mapped[str | None] = mapped_column(String(2000), default=None)
     webhook_state: Mapped[str | None] = mapped_column(String(16), default=None)  # pending | delivered | failed
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
@@ -191,7 +191,7 @@ class Analysis(Base):
     started_at: Mapped[datetime | None] = mapped_column(default=None)
     heartbeat_at: Mapped[datetime | None] = mapped_column(default=None)
     finished_at: Mapped[datetime | None] = mapped_column(default=None)
-    #: POSTed when the analysis ends (``ccong.api.webhooks``); the state of that delivery
+    #: POSTed when the analysis ends (``ccong.webhooks.delivery``); the state of that delivery
     callback_url: Mapped[str | None] = mapped_column(String(2000), default=None)
     webhook_state: Mapped[str | None] = mapped_column(String(16), default=None)  # pending | delivered | failed
 
@@ -256,7 +256,7 @@ class Study(Base):
     options: Mapped[dict[str, Any]] = mapped_column(JSON)
     #: the study's corridor as its first day has it (cells, cell_km, step_s, lanes, ramps)
     geometry: Mapped[dict[str, Any]] = mapped_column(JSON)
-    #: POSTed once every day of the study has ended (``ccong.api.webhooks``)
+    #: POSTed once every day of the study has ended (``ccong.webhooks.delivery``)
     callback_url: Mapped[str | None] = mapped_column(String(2000), default=None)
     webhook_state: Mapped[str | None] = mapped_column(String(16), default=None)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -9,11 +9,14 @@ from __future__ import annotations
 import hashlib
 import secrets
 from collections.abc import Sequence
+from datetime import timedelta
 from typing import Any, TypeVar
 
-from sqlalchemy import func, select, update
+from sqlalchemy import delete, func, select, update
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from ccong.db import webhooks as webhook_store
 from ccong.db.models import (
     Agency,
     Analysis,
@@ -23,12 +26,14 @@ from ccong.db.models import (
     ApiKey,
     Base,
     Corridor,
+    IdempotencyRecord,
     ScenarioObserved,
     ScenarioRow,
     Study,
     StudyDayInput,
     StudyDayRow,
     Sweep,
+    WebhookDelivery,
     utcnow,
 )
 
@@ -331,6 +336,16 @@ class Repo:
             .limit(limit)
         ))
 
+    def latest_succeeded(self, scenario_id: str) -> Analysis | None:
+        """The scenario's latest succeeded analysis."""
+        return self.s.scalar(
+            select(Analysis)
+            .where(Analysis.agency_id == self.agency_id, Analysis.scenario_id == scenario_id,
+                   Analysis.status == AnalysisStatus.SUCCEEDED)
+            .order_by(Analysis.created_at.desc())
+            .limit(1)
+        )
+
     # ---- sweeps ----
     def add_sweep(
         self, scenario_id: str | None, builtin: str | None, parameter: str, values: list[float], options: dict[str, Any]
@@ -452,3 +467,61 @@ class Repo:
         for analysis_id, corridor, study in rows:
             out.setdefault(analysis_id, corridor or study)
         return out
+
+    # ---- the agency itself ----
+    def lock_agency(self) -> None:
+        """Serialise this agency's writes until the caller commits: a no-op UPDATE of the agency row, the first
+        write of the transaction, locks the row on PostgreSQL and takes SQLite's write lock (SQLite has no row
+        locks, and ``SELECT ... FOR UPDATE`` is ignored there: with cap 5 and 40 parallel submissions 6 got
+        in)."""
+        self.s.execute(update(Agency).where(Agency.id == self.agency_id).values(name=Agency.name))
+
+    # ---- webhooks ----
+    def webhook_secret(self) -> str:
+        """The agency's webhook signing secret, made on first use (committed)."""
+        return webhook_store.agency_secret(self.s, self.agency_id)
+
+    def rotate_webhook_secret(self) -> str:
+        self.s.execute(update(Agency).where(Agency.id == self.agency_id)
+                       .values(webhook_secret=webhook_store.new_secret()))
+        self.s.commit()
+        return self.webhook_secret()
+
+    def webhook_deliveries(self, kind: str, id_: str) -> Sequence[WebhookDelivery]:
+        """Every delivery attempt of the webhook of the ``kind`` (analysis, sweep, study) ``id_``, oldest first."""
+        column = getattr(WebhookDelivery, f"{kind}_id")
+        return self.s.scalars(select(WebhookDelivery).where(WebhookDelivery.agency_id == self.agency_id, column == id_)
+                              .order_by(WebhookDelivery.created_at, WebhookDelivery.attempt)).all()
+
+    # ---- idempotency keys ----
+    def claim_idempotency_key(self, key: str, fingerprint: str, keep_s: float) -> IdempotencyRecord | None:
+        """None: this request holds the key now (committed). Else the record of an earlier request with it
+        (detached); a record older than ``keep_s`` is removed first."""
+        self.s.execute(delete(IdempotencyRecord).where(
+            IdempotencyRecord.agency_id == self.agency_id, IdempotencyRecord.key == key,
+            IdempotencyRecord.created_at < utcnow() - timedelta(seconds=keep_s)))
+        self.s.add(IdempotencyRecord(agency_id=self.agency_id, key=key, fingerprint=fingerprint))
+        try:
+            self.s.commit()
+            return None
+        except IntegrityError:
+            self.s.rollback()
+        found = self.s.scalar(select(IdempotencyRecord).where(IdempotencyRecord.agency_id == self.agency_id,
+                                                              IdempotencyRecord.key == key))
+        if found is None:  # released meanwhile: claim again
+            return self.claim_idempotency_key(key, fingerprint, keep_s)
+        self.s.expunge(found)
+        return found
+
+    def store_idempotent_answer(self, key: str, status: int, location: str | None, body: bytes) -> None:
+        self.s.execute(update(IdempotencyRecord)
+                       .where(IdempotencyRecord.agency_id == self.agency_id, IdempotencyRecord.key == key)
+                       .values(status=status, location=location, body=body))
+        self.s.commit()
+
+    def release_idempotency_key(self, key: str) -> None:
+        """The key of a request that got no answer to keep (committed): a retry may claim it again."""
+        self.s.execute(delete(IdempotencyRecord).where(IdempotencyRecord.agency_id == self.agency_id,
+                                                       IdempotencyRecord.key == key,
+                                                       IdempotencyRecord.status.is_(None)))
+        self.s.commit()

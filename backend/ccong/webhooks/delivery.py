@@ -14,7 +14,7 @@
   outcome in fixed words (``egress.OUTCOMES``, "HTTP 503"), never the transport's error text (that would map
   the operator's network for the agency; the text goes to the operator's log).
 - Aimed only outside: the URL's host is resolved at each attempt and the connection goes to the address that
-  was checked (``ccong.api.egress``); a refused URL or address fails the delivery at once, without a retry.
+  was checked (``ccong.webhooks.egress``); a refused URL or address fails the delivery at once, without a retry.
 - Several API processes may run the dispatcher: each attempt is claimed by compare-and-set
   (``pending -> sending``), so one process sends it. A process that stops while sending leaves it ``sending``;
   the next start puts it back to ``pending`` (delivery is at least once: dedupe on ``Ccong-Delivery``'s event
@@ -27,7 +27,6 @@ import hashlib
 import hmac
 import json
 import logging
-import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -35,23 +34,19 @@ from datetime import datetime
 from typing import Any
 
 import httpx
-from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from ccong.api import egress
-from ccong.api.errors import ApiError
+from ccong.db import webhooks as store
 from ccong.db.models import (
     TERMINAL,
-    Agency,
     Analysis,
-    AnalysisResultRow,
     AnalysisStatus,
     Study,
-    StudyDayRow,
     Sweep,
     WebhookDelivery,
     new_id,
 )
+from ccong.webhooks import egress
 
 log = logging.getLogger("ccong.api.webhooks")
 PENDING, SENDING, DELIVERED, FAILED = "pending", "sending", "delivered", "failed"
@@ -60,39 +55,11 @@ BACKOFF_S = 1.0
 TIMEOUT_S = 10.0
 
 
-def agency_secret(session: Session, agency_id: str) -> str:
-    """The agency's webhook signing secret, made on first use."""
-    agency = session.get(Agency, agency_id)
-    assert agency is not None
-    if not agency.webhook_secret:
-        session.execute(update(Agency).where(Agency.id == agency_id, Agency.webhook_secret.is_(None))
-                        .values(webhook_secret="whsec_" + secrets.token_hex(24)))
-        session.commit()
-        session.refresh(agency)
-    return str(agency.webhook_secret)
-
-
-def rotate_secret(session: Session, agency_id: str) -> str:
-    session.execute(update(Agency).where(Agency.id == agency_id)
-                    .values(webhook_secret="whsec_" + secrets.token_hex(24)))
-    session.commit()
-    return agency_secret(session, agency_id)
 
 
 def signature(secret: str, timestamp: int, body: bytes) -> str:
     mac = hmac.new(secret.encode(), f"{timestamp}.".encode() + body, hashlib.sha256).hexdigest()
     return f"t={timestamp},v1={mac}"
-
-
-def check_callback_url(policy: egress.EgressPolicy, url: str | None) -> None:
-    """A 422 at submission for a callback URL that a delivery would refuse (the host is resolved and checked
-    again at every delivery: what it resolves to now proves nothing about later)."""
-    if url is None:
-        return
-    try:
-        policy.target(url)
-    except egress.Refused as e:
-        raise ApiError(422, f"callback_url: {e.reason}", "callback_url") from None
 
 
 def _iso(v: datetime | None) -> str | None:
@@ -104,15 +71,13 @@ def _analysis_event(s: Session, a: Analysis) -> dict[str, Any]:
                             "sweep_id": a.sweep_id, "error": a.error, "finished_at": _iso(a.finished_at),
                             "url": f"/api/v1/analyses/{a.id}"}
     if a.status == AnalysisStatus.SUCCEEDED:
-        body["result"] = s.scalar(select(AnalysisResultRow.summary).where(AnalysisResultRow.analysis_id == a.id))
+        body["result"] = store.result_summary(s, a.id)
     return body
 
 
 def _sweep_event(s: Session, sweep: Sweep) -> dict[str, Any] | None:
     """The sweep's event once every analysis of it has ended; None before."""
-    rows = s.execute(select(Analysis.status, func.count()).where(Analysis.sweep_id == sweep.id)
-                     .group_by(Analysis.status)).all()
-    counts = {str(st): int(n) for st, n in rows}
+    counts = store.sweep_counts(s, sweep.id)
     if not counts or any(st not in TERMINAL for st in counts):
         return None
     return {"event": "sweep.ended", "id": sweep.id, "counts": counts, "parameter": sweep.parameter,
@@ -121,15 +86,11 @@ def _sweep_event(s: Session, sweep: Sweep) -> dict[str, Any] | None:
 
 def _study_event(s: Session, study: Study) -> dict[str, Any] | None:
     """The study's event once every day of it has ended; None before."""
-    rows = s.execute(select(Analysis.status, func.count()).join(StudyDayRow, StudyDayRow.analysis_id == Analysis.id)
-                     .where(StudyDayRow.study_id == study.id).group_by(Analysis.status)).all()
-    counts = {str(st): int(n) for st, n in rows}
+    counts, synthetic = store.study_counts(s, study.id)
     if not counts or any(st not in TERMINAL for st in counts):
         return None
-    synthetic = s.scalar(select(func.count()).select_from(StudyDayRow)
-                         .where(StudyDayRow.study_id == study.id, StudyDayRow.synthetic.is_(True))) or 0
     return {"event": "study.ended", "id": study.id, "name": study.name, "counts": counts,
-            "synthetic_days": int(synthetic), "url": f"/api/v1/studies/{study.id}"}
+            "synthetic_days": synthetic, "url": f"/api/v1/studies/{study.id}"}
 
 
 _EVENTS: dict[str, Callable[[Session, Any], dict[str, Any] | None]] = {
@@ -145,50 +106,38 @@ class Dispatcher:
         self.client = egress.http_client(self.transport, TIMEOUT_S)
         self._next_try: dict[tuple[str, str], float] = {}
 
-    def _claimable(self, model: Any, s: Session) -> list[str]:
-        q = select(model.id).where(model.callback_url.is_not(None), model.webhook_state == PENDING)
-        if model is Analysis:
-            q = q.where(Analysis.status.in_(list(TERMINAL)))
-        return list(s.scalars(q.limit(100)))
-
     def resume(self) -> None:
         """At start: deliveries a stopped process was sending go back to pending (at-least-once: a receiver
         may see one twice, with the same event id)."""
         with self.maker() as s:
-            for model in (Analysis, Sweep, Study):
-                s.execute(update(model).where(model.webhook_state == SENDING).values(webhook_state=PENDING))
-            s.commit()
+            store.resume(s, SENDING, PENDING)
 
     def run_once(self) -> int:
         """One pass; returns how many deliveries were attempted."""
         attempted = 0
         now = time.monotonic()
-        for model, kind in ((Analysis, "analysis"), (Sweep, "sweep"), (Study, "study")):
+        for kind in store.MODELS:
             with self.maker() as s:
-                ids = self._claimable(model, s)
+                ids = store.claimable(s, kind, PENDING)
             for id_ in ids:
                 if self._next_try.get((kind, id_), 0.0) > now:
                     continue
-                attempted += self._deliver(model, kind, id_)
+                attempted += self._deliver(kind, id_)
         return attempted
 
-    def _deliver(self, model: Any, kind: str, id_: str) -> int:
+    def _deliver(self, kind: str, id_: str) -> int:
         with self.maker() as s:
-            row = s.get(model, id_)
+            row = store.get(s, kind, id_)
             if row is None or row.webhook_state != PENDING:
                 return 0
             event = _EVENTS[kind](s, row)
             if event is None:
                 return 0  # a sweep or study with analyses still running
-            claimed = s.execute(update(model).where(model.id == id_, model.webhook_state == PENDING)
-                                .values(webhook_state=SENDING))
-            s.commit()
-            if getattr(claimed, "rowcount", 0) != 1:
+            if not store.move_state(s, kind, id_, PENDING, SENDING):
                 return 0
             url, agency_id = row.callback_url, row.agency_id
-            attempt = 1 + int(s.scalar(select(func.count()).select_from(WebhookDelivery).where(
-                getattr(WebhookDelivery, f"{kind}_id") == id_)) or 0)
-            secret = agency_secret(s, agency_id)
+            attempt = 1 + store.attempts(s, kind, id_)
+            secret = store.agency_secret(s, agency_id)
         body = json.dumps(event, allow_nan=False, default=str).encode()
         delivery = WebhookDelivery(id=new_id(), agency_id=agency_id, event=event["event"], url=url, attempt=attempt,
                                    analysis_id=id_ if kind == "analysis" else None,
@@ -209,9 +158,7 @@ class Dispatcher:
         final = attempt >= MAX_ATTEMPTS or delivery.error in egress.FINAL
         state = DELIVERED if delivery.ok else (FAILED if final else PENDING)
         with self.maker() as s:
-            s.add(delivery)
-            s.execute(update(model).where(model.id == id_, model.webhook_state == SENDING).values(webhook_state=state))
-            s.commit()
+            store.record(s, delivery, kind, id_, SENDING, state)
         if state == PENDING:
             self._next_try[(kind, id_)] = time.monotonic() + BACKOFF_S * 2 ** (attempt - 1)
         else:

@@ -14,7 +14,7 @@ from pydantic import ValidationError
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from ccong.api.jsonbody import JsonProblem
+from ccong.api.http.jsonbody import JsonProblem
 from ccong.db.session import NulInText
 
 logger = logging.getLogger(__name__)

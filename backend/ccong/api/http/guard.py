@@ -1,13 +1,13 @@
 """ASGI guards in front of the routes, for what no single route can see.
 
 - :class:`RequestId`: every answer carries ``X-Request-ID`` (the caller's, when it sent a sane one, else a
-  new one), and the id is on every log line of the request (``ccong.api.guard.request_id``).
+  new one), and the id is on every log line of the request (``ccong.api.http.guard.request_id``).
 - :class:`RouteGuard`:
   - a method a path does not have answers 405 with the path's real ``Allow`` (and ``OPTIONS`` answers
     204 with it); without this the dashboard's mount at ``/`` answered ``Allow: GET, HEAD`` for every path;
   - NUL characters in the path or the query (PostgreSQL cannot compare text holding them) and query
     parameters the endpoint does not have answer 422 naming the parameter, as unknown body fields do;
-  - a JSON body is parsed strictly once (:mod:`ccong.api.jsonbody`) before any route reads it, off the
+  - a JSON body is parsed strictly once (:mod:`ccong.api.http.jsonbody`) before any route reads it, off the
     event loop when it is large, so that syntax errors are 400 and unusable numbers 422 on every endpoint.
 """
 
@@ -29,8 +29,8 @@ from starlette.responses import JSONResponse, Response
 from starlette.routing import compile_path
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from ccong.api.asgi import replay_body
-from ccong.api.jsonbody import JsonProblem, loads_strict
+from ccong.api.http.asgi import replay_body
+from ccong.api.http.jsonbody import JsonProblem, loads_strict
 
 request_id: contextvars.ContextVar[str] = contextvars.ContextVar("request_id", default="-")
 access_log = logging.getLogger("ccong.api.access")

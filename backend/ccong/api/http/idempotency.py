@@ -20,19 +20,16 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from datetime import timedelta
 from typing import Any
 from urllib.parse import parse_qsl, urlencode
 
-from sqlalchemy import delete, select, update
-from sqlalchemy.exc import IntegrityError
 from starlette.concurrency import run_in_threadpool
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from ccong.api.asgi import replay_body
-from ccong.api.guard import error_response
-from ccong.db.models import IdempotencyRecord, utcnow
-from ccong.db.repo import Agencies
+from ccong.api.http.asgi import replay_body
+from ccong.api.http.guard import error_response
+from ccong.db.models import IdempotencyRecord
+from ccong.db.repo import Agencies, Repo
 
 HEADER = "Idempotency-Key"
 KEEP_S = 24 * 3600
@@ -161,21 +158,7 @@ def _agency(state: Any, authorization: bytes | None) -> str | None:
 def _claim(state: Any, agency_id: str, key: str, fingerprint: str) -> IdempotencyRecord | None:
     """None: this request holds the key now. Else the record of an earlier request with it."""
     with state.sessionmaker() as s:
-        s.execute(delete(IdempotencyRecord).where(
-            IdempotencyRecord.agency_id == agency_id, IdempotencyRecord.key == key,
-            IdempotencyRecord.created_at < utcnow() - timedelta(seconds=KEEP_S)))
-        s.add(IdempotencyRecord(agency_id=agency_id, key=key, fingerprint=fingerprint))
-        try:
-            s.commit()
-            return None
-        except IntegrityError:
-            s.rollback()
-        found = s.scalar(select(IdempotencyRecord).where(IdempotencyRecord.agency_id == agency_id,
-                                                         IdempotencyRecord.key == key))
-        if found is None:  # released meanwhile: claim again
-            return _claim(state, agency_id, key, fingerprint)
-        s.expunge(found)
-        return found
+        return Repo(s, agency_id).claim_idempotency_key(key, fingerprint, KEEP_S)
 
 
 def _answer_existing(found: IdempotencyRecord, fingerprint: str) -> Any:
@@ -195,14 +178,9 @@ def _answer_existing(found: IdempotencyRecord, fingerprint: str) -> Any:
 
 def _store(state: Any, agency_id: str, key: str, status: int, location: str | None, body: bytes) -> None:
     with state.sessionmaker() as s:
-        s.execute(update(IdempotencyRecord)
-                  .where(IdempotencyRecord.agency_id == agency_id, IdempotencyRecord.key == key)
-                  .values(status=status, location=location, body=body))
-        s.commit()
+        Repo(s, agency_id).store_idempotent_answer(key, status, location, body)
 
 
 def _release(state: Any, agency_id: str, key: str) -> None:
     with state.sessionmaker() as s:
-        s.execute(delete(IdempotencyRecord).where(IdempotencyRecord.agency_id == agency_id,
-                                                  IdempotencyRecord.key == key, IdempotencyRecord.status.is_(None)))
-        s.commit()
+        Repo(s, agency_id).release_idempotency_key(key)

@@ -27,7 +27,7 @@ from typing import Any, TypeVar
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from ccong.api.errors import ApiError, ValidationItems, validation_items
+from ccong.api.http.errors import ApiError, ValidationItems, validation_items
 
 log = logging.getLogger("ccong.api.offload")
 T = TypeVar("T")

@@ -22,8 +22,9 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic.json_schema import models_json_schema
 
-from ccong.api.evaluation_schema import PlanIn
-from ccong.api.schemas import CorridorIn, ErrorOut, ScenarioFullIn, ScenarioIn
+from ccong.api.schemas.common import ErrorOut
+from ccong.api.schemas.corridors import CorridorIn, ScenarioFullIn, ScenarioIn
+from ccong.api.schemas.evaluations import PlanIn
 from ccong.settings import Settings
 
 REF = "#/components/schemas/{model}"

@@ -9,16 +9,14 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-from datetime import datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, Field
 
 from ccong.api.deps import SessionDep, SettingsDep
-from ccong.api.errors import ApiError
-from ccong.api.schemas import Out, Strict
+from ccong.api.http.errors import ApiError
+from ccong.api.schemas.admin import AgencyCreate, AgencyList, AgencyOut, KeyOut, NewKey
 from ccong.db.models import Agency, ApiKey
 from ccong.db.repo import Agencies
 
@@ -41,31 +39,14 @@ def require_operator(request: Request, settings: SettingsDep,
 router = APIRouter(prefix="/admin", tags=["admin"], dependencies=[Depends(require_operator)])
 
 
-class KeyOut(Out):
-    prefix: str
-    created_at: datetime
-    revoked_at: datetime | None
 
 
-class AgencyOut(Out):
-    id: str
-    name: str
-    created_at: datetime
-    keys: list[KeyOut]
 
 
-class AgencyList(BaseModel):
-    items: list[AgencyOut]
-    total: int
 
 
-class AgencyCreate(Strict):
-    name: str = Field(min_length=1, max_length=200, pattern=r"^[^\x00-\x1f]+$")
 
 
-class NewKey(BaseModel):
-    agency: AgencyOut
-    key: str = Field(description="the API key, shown this once (the service keeps only its hash)")
 
 
 def _agency_out(a: Agency, keys: list[ApiKey]) -> AgencyOut:

@@ -7,22 +7,33 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Response
 
-from ccong.api import caching, deletion, limits, services, webhooks
 from ccong.api.deps import EgressDep, IdempotencyKey, QueueDep, RepoDep, SettingsDep, strict_body
-from ccong.api.errors import ApiError, not_found
-from ccong.api.schemas import (
+from ccong.api.http import caching
+from ccong.api.http.errors import ApiError, not_found
+from ccong.api.schemas.analyses import (
     AnalysisAccepted,
     AnalysisCreate,
     AnalysisFigure,
     AnalysisList,
     AnalysisOut,
-    ErrorOut,
-    Units,
-    error_responses,
 )
-from ccong.api.stored_figures import FigureJson, analysis_figure
+from ccong.api.schemas.common import ErrorOut, Units, error_responses
+from ccong.api.services import deletion
+from ccong.api.services.analyses import (
+    analysis_out,
+    builtin_scenario,
+    enqueue_committed,
+    get_analysis_or_404,
+    new_analysis,
+)
+from ccong.api.services.corridors import add_scenario
+from ccong.api.services.figures import FigureJson, analysis_figure
+from ccong.api.services.limits import check_options, check_scenario
+from ccong.api.services.quota import check_active
+from ccong.api.services.webhooks import check_callback_url
 from ccong.db.models import TERMINAL, Analysis, AnalysisStatus
 from ccong.scenario import Scenario
+from ccong.webhooks.delivery import PENDING
 
 router = APIRouter(tags=["analyses"])
 
@@ -41,14 +52,14 @@ router = APIRouter(tags=["analyses"])
 def create_analysis(body: AnalysisCreate, repo: RepoDep, settings: SettingsDep, queue: QueueDep, response: Response,
                     _strict: Annotated[None, Depends(strict_body(AnalysisCreate))],
                     egress: EgressDep, idempotency_key: IdempotencyKey = None) -> AnalysisAccepted:
-    webhooks.check_callback_url(egress, body.callback_url)
-    options = limits.check_options(settings, body.options)
+    check_callback_url(egress, body.callback_url)
+    options = check_options(settings, body.options)
     if body.builtin is not None:
-        scenario = services.builtin_scenario(body.builtin, body.peak_demand_veh_h, body.steps)
-        limits.check_scenario(settings, scenario)
+        scenario = builtin_scenario(body.builtin, body.peak_demand_veh_h, body.steps)
+        check_scenario(settings, scenario)
         _check_interventions(scenario, options.interventions)
-        quota = limits.check_active(repo, settings, 1)
-        row = services.add_scenario(repo, scenario, f"builtin:{body.builtin}", None)
+        quota = check_active(repo, settings, 1)
+        row = add_scenario(repo, scenario, f"builtin:{body.builtin}", None)
     else:
         assert body.scenario_id is not None
         found = repo.get_scenario(body.scenario_id)
@@ -58,14 +69,14 @@ def create_analysis(body: AnalysisCreate, repo: RepoDep, settings: SettingsDep, 
             raise ApiError(409, f"scenario '{body.scenario_id}' is a study's day whose model is stored when its job "
                            "ends (it is calibrated there); analyse it once the day has succeeded", "scenario_id")
         stored = Scenario.model_validate(found.body)
-        limits.check_scenario(settings, stored, "scenario.")
+        check_scenario(settings, stored, "scenario.")
         _check_interventions(stored, options.interventions)
-        quota = limits.check_active(repo, settings, 1)
+        quota = check_active(repo, settings, 1)
         row = found
-    a = services.new_analysis(repo, settings, row, options, body.label)
+    a = new_analysis(repo, settings, row, options, body.label)
     if body.callback_url is not None:
-        a.callback_url, a.webhook_state = body.callback_url, webhooks.PENDING
-    services.enqueue_committed(repo, queue, [a])
+        a.callback_url, a.webhook_state = body.callback_url, PENDING
+    enqueue_committed(repo, queue, [a])
     url = f"/api/v1/analyses/{a.id}"
     response.headers["Location"] = url
     response.headers.update(quota)
@@ -99,7 +110,7 @@ def list_analyses(
         summary = None
         if a.status == AnalysisStatus.SUCCEEDED:  # a text evicted since the check above reads its own
             summary = summaries[a.id] if a.id in summaries else repo.summaries([a.id]).get(a.id)
-        return services.analysis_out(a, summary).model_dump_json().encode()
+        return analysis_out(a, summary).model_dump_json().encode()
 
     def item(a: Analysis) -> bytes:
         tag = tags[a.id]
@@ -122,7 +133,7 @@ def delete_analysis(analysis_id: str, repo: RepoDep) -> Response:
 @router.get("/analyses/{analysis_id}", response_model=AnalysisOut, responses={404: {"model": ErrorOut}})
 def get_analysis(analysis_id: str, repo: RepoDep, response: Response,
                  if_none_match: caching.IfNoneMatch = None) -> AnalysisOut | Response:
-    a = services.get_analysis_or_404(repo, analysis_id)
+    a = get_analysis_or_404(repo, analysis_id)
     tag = caching.etag(a)
     unchanged = caching.not_modified(tag, if_none_match)
     if unchanged is not None:
@@ -130,7 +141,7 @@ def get_analysis(analysis_id: str, repo: RepoDep, response: Response,
     def answer() -> AnalysisOut:
         # the summary column only: the result row also holds the per-window records and the fields' npz (MBs)
         summary = repo.summaries([a.id]).get(a.id) if a.status == AnalysisStatus.SUCCEEDED else None
-        return services.analysis_out(a, summary)
+        return analysis_out(a, summary)
 
     if tag is None:  # queued or running: it changes as it runs
         response.headers.update(caching.headers(tag))
@@ -146,7 +157,7 @@ def get_analysis(analysis_id: str, repo: RepoDep, response: Response,
     summary="Cancel: a queued analysis ends cancelled at once, a running one at its next window",
 )
 def cancel_analysis(analysis_id: str, repo: RepoDep) -> AnalysisOut:
-    a = services.get_analysis_or_404(repo, analysis_id)
+    a = get_analysis_or_404(repo, analysis_id)
     if a.status in TERMINAL:
         raise ApiError(409, f"analysis '{analysis_id}' already ended ({a.status}); there is nothing to cancel",
                        "analysis_id")
@@ -154,7 +165,7 @@ def cancel_analysis(analysis_id: str, repo: RepoDep) -> AnalysisOut:
     repo.s.commit()
     if a2 is None:
         raise not_found("analysis", analysis_id)
-    return services.analysis_out(a2, None)
+    return analysis_out(a2, None)
 
 
 @router.get(

@@ -6,10 +6,10 @@ from typing import Any
 
 from fastapi import APIRouter, Response
 
-from ccong.api import caching
 from ccong.api.deps import RepoDep
-from ccong.api.schemas import Units
-from ccong.api.stored_figures import FigureJson, decision_chart, decision_chart_tag
+from ccong.api.http import caching
+from ccong.api.schemas.common import Units
+from ccong.api.services.figures import FigureJson, decision_chart, decision_chart_tag
 
 router = APIRouter(tags=["charts"])
 

@@ -8,11 +8,13 @@ from fastapi import APIRouter, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile as StarletteUpload
 
-from ccong.api import deletion, limits, observed_upload, offload, services
 from ccong.api.deps import IdempotencyKey, RepoDep, SettingsDep
-from ccong.api.errors import ApiError, not_found
-from ccong.api.observed_upload import ObservedDay, ObservedUpload
-from ccong.api.schemas import (
+from ccong.api.http import offload
+from ccong.api.http.errors import ApiError, not_found
+from ccong.api.http.multipart_precheck import check_multipart_tables, check_table_rows
+from ccong.api.http.uploads import read_upload, too_large
+from ccong.api.schemas.common import error_responses
+from ccong.api.schemas.corridors import (
     CORRIDOR_FIELDS,
     CorridorIn,
     CorridorList,
@@ -20,8 +22,21 @@ from ccong.api.schemas import (
     ScenarioDetail,
     ScenarioList,
     ScenarioOut,
-    error_responses,
 )
+from ccong.api.services import deletion, observed_upload
+from ccong.api.services.corridors import (
+    add_scenario,
+    corridor_definition,
+    corridor_from_csv,
+    corridor_from_json,
+    corridor_out,
+    scenario_from_file,
+    scenario_from_json,
+    scenario_from_observed_upload,
+    scenario_out,
+)
+from ccong.api.services.limits import check_scenario, check_segments
+from ccong.api.services.observed_upload import ObservedDay, ObservedUpload
 from ccong.db.repo import Repo
 from ccong.io.formats import CORRIDOR_FORMATS, extension
 from ccong.scenario import Scenario
@@ -67,7 +82,7 @@ async def _observed_upload(request: Request, max_bytes: int) -> ObservedUpload |
         return None
     length = request.headers.get("content-length")
     if length and length.isdigit() and int(length) > max_bytes:
-        raise limits.too_large(max_bytes, int(length))
+        raise too_large(max_bytes, int(length))
     form = await request.form()
     file = form.get("file")
     zip_as_file = isinstance(file, StarletteUpload) and (file.filename or "").lower().endswith(".zip")
@@ -95,13 +110,13 @@ async def _observed_upload(request: Request, max_bytes: int) -> ObservedUpload |
     if name is not None and len(name) > 200:
         raise ApiError(422, f"name is {len(name)} characters long; give at most 200", "name")
     if sum(len(p.data) for p in parts) + (len(params.data) if params else 0) > max_bytes:
-        raise limits.too_large(max_bytes, sum(len(p.data) for p in parts))
+        raise too_large(max_bytes, sum(len(p.data) for p in parts))
     return ObservedUpload(observed=parts, params=params, name=name)
 
 
 async def _read_body(request: Request, max_bytes: int) -> tuple[str, bytes]:
     """(filename, bytes) of a JSON body or of the multipart field ``file``."""
-    return await limits.read_upload(
+    return await read_upload(
         request, max_bytes, ("application/json",), "",
         "multipart upload without a file: send the JSON (or CSV) as the form field 'file', or an observed day as "
         "the fields 'observed' and 'params'",
@@ -130,11 +145,11 @@ async def create_corridor(request: Request, repo: RepoDep, settings: SettingsDep
 async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> CorridorOut:
     # a CSV table's rows are counted on the raw body (the BodyLimit middleware bounded it), before the
     # multipart parse that a 500,000-row table would make every other request wait for
-    limits.check_multipart_tables(settings, request.headers.get("content-type", ""), await request.body(),
+    check_multipart_tables(settings, request.headers.get("content-type", ""), await request.body(),
                                   {"file": "segments", "series": "steps"})
     upload = await _observed_upload(request, settings.max_upload_bytes)
     if upload is not None:
-        day = await run_in_threadpool(services.build_observed_day, upload, settings)
+        day = await run_in_threadpool(observed_upload.build, upload, settings)
         corridor = CorridorIn.model_validate(
             {k: v for k, v in day.scenario.model_dump(mode="json").items() if k in CORRIDOR_FIELDS})
         return await run_in_threadpool(_store_corridor, repo, settings, corridor, day.scenario, "observed", day)
@@ -144,11 +159,11 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
         form = await request.form()  # cached by Starlette: the same parsed form _read_body read
         extra = form.get("series")
         series = (extra.filename, await extra.read()) if extra is not None and not isinstance(extra, str) else None
-        limits.check_table_rows(settings, name, data, "segments")
+        check_table_rows(settings, name, data, "segments")
         if series is not None:
-            limits.check_table_rows(settings, series[0] or "series", series[1], "steps")
+            check_table_rows(settings, series[0] or "series", series[1], "steps")
         # parsing is CPU work: off the event loop, so that other requests do not wait for it
-        corridor, scenario = await offload.run(services.corridor_from_csv, name, data, *(series or (None, None)),
+        corridor, scenario = await offload.run(corridor_from_csv, name, data, *(series or (None, None)),
                                                settings.max_segments,
                                                size=len(data) + len(series[1] if series else b""))
         return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
@@ -156,7 +171,7 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
         raise ApiError(415, f"'{name}': corridor files are JSON (the scenario schema) or CSV (a segment table as "
                        "field 'file', with the time-series table as field 'series'); an observed day goes as the "
                        "fields 'observed' (the field files, or one .zip) and 'params'; see docs/formats.md", "file")
-    corridor, scenario = await offload.run(services.corridor_from_json, data, "file" if name else "body",
+    corridor, scenario = await offload.run(corridor_from_json, data, "file" if name else "body",
                                            settings.max_segments,
                                            size=len(data))
     return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
@@ -165,22 +180,22 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
 def _store_corridor(repo: Repo, settings: Settings, corridor: Any, scenario: Scenario | None,
                     source: str = "json", observed: ObservedDay | None = None) -> CorridorOut:
     """The corridor, its scenario and an observed day's fields in one transaction: all or nothing."""
-    limits.check_segments(settings, len(corridor.segments))
+    check_segments(settings, len(corridor.segments))
     if scenario is not None:
-        limits.check_scenario(settings, scenario)
-    row = repo.add_corridor(corridor.name, services.corridor_definition(corridor))
+        check_scenario(settings, scenario)
+    row = repo.add_corridor(corridor.name, corridor_definition(corridor))
     scenario_id = None
     if scenario is not None:
-        scenario_id = services.add_scenario(repo, scenario, source, row.id, observed).id
+        scenario_id = add_scenario(repo, scenario, source, row.id, observed).id
     repo.s.commit()
-    return services.corridor_out(row, scenario_id)
+    return corridor_out(row, scenario_id)
 
 
 @router.get("/corridors", response_model=CorridorList)
 def list_corridors(
     repo: RepoDep, limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=1_000_000)
 ) -> CorridorList:
-    return CorridorList(items=[services.corridor_out(c) for c in repo.list_corridors(limit, offset)],
+    return CorridorList(items=[corridor_out(c) for c in repo.list_corridors(limit, offset)],
                         total=repo.count_corridors(), limit=limit, offset=offset)
 
 
@@ -197,7 +212,7 @@ def get_corridor(corridor_id: str, repo: RepoDep) -> CorridorOut:
     c = repo.get_corridor(corridor_id)
     if c is None:
         raise not_found("corridor", corridor_id)
-    return services.corridor_out(c)
+    return corridor_out(c)
 
 
 @router.post(
@@ -223,24 +238,24 @@ async def _create_scenario(corridor_id: str, request: Request, repo: Repo, setti
         raise not_found("corridor", corridor_id)
     upload = await _observed_upload(request, settings.max_upload_bytes)
     if upload is not None:
-        day, notes = await run_in_threadpool(services.scenario_from_observed_upload, corridor, upload, settings)
-        limits.check_scenario(settings, day.scenario)
+        day, notes = await run_in_threadpool(scenario_from_observed_upload, corridor, upload, settings)
+        check_scenario(settings, day.scenario)
         return await run_in_threadpool(_store_scenario, repo, day.scenario, "observed", corridor.id, day, notes)
     name, data = await _read_body(request, settings.max_upload_bytes)
     if name:
-        scenario = await run_in_threadpool(services.scenario_from_file, corridor, name, data)
+        scenario = await run_in_threadpool(scenario_from_file, corridor, name, data)
     else:
-        scenario = await offload.run(services.scenario_from_json, corridor.definition, corridor.name, data,
+        scenario = await offload.run(scenario_from_json, corridor.definition, corridor.name, data,
                                      size=len(data))
-    limits.check_scenario(settings, scenario)
+    check_scenario(settings, scenario)
     return await run_in_threadpool(_store_scenario, repo, scenario, "json", corridor.id)
 
 
 def _store_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str,
                     observed: ObservedDay | None = None, notes: list[str] | None = None) -> dict[str, Any]:
-    row = services.add_scenario(repo, scenario, source, corridor_id, observed)
+    row = add_scenario(repo, scenario, source, corridor_id, observed)
     repo.s.commit()
-    return services.scenario_out(row, warnings=True, extra_warnings=notes)
+    return scenario_out(row, warnings=True, extra_warnings=notes)
 
 
 @router.get("/corridors/{corridor_id}/scenarios", response_model=ScenarioList)
@@ -248,7 +263,7 @@ def list_scenarios(corridor_id: str, repo: RepoDep, limit: int = Query(100, ge=1
                    offset: int = Query(0, ge=0, le=1_000_000)) -> dict[str, Any]:
     if repo.get_corridor(corridor_id) is None:
         raise not_found("corridor", corridor_id)
-    return {"items": [services.scenario_out(r) for r in repo.list_scenarios(corridor_id, limit, offset)],
+    return {"items": [scenario_out(r) for r in repo.list_scenarios(corridor_id, limit, offset)],
             "total": repo.count_scenarios(corridor_id), "limit": limit, "offset": offset}
 
 
@@ -266,4 +281,4 @@ def get_scenario(scenario_id: str, repo: RepoDep) -> dict[str, Any]:
     if row is None:
         raise not_found("scenario", scenario_id)
     observed = repo.observed_meta(row.id) if row.source == "observed" else None
-    return services.scenario_out(row, detail=True, observed=observed)
+    return scenario_out(row, detail=True, observed=observed)

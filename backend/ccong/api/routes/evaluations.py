@@ -15,15 +15,14 @@ from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Request
-from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
 
-from ccong.api import limits
 from ccong.api.deps import RepoDep, SettingsDep
-from ccong.api.errors import ApiError, not_found
-from ccong.api.evaluation_schema import EvaluationOut, PlanIn
-from ccong.api.schemas import ErrorOut, Units
-from ccong.api.services import parse_json_bytes
+from ccong.api.http.errors import ApiError, not_found
+from ccong.api.http.uploads import parse_json_bytes, read_upload
+from ccong.api.schemas.common import ErrorOut, Units
+from ccong.api.schemas.evaluations import EvaluationOut, PlanIn
+from ccong.api.services.limits import check_scenario
 from ccong.db.models import Analysis, AnalysisStatus
 from ccong.db.repo import Repo
 from ccong.scenario import Scenario, ScenarioError
@@ -53,7 +52,7 @@ async def _plan(request: Request, max_bytes: int) -> Plan:
         body = await request.body()
         plan = await run_in_threadpool(lambda: PlanIn.model_validate(parse_json_bytes(body, "body"), strict=True))
         return plan.speed_limits_kmh
-    return await limits.read_upload(
+    return await read_upload(
         request, max_bytes, ("text/csv", "text/plain"), "plan.csv",
         "multipart upload without a file: send the plan CSV as the form field 'file' (curl -F file=@plan.csv)",
         "unsupported content type '{ctype}': send the plan CSV as text/csv, or as multipart/form-data with a "
@@ -73,13 +72,7 @@ def _analysis_for(repo: Repo, scenario_id: str, analysis_id: str | None) -> Anal
             raise ApiError(409, f"analysis '{analysis_id}' is {a.status}, not succeeded; wait for it or leave "
                            "analysis_id out", "analysis_id")
         return a
-    return repo.s.scalar(
-        select(Analysis)
-        .where(Analysis.agency_id == repo.agency_id, Analysis.scenario_id == scenario_id,
-               Analysis.status == AnalysisStatus.SUCCEEDED)
-        .order_by(Analysis.created_at.desc())
-        .limit(1)
-    )
+    return repo.latest_succeeded(scenario_id)
 
 
 def _evaluate(repo: Repo, scenario: Scenario, scenario_id: str, plan: Plan,
@@ -159,7 +152,7 @@ async def evaluate_plan_route(scenario_id: str, request: Request, repo: RepoDep,
         raise not_found("scenario", scenario_id)
     plan = await _plan(request, settings.max_upload_bytes)
     scenario = Scenario.model_validate(row.body)
-    limits.check_scenario(settings, scenario, "scenario.")
+    check_scenario(settings, scenario, "scenario.")
     analysis = await run_in_threadpool(_analysis_for, repo, scenario_id, analysis_id)
     out: Any = await run_in_threadpool(_evaluate, repo, scenario, scenario_id, plan, analysis, units)
     return out  # type: ignore[no-any-return]

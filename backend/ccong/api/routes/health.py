@@ -8,7 +8,7 @@ from alembic.runtime.migration import MigrationContext
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
-from ccong.api.schemas import HealthOut
+from ccong.api.schemas.health import HealthOut
 from ccong.db.migrate import head_revision
 
 router = APIRouter(tags=["health"])

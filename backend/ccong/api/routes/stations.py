@@ -15,9 +15,9 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 from starlette.datastructures import UploadFile
 
-from ccong.api import limits
 from ccong.api.deps import AgencyDep, SettingsDep
-from ccong.api.errors import ApiError
+from ccong.api.http.errors import ApiError
+from ccong.api.http.uploads import too_large
 
 router = APIRouter(tags=["observed days"])
 _FILE = {"type": "string", "format": "binary"}
@@ -141,7 +141,7 @@ async def station_fields(request: Request, settings: SettingsDep, _agency: Agenc
                        "-F meta=@... -F direction=north -F from_mile=10 -F to_mile=14)", "stations")
     length = request.headers.get("content-length")
     if length and length.isdigit() and int(length) > settings.max_upload_bytes:
-        raise limits.too_large(settings.max_upload_bytes, int(length))
+        raise too_large(settings.max_upload_bytes, int(length))
     form = await request.form()
     files: dict[str, tuple[str, bytes]] = {}
     for key in ("stations", "meta"):

@@ -12,16 +12,19 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
-from ccong.api import caching, limits, services, study_service, webhooks
-from ccong.api import egress as egress_rules
 from ccong.api.deps import EgressDep, IdempotencyKey, QueueDep, RepoDep, SettingsDep
-from ccong.api.errors import ApiError, ValidationItems, validation_items
-from ccong.api.observed_upload import Part
+from ccong.api.http import caching
+from ccong.api.http.errors import ApiError, ValidationItems, validation_items
+from ccong.api.http.uploads import parse_json_bytes, too_large
 from ccong.api.routes.stations import station_grid_form
-from ccong.api.schemas import ErrorOut, Units
-from ccong.api.study_schema import ReportFormat, StudyFigure, StudyList, StudyOptionsIn, StudyOut
-from ccong.api.study_upload import StudyUpload, read_days
+from ccong.api.schemas.common import ErrorOut, Units
+from ccong.api.schemas.studies import ReportFormat, StudyFigure, StudyList, StudyOptionsIn, StudyOut
+from ccong.api.services import studies as study_service
+from ccong.api.services.observed_upload import Part
+from ccong.api.services.study_upload import StudyUpload, read_days
+from ccong.api.services.webhooks import check_callback_url
 from ccong.study.days import StationGrid
+from ccong.webhooks import egress as egress_rules
 
 router = APIRouter(tags=["studies"])
 
@@ -93,7 +96,7 @@ async def _grid(form: Any) -> StationGrid | None:
 def _options(text: str | None) -> StudyOptionsIn:
     if text is None:
         return StudyOptionsIn()
-    obj = services.parse_json_bytes(text.encode(), "options")
+    obj = parse_json_bytes(text.encode(), "options")
     try:
         return StudyOptionsIn.model_validate(obj, strict=False)
     except ValidationError as e:
@@ -109,14 +112,14 @@ async def create_study(request: Request, repo: RepoDep, settings: SettingsDep, q
                        "'options' (JSON)", "days")
     length = request.headers.get("content-length")
     if length and length.isdigit() and int(length) > settings.max_upload_bytes:
-        raise limits.too_large(settings.max_upload_bytes, int(length))
+        raise too_large(settings.max_upload_bytes, int(length))
     form = await request.form()
     callback_url = _text(form, "callback_url")
     if callback_url is not None:
         problem = egress_rules.url_problem(callback_url)
         if problem is not None:
             raise ApiError(422, f"callback_url: {problem}", "callback_url")
-        webhooks.check_callback_url(egress, callback_url)
+        check_callback_url(egress, callback_url)
     options = _options(_text(form, "options", 100_000))
     name, corridor_id = _text(form, "name", 200), _text(form, "corridor_id", 64)
     upload = StudyUpload(days=await _files(form, "days"), stations=await _files(form, "stations"),

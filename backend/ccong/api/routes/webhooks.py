@@ -4,14 +4,11 @@ webhook."""
 from __future__ import annotations
 
 from fastapi import APIRouter
-from sqlalchemy import select
 
-from ccong.api import egress, webhooks
 from ccong.api.deps import RepoDep
-from ccong.api.errors import not_found
-from ccong.api.schemas import WebhookDeliveries, WebhookDeliveryOut, WebhookSecret
-from ccong.db.models import WebhookDelivery
-from ccong.db.repo import Repo
+from ccong.api.http.errors import not_found
+from ccong.api.schemas.webhooks import WebhookDeliveries, WebhookSecret
+from ccong.api.services.webhooks import deliveries
 
 router = APIRouter(tags=["webhooks"])
 
@@ -19,22 +16,13 @@ router = APIRouter(tags=["webhooks"])
 @router.get("/webhooks/secret", response_model=WebhookSecret,
             summary="Your agency's webhook secret: verify Ccong-Signature with it (HMAC-SHA256 of '<t>.<body>')")
 def get_webhook_secret(repo: RepoDep) -> WebhookSecret:
-    return WebhookSecret(secret=webhooks.agency_secret(repo.s, repo.agency_id))
+    return WebhookSecret(secret=repo.webhook_secret())
 
 
 @router.post("/webhooks/secret/rotate", response_model=WebhookSecret,
              summary="A new webhook secret; deliveries from now on are signed with it")
 def rotate_webhook_secret(repo: RepoDep) -> WebhookSecret:
-    return WebhookSecret(secret=webhooks.rotate_secret(repo.s, repo.agency_id))
-
-
-def _deliveries(repo: Repo, column: object, id_: str, state: str | None) -> WebhookDeliveries:
-    rows = repo.s.scalars(select(WebhookDelivery).where(WebhookDelivery.agency_id == repo.agency_id,
-                                                        column == id_)  # type: ignore[arg-type]
-                          .order_by(WebhookDelivery.created_at, WebhookDelivery.attempt)).all()
-    items = [WebhookDeliveryOut(id=d.id, event=d.event, url=d.url, attempt=d.attempt, status_code=d.status_code,
-                                error=egress.public_outcome(d.error), ok=d.ok, created_at=d.created_at) for d in rows]
-    return WebhookDeliveries(state=state, items=items)  # type: ignore[arg-type]
+    return WebhookSecret(secret=repo.rotate_webhook_secret())
 
 
 @router.get("/analyses/{analysis_id}/webhooks", response_model=WebhookDeliveries,
@@ -43,7 +31,7 @@ def list_analysis_webhooks(analysis_id: str, repo: RepoDep) -> WebhookDeliveries
     a = repo.get_analysis(analysis_id)
     if a is None:
         raise not_found("analysis", analysis_id)
-    return _deliveries(repo, WebhookDelivery.analysis_id, analysis_id, a.webhook_state)
+    return deliveries(repo, "analysis", analysis_id, a.webhook_state)
 
 
 @router.get("/sweeps/{sweep_id}/webhooks", response_model=WebhookDeliveries,
@@ -52,7 +40,7 @@ def list_sweep_webhooks(sweep_id: str, repo: RepoDep) -> WebhookDeliveries:
     sweep = repo.get_sweep(sweep_id)
     if sweep is None:
         raise not_found("sweep", sweep_id)
-    return _deliveries(repo, WebhookDelivery.sweep_id, sweep_id, sweep.webhook_state)
+    return deliveries(repo, "sweep", sweep_id, sweep.webhook_state)
 
 
 @router.get("/studies/{study_id}/webhooks", response_model=WebhookDeliveries,
@@ -61,4 +49,4 @@ def list_study_webhooks(study_id: str, repo: RepoDep) -> WebhookDeliveries:
     study = repo.get_study(study_id)
     if study is None:
         raise not_found("study", study_id)
-    return _deliveries(repo, WebhookDelivery.study_id, study_id, study.webhook_state)
+    return deliveries(repo, "study", study_id, study.webhook_state)

@@ -3,58 +3,18 @@ fields, so a misspelt field answers 422 naming it."""
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from datetime import datetime
+from typing import Any, Literal
 
 from pydantic import (
-    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
-    create_model,
     field_validator,
-    model_validator,
 )
 
-from ccong.api import egress
-from ccong.api.result_schema import ResultSummary
-from ccong.builtin import SYNTHETIC, SYNTHETIC_MERGE
-from ccong.db.models import AnalysisStatus
-from ccong.options import AnalysisOptions
+from ccong.api.schemas.common import Out, Page, Strict
 from ccong.scenario import ControlZone, InitialState, OffRamp, OnRamp, Segment
-from ccong.sweeps import SWEEP_COLUMNS
-from ccong.units import UnitSystem
-
-BuiltinName = Literal["synthetic-bottleneck", "synthetic-merge"]
-SweepParameter = Literal[
-    "peak_demand_veh_h", "hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh",
-    "ensemble_member",
-]
-CONSTRAINT_PARAMETERS = ("hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh")
-Units = UnitSystem
-AnalysisFigure = Literal["time-space", "speed-limits", "control-fields", "ramp-queues", "delay-bars"]
-SweepFigure = Literal["delay-bars"]
-#: a sweep's status: its analyses' one status, running while any is queued or running, else partial
-SweepStatus = AnalysisStatus | Literal["partial"]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-def _aware(v: datetime | None) -> datetime | None:
-    """SQLite returns naive datetimes; everything is stored in UTC."""
-    if v is not None and v.tzinfo is None:
-        return v.replace(tzinfo=UTC)
-    return v
-
-
-class Out(BaseModel):
-    @field_validator("*", mode="after")
-    @classmethod
-    def _utc(cls, v: Any) -> Any:
-        return _aware(v) if isinstance(v, datetime) else v
-
 
 # ---- corridors and scenarios ----
 
@@ -196,113 +156,24 @@ class ScenarioDetail(ScenarioOut):
 # ---- analyses ----
 
 
-def _callback_url(url: str) -> str:
-    problem = egress.url_problem(url)
-    if problem is not None:
-        raise ValueError(problem)
-    return url
 
 
-#: an http(s) URL the service POSTs to when an analysis or a sweep ends (ccong.api.webhooks). The pattern is
-#: declared for clients (no userinfo: no "@" before the path); the validator says what is wrong in words.
-#: Where it points (a globally routable address) is checked by the route and again at every delivery.
-CallbackUrl = Annotated[str, Field(min_length=8, max_length=2000,
-                                   json_schema_extra={"pattern": egress.URL_PATTERN}),
-                        AfterValidator(_callback_url)]
-CALLBACK_DESCRIPTION = ("a URL to POST to when the {what} ends, signed with your agency's webhook secret "
-                       "(Ccong-Signature: t=...,v1=HMAC-SHA256(secret, t + '.' + body)); retried with backoff; "
-                       "the attempts are listed under .../webhooks. http or https, no user:password@; its host "
-                       "must resolve to globally routable addresses only (not loopback, private, link-local, "
-                       "unique-local, multicast, reserved or a cloud metadata address): 422 otherwise, and it is "
-                       "checked again at each delivery")
 
 
-#: the schema of "exactly one of scenario_id or builtin": a generated client and a fuzzer see what the server checks
-ONE_SOURCE: dict[str, Any] = {
-    "description": "give exactly one of scenario_id (a stored scenario) or builtin (a built-in scenario)",
-    "not": {"required": ["scenario_id", "builtin"]},
-}
 
 
-class AnalysisCreate(Strict):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={**ONE_SOURCE, "examples": [
-        {"builtin": "synthetic-bottleneck", "peak_demand_veh_h": 5500, "steps": 120, "options": {"np": 20, "nc": 5},
-         "label": "bottleneck at 5500 veh/h"},
-        {"scenario_id": "3f2b0c9d7a4e4f0b9a1c2d3e4f5a6b7c", "options": {"constraints": {"hold_steps": 6}}},
-        {"builtin": "synthetic-merge", "steps": 240, "options": {
-            "interventions": ["vsl", "rm"], "measure": "tts", "bound": "full-horizon",
-            "ramp_metering": {"min_rate_veh_h": 240, "hold_steps": 3, "max_queue_veh": 60}}},
-    ]})
-
-    scenario_id: str | None = Field(default=None, description="a stored scenario (POST /corridors/{id}/scenarios)")
-    builtin: BuiltinName | None = Field(default=None, description=f"or a built-in scenario: '{SYNTHETIC}' or "
-                                        f"'{SYNTHETIC_MERGE}' (an on-ramp with a queue, for ramp metering)")
-    peak_demand_veh_h: float | None = Field(default=None, ge=0, le=20_000, description="built-in only: the peak "
-                                            f"mainline demand of '{SYNTHETIC}' (default 5500), the peak on-ramp "
-                                            f"demand of '{SYNTHETIC_MERGE}' (default 1200)")
-    steps: int | None = Field(default=None, ge=1, le=720, description="built-in only: truncate the period (default 720)")
-    options: AnalysisOptions = Field(default_factory=AnalysisOptions)
-    label: str | None = Field(default=None, max_length=200)
-    callback_url: CallbackUrl | None = Field(default=None, description=CALLBACK_DESCRIPTION.format(what="analysis"))
-
-    @model_validator(mode="after")
-    def _one_source(self) -> AnalysisCreate:
-        _check_source(self.scenario_id, self.builtin, self.peak_demand_veh_h, self.steps)
-        return self
 
 
-def _check_source(scenario_id: str | None, builtin: str | None, peak: float | None, steps: int | None) -> None:
-    if (scenario_id is None) == (builtin is None):
-        raise ValueError(
-            "give exactly one of scenario_id (a stored scenario) or builtin (e.g. \"synthetic-bottleneck\")"
-        )
-    if scenario_id is not None and (peak is not None or steps is not None):
-        raise ValueError("peak_demand_veh_h and steps apply to a builtin scenario only; remove them or use builtin")
 
 
-class ProgressOut(BaseModel):
-    windows_done: int
-    windows_total: int | None
-    elapsed_s: float | None
-    eta_s: float | None
 
 
-class AnalysisOut(Out):
-    id: str
-    status: AnalysisStatus
-    label: str
-    scenario_id: str
-    sweep_id: str | None
-    sweep_value: float | None
-    options: dict[str, Any]
-    progress: ProgressOut
-    result: ResultSummary | None = Field(description="the summary of `ccong run --json`, once succeeded")
-    error: str | None
-    cancel_requested: bool
-    attempts: int
-    max_attempts: int
-    created_at: datetime
-    started_at: datetime | None
-    finished_at: datetime | None
-    heartbeat_at: datetime | None
 
 
-class AnalysisAccepted(BaseModel):
-    id: str
-    status: Literal[AnalysisStatus.QUEUED]
-    url: str
 
 
-class Page(BaseModel):
-    """A page of a list: ``total`` items match, this page holds ``items`` from ``offset`` (at most ``limit``)."""
-
-    total: int
-    limit: int
-    offset: int
 
 
-class AnalysisList(Page):
-    items: list[AnalysisOut]
 
 
 class CorridorList(Page):
@@ -316,148 +187,25 @@ class ScenarioList(Page):
 # ---- sweeps ----
 
 
-class SweepCreate(Strict):
-    model_config = ConfigDict(extra="forbid", json_schema_extra={**ONE_SOURCE, "examples": [
-        {"builtin": "synthetic-bottleneck", "steps": 120, "values": [5000, 5500, 6000], "options": {"np": 20, "nc": 5}},
-        {"builtin": "synthetic-bottleneck", "parameter": "hold_steps", "values": [1, 3, 6]},
-    ]})
-
-    scenario_id: str | None = None
-    builtin: BuiltinName | None = None
-    steps: int | None = Field(default=None, ge=1, le=720, description="built-in only")
-    peak_demand_veh_h: float | None = Field(
-        default=None, ge=0, le=20_000, description="built-in only: the peak of a constraint sweep (default 5500)"
-    )
-    parameter: SweepParameter = Field(
-        default="peak_demand_veh_h",
-        description="peak_demand_veh_h (a stored scenario's demand is scaled so its maximum is the value), a "
-        "constraint of options.constraints, or ensemble_member: the same analysis on each member of a calibration "
-        "ensemble (scenario_ids), reported as controllable_congestion_range",
-    )
-    scenario_ids: list[str] | None = Field(
-        default=None, min_length=1, max_length=50,
-        description="parameter ensemble_member only: the observed scenarios of the ensemble's kept members (the day "
-        "uploaded once per member-NN.json of `ccong calibrate --ensemble`), one per value (the member numbers)")
-    values: list[Annotated[float, Field(allow_inf_nan=False)]] = Field(min_length=1, max_length=200)
-    options: AnalysisOptions = Field(default_factory=AnalysisOptions)
-    callback_url: CallbackUrl | None = Field(default=None, description=CALLBACK_DESCRIPTION.format(
-        what="sweep (once every analysis of it has ended)"))
-
-    @model_validator(mode="after")
-    def _check(self) -> SweepCreate:
-        if self.parameter == "ensemble_member":
-            if self.scenario_ids is None or self.scenario_id is not None or self.builtin is not None:
-                raise ValueError("an ensemble_member sweep runs on scenario_ids (one observed scenario per member), "
-                                 "not on scenario_id or builtin")
-            if len(self.scenario_ids) != len(self.values):
-                raise ValueError(f"scenario_ids has {len(self.scenario_ids)} scenarios but values {len(self.values)} "
-                                 "member numbers: give one member number per scenario")
-            if any(v != int(v) or v < 0 for v in self.values):
-                raise ValueError("values: ensemble member numbers are whole numbers >= 0")
-            if self.steps is not None or self.peak_demand_veh_h is not None:
-                raise ValueError("steps and peak_demand_veh_h apply to a builtin scenario only")
-        elif self.scenario_ids is not None:
-            raise ValueError("scenario_ids is for parameter ensemble_member only; give scenario_id or builtin")
-        else:
-            _check_source(self.scenario_id, self.builtin, self.peak_demand_veh_h if self.scenario_id else None,
-                          self.steps)
-        if self.parameter == "peak_demand_veh_h" and self.peak_demand_veh_h is not None:
-            raise ValueError("peak_demand_veh_h is the swept parameter; give the peaks in values")
-        if self.parameter == "peak_demand_veh_h" and any(v < 0 for v in self.values):
-            raise ValueError("values: peak demands are flows >= 0 veh/h")
-        if self.parameter == "hold_steps" and any(v != int(v) or v < 1 for v in self.values):
-            raise ValueError("values: hold_steps are whole numbers of steps >= 1")
-        if len(set(self.values)) != len(self.values):
-            raise ValueError("values contains duplicates; give each value once")
-        return self
 
 
-class _SweepRowBase(BaseModel):
-    analysis_id: str
-    value: float
-    status: str
-    peak_demand_veh_h: float | None = None
-    error: str | None = None
 
 
-if TYPE_CHECKING:
-    SweepRow = _SweepRowBase
-else:  # one analysis of a sweep and, once it succeeded, the service's columns of ccong.sweeps.SWEEP_COLUMNS
-    SweepRow = create_model(
-        "SweepRow", __base__=_SweepRowBase,
-        **{c.key: (float | None, Field(default=None, description=f"{c.key} ({c.unit or 'count'})"))
-           for c in SWEEP_COLUMNS if c.in_service_table},
-    )
 
 
-class SweepOut(Out):
-    id: str
-    parameter: str
-    values: list[float]
-    builtin: str | None
-    scenario_id: str | None
-    options: dict[str, Any]
-    status: SweepStatus
-    counts: dict[str, int]
-    analyses: list[str]
-    table: list[SweepRow]
-    controllable_congestion_range: dict[str, Any] | None = Field(
-        default=None, description="parameter ensemble_member: min, median, max and width of the members' "
-        "controllable congestion (fractions) over the analyses that succeeded, members (member, analysis_id, "
-        "controllable_congestion) and complete (every member's analysis succeeded)")
-    created_at: datetime
 
 
-class SweepList(Page):
-    items: list[SweepOut]
 
 
-class ErrorItem(BaseModel):
-    field: str
-    message: str
 
 
-class ErrorOut(BaseModel):
-    message: str = Field(description="what is wrong and how to fix it")
-    errors: list[ErrorItem] = Field(default_factory=list)
 
 
-def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """A route's ``responses=``: the statuses its handler raises itself beyond those every operation of its
-    kind answers (``ccong.api.openapi`` fills in the body and headers; tests/api/test_declared_statuses.py
-    checks that every status the code can raise is declared)."""
-    return {code: {"model": ErrorOut} for code in codes}
 
 
-class HealthOut(BaseModel):
-    status: Literal["ok", "unavailable"]
-    mode: Literal["embedded", "production"]
-    require_keys: bool
-    database: dict[str, Any] = Field(description="dialect, migration, ok (and error when not ok)")
-    broker: dict[str, Any] = Field(description="ok, kind (and error when not ok)")
 
 
-class WebhookDeliveryOut(Out):
-    id: str
-    event: str
-    url: str
-    attempt: int
-    status_code: int | None = Field(description="the receiver's HTTP status; null when it did not answer")
-    error: str | None = Field(
-        pattern=egress.OUTCOME_PATTERN,
-        description="null when delivered; otherwise the outcome in fixed words: 'HTTP <status>' (an answer other "
-        "than 2xx), " + ", ".join(f"'{o}'" for o in egress.OUTCOMES) + ". 'refused url' and 'refused address' (the "
-        "host resolved to an address that is not globally routable) are not retried",
-        examples=["HTTP 503", "timeout", "refused address"])
-    ok: bool
-    created_at: datetime
 
 
-class WebhookDeliveries(BaseModel):
-    state: Literal["pending", "sending", "delivered", "failed"] | None = Field(
-        description="pending until sent (or retried), delivered, failed after the last attempt; null: no callback_url")
-    items: list[WebhookDeliveryOut]
 
 
-class WebhookSecret(BaseModel):
-    secret: str = Field(description="the HMAC-SHA256 key of your agency's webhook signatures")

@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from ccong.api.schemas import Out, Page, ProgressOut
+from ccong.api.schemas.common import Out, Page, ProgressOut
 from ccong.options import AnalysisOptions
 
 #: a study's status: its days' one status, running while any day is queued or running, else partial

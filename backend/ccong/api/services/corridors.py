@@ -7,42 +7,21 @@ import csv
 import logging
 from typing import Any
 
-from pydantic import ValidationError
-
-from ccong.api.errors import ApiError, not_found
-from ccong.api.jsonbody import JsonProblem, loads_strict
-from ccong.api.limits import check_segment_count
-from ccong.api.observed_upload import ObservedDay, ObservedUpload
-from ccong.api.observed_upload import build as build_observed_day
-from ccong.api.observed_upload import check_corridor as check_observed_corridor
-from ccong.api.observed_upload import fields_npz as observed_fields_npz
-from ccong.api.result_schema import ResultSummary
-from ccong.api.schemas import (
-    CONSTRAINT_PARAMETERS,
-    CORRIDOR_FIELDS,
-    AnalysisOut,
-    CorridorIn,
-    CorridorOut,
-    ProgressOut,
-    ScenarioIn,
-    ScenarioOut,
-    SweepOut,
-    SweepRow,
-    SweepStatus,
-)
-from ccong.builtin import BUILTINS
+from ccong.api.http.errors import ApiError
+from ccong.api.http.uploads import parse_json_bytes
+from ccong.api.schemas.corridors import CORRIDOR_FIELDS, CorridorIn, CorridorOut, ScenarioIn, ScenarioOut
+from ccong.api.services.limits import check_segment_count
+from ccong.api.services.observed_upload import ObservedDay, ObservedUpload
+from ccong.api.services.observed_upload import build as build_observed_day
+from ccong.api.services.observed_upload import check_corridor as check_observed_corridor
+from ccong.api.services.observed_upload import fields_npz as observed_fields_npz
 from ccong.checks import demand_warnings
-from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Corridor, ScenarioRow, Sweep
+from ccong.db.models import Corridor, ScenarioRow
 from ccong.db.repo import Repo
-from ccong.jobs import store
-from ccong.jobs.queue import JobQueue
-from ccong.options import AnalysisOptions
 from ccong.scenario import Scenario
 from ccong.settings import Settings
-from ccong.sweeps import SERVICE_COLUMNS
 
 log = logging.getLogger("ccong.api")
-DEFAULT_PEAK_VEH_H = 5500.0
 
 
 # ---- corridors and scenarios ----
@@ -55,13 +34,6 @@ def corridor_definition(body: CorridorIn) -> dict[str, Any]:
     return definition
 
 
-def parse_json_bytes(data: bytes, what: str) -> Any:
-    """Strict JSON (:func:`ccong.api.jsonbody.loads_strict`): a request body that is not JSON is 400, an
-    uploaded file that is not JSON, and numbers or text the service cannot take, 422; each names ``what``."""
-    try:
-        return loads_strict(data, what, syntax_status=400 if what == "body" else 422)
-    except JsonProblem as e:
-        raise ApiError(e.status, e.message, e.field) from e
 
 
 def corridor_from_upload(obj: Any, max_segments: int) -> tuple[CorridorIn, Scenario | None]:
@@ -174,8 +146,6 @@ def add_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str |
     return row
 
 
-def builtin_scenario(name: str, peak: float | None, steps: int | None) -> Scenario:
-    return BUILTINS[name](DEFAULT_PEAK_VEH_H if peak is None else peak, 720 if steps is None else steps)
 
 
 def corridor_out(c: Corridor, scenario_id: str | None = None) -> CorridorOut:
@@ -219,148 +189,22 @@ def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False,
 # ---- analyses ----
 
 
-def enqueue_committed(repo: Repo, queue: JobQueue, analyses: list[Analysis]) -> None:
-    """Commit the rows, then send their jobs (a worker must find the row it is given)."""
-    repo.s.commit()
-    for a in analyses:
-        try:
-            queue.enqueue(a.id)
-        except Exception as e:
-            log.exception("could not enqueue %s", a.id)
-            error = f"the job broker could not be reached ({type(e).__name__}: {e}); resubmit when /healthz is ok"
-            store.fail_unsent(repo.s, a.id, error)
-            repo.s.commit()
-            raise ApiError(503, error, "broker") from e
 
 
-def new_analysis(
-    repo: Repo,
-    settings: Settings,
-    scenario_row: ScenarioRow,
-    options: AnalysisOptions,
-    label: str | None,
-    sweep: Sweep | None = None,
-    value: float | None = None,
-) -> Analysis:
-    return repo.add_analysis(
-        scenario_row.id,
-        options.model_dump(mode="json"),
-        label or scenario_row.name,
-        settings.max_attempts,
-        sweep_id=sweep.id if sweep else None,
-        sweep_value=value,
-    )
 
 
-def analysis_out(a: Analysis, summary: dict[str, Any] | None) -> AnalysisOut:
-    return AnalysisOut(
-        id=a.id,
-        status=AnalysisStatus(a.status),
-        label=a.label,
-        scenario_id=a.scenario_id,
-        sweep_id=a.sweep_id,
-        sweep_value=a.sweep_value,
-        options=a.options,
-        progress=ProgressOut(
-            windows_done=a.windows_done, windows_total=a.windows_total, elapsed_s=a.elapsed_s, eta_s=a.eta_s
-        ),
-        result=ResultSummary.model_validate(summary) if summary is not None and a.status == AnalysisStatus.SUCCEEDED
-        else None,
-        error=a.error if a.status != AnalysisStatus.SUCCEEDED else None,
-        cancel_requested=a.cancel_requested,
-        attempts=a.attempts,
-        max_attempts=a.max_attempts,
-        created_at=a.created_at,
-        started_at=a.started_at,
-        finished_at=a.finished_at,
-        heartbeat_at=a.heartbeat_at,
-    )
 
 
-def get_analysis_or_404(repo: Repo, analysis_id: str) -> Analysis:
-    a = repo.get_analysis(analysis_id)
-    if a is None:
-        raise not_found("analysis", analysis_id)
-    return a
 
 
 # ---- sweeps ----
 
 
-def scaled_peak(scenario: Scenario, peak: float) -> Scenario:
-    """The scenario with its demand scaled so that its maximum is ``peak`` veh/h."""
-    top = max(scenario.demand_veh_h)
-    if top <= 0:
-        raise ApiError(422, "the scenario's demand is zero at every step; a peak-demand sweep needs demand", "values")
-    body = scenario.model_dump(mode="json")
-    body["demand_veh_h"] = [d * peak / top for d in scenario.demand_veh_h]
-    body["name"] = f"{scenario.name} peak {peak:g} veh/h"
-    return Scenario.model_validate(body)
 
 
-def sweep_options(options: AnalysisOptions, parameter: str, value: float, index: int) -> AnalysisOptions:
-    assert parameter in CONSTRAINT_PARAMETERS
-    data = options.model_dump(mode="json")
-    data["constraints"][parameter] = value  # the options model makes a whole hold_steps an int
-    try:
-        return AnalysisOptions.model_validate(data)
-    except ValidationError as e:
-        first = e.errors()[0]
-        msg = str(first.get("msg", "")).removeprefix("Value error, ")
-        raise ApiError(422, f"values[{index}] = {value:g} is not a valid {parameter}: {msg}", f"values[{index}]") from e
 
 
-def sweep_status(counts: dict[str, int]) -> SweepStatus:
-    total = sum(counts.values())
-    if counts.get(AnalysisStatus.QUEUED, 0) == total:
-        return AnalysisStatus.QUEUED
-    if counts.get(AnalysisStatus.QUEUED, 0) or counts.get(AnalysisStatus.RUNNING, 0):
-        return AnalysisStatus.RUNNING
-    for s in TERMINAL:
-        if counts.get(s, 0) == total:
-            return s
-    return "partial"
 
 
-def sweep_out(repo: Repo, sweep: Sweep) -> SweepOut:
-    analyses = list(repo.sweep_analyses(sweep.id))
-    summaries = repo.summaries([a.id for a in analyses])
-    counts: dict[str, int] = {}
-    rows: list[SweepRow] = []
-    for a in analyses:
-        counts[a.status] = counts.get(a.status, 0) + 1
-        summ = summaries.get(a.id) if a.status == AnalysisStatus.SUCCEEDED else None
-        value = float(a.sweep_value if a.sweep_value is not None else 0.0)
-        row: dict[str, Any] = {"analysis_id": a.id, "value": value, "status": a.status,
-                               "error": a.error if a.status == AnalysisStatus.FAILED else None}
-        if sweep.parameter == "peak_demand_veh_h":
-            row["peak_demand_veh_h"] = value
-        if summ:
-            row.update({k: summ.get(k) for k in SERVICE_COLUMNS})
-        rows.append(SweepRow(**row))
-    return SweepOut(
-        id=sweep.id,
-        parameter=sweep.parameter,
-        values=list(sweep.values),
-        builtin=sweep.builtin,
-        scenario_id=sweep.scenario_id,
-        options=sweep.options,
-        status=sweep_status(counts),
-        counts=counts,
-        analyses=[a.id for a in analyses],
-        table=rows,
-        controllable_congestion_range=_member_range(rows) if sweep.parameter == "ensemble_member" else None,
-        created_at=sweep.created_at,
-    )
 
 
-def _member_range(rows: list[SweepRow]) -> dict[str, Any] | None:
-    """The range of an ensemble sweep's CC over its members' analyses that succeeded (None before any did)."""
-    from ccong.ensemble_run import cc_range
-
-    done = [{"member": int(r.value), "analysis_id": r.analysis_id, "controllable_congestion": cc}
-            for r in rows if r.status == AnalysisStatus.SUCCEEDED
-            and (cc := getattr(r, "controllable_congestion", None)) is not None]
-    if not done:
-        return None
-    return {**cc_range(done), "complete": len(done) == len(rows)}

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from ccong.api.errors import ApiError, not_found
+from ccong.api.http.errors import ApiError, not_found
 from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Base
 from ccong.db.repo import Repo
 

@@ -15,8 +15,8 @@ from typing import Any
 
 from starlette.responses import Response
 
-from ccong.api.caching import BytesCache
-from ccong.api.errors import ApiError, not_found
+from ccong.api.http.caching import BytesCache
+from ccong.api.http.errors import ApiError, not_found
 from ccong.db.models import Analysis, AnalysisStatus, Sweep
 from ccong.db.repo import Repo
 from ccong.result import AnalysisResult
@@ -57,7 +57,7 @@ def _build_analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> by
     stored = repo.get_result(a.id)
     if stored is None:
         raise ApiError(409, f"analysis '{a.id}' has no stored result; resubmit it", "analysis_id")
-    from ccong.api.offload import run_in_process
+    from ccong.api.http.offload import run_in_process
 
     return run_in_process(figure_json, name, stored.data, stored.fields_npz, units, lane="figures")
 
@@ -88,7 +88,7 @@ def sweep_figure(repo: Repo, sweep: Sweep, name: str, units: str) -> bytes:
                        f"; per-analysis figures ({', '.join(ANALYSIS_FIGURES)}) are under /analyses/{{id}}/figures",
                        "name")
     import ccong.figures as figures
-    from ccong.api.services import sweep_out
+    from ccong.api.services.sweeps import sweep_out
 
     table = sweep_out(repo, sweep).table
     rows = [r.model_dump() | {"parameter": sweep.parameter} for r in table if r.status == AnalysisStatus.SUCCEEDED]

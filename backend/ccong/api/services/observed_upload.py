@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import ValidationError
 
-from ccong.api.errors import ApiError, validation_items
+from ccong.api.http.errors import ApiError, validation_items
 from ccong.io.observed import FIELD_FILES
 from ccong.scenario import Scenario
 from ccong.settings import Settings
@@ -318,8 +318,8 @@ def _scenario(obs: ObservedFields, cp: CalibratedParams, params_name: str,
 
 
 def _strict_json(data: bytes, name: str, field: str) -> None:
-    """Refuse what the JSON importers would choke on or mis-report (see ccong.api.jsonbody)."""
-    from ccong.api.jsonbody import JsonProblem, loads_strict
+    """Refuse what the JSON importers would choke on or mis-report (see ccong.api.http.jsonbody)."""
+    from ccong.api.http.jsonbody import JsonProblem, loads_strict
 
     try:
         loads_strict(data, name, syntax_status=422)

@@ -12,11 +12,14 @@ from dataclasses import dataclass
 from datetime import date
 from typing import Any
 
-from ccong.api import deletion, limits, services
-from ccong.api.errors import ApiError, not_found
-from ccong.api.schemas import ProgressOut
-from ccong.api.study_schema import StudyDayOut, StudyOptionsIn, StudyOut
-from ccong.api.study_upload import UploadedDay
+from ccong.api.http.errors import ApiError, not_found
+from ccong.api.schemas.common import ProgressOut
+from ccong.api.schemas.studies import StudyDayOut, StudyOptionsIn, StudyOut
+from ccong.api.services import deletion
+from ccong.api.services.analyses import enqueue_committed
+from ccong.api.services.limits import check_options, check_segments
+from ccong.api.services.quota import check_active
+from ccong.api.services.study_upload import UploadedDay
 from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Corridor, Study, StudyDayRow
 from ccong.db.repo import Repo
 from ccong.jobs.queue import JobQueue
@@ -30,13 +33,14 @@ from ccong.study.run import (
     observed_bytes,
 )
 from ccong.study.summary import row_of, summary_of_rows
+from ccong.webhooks.delivery import PENDING
 
 SOURCE = "study-day"
 
 
 def study_options(settings: Settings, body: StudyOptionsIn) -> StudyOptions:
     """The study's options within the service's limits (horizons, budgets)."""
-    analysis = limits.check_options(settings, body.analysis, "options.analysis")
+    analysis = check_options(settings, body.analysis, "options.analysis")
     return StudyOptions(
         analysis=analysis, ramp_capacity_veh_h=body.ramp_capacity_veh_h,
         fit_tts_error_bar=FIT_TTS_ERROR_BAR if body.fit_tts_error_bar is None else body.fit_tts_error_bar,
@@ -101,22 +105,21 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
         check_on_corridor(corridor, days)
     options = study_options(settings, body)
     for u in days:
-        limits.check_segments(settings, u.day.observed.cells - 2, f"{u.field}.cells")
+        check_segments(settings, u.day.observed.cells - 2, f"{u.field}.cells")
         if u.day.observed.steps - 1 > settings.max_steps:
             raise ApiError(422, f"day {u.day.name}: steps: {u.day.observed.steps - 1} steps; the limit is "
                            f"{settings.max_steps} (CCONG_MAX_STEPS)", f"{u.field}.steps")
     keys = [content_key_of(u.day.observed, u.params, options) for u in days]
     found = [repo.reusable_day(k) for k in keys]
-    quota = limits.check_active(repo, settings, sum(1 for f in found if f is None))
+    quota = check_active(repo, settings, sum(1 for f in found if f is None))
     # again under the agency's lock (check_active holds it until the commit): a study of the same new day
     # submitted meanwhile has committed its analysis, which this one then links to instead of a second
     found = [repo.reusable_day(k) for k in keys]
     study_name = name or f"study of {len(days)} day(s) from {days[0].day.label}"
     study = repo.add_study(study_name, corridor_id, options.as_dict(), geometry_of(days))
     if callback_url is not None:
-        from ccong.api import webhooks
 
-        study.callback_url, study.webhook_state = callback_url, webhooks.PENDING
+        study.callback_url, study.webhook_state = callback_url, PENDING
     new: list[Analysis] = []
     for u, key, reused in zip(days, keys, found, strict=True):
         if reused is None:
@@ -130,7 +133,7 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
         else:
             analysis_id = reused.id
         repo.add_study_day(study.id, analysis_id, u.day.label, u.day.source, u.day.synthetic, reused is not None)
-    services.enqueue_committed(repo, queue, new)
+    enqueue_committed(repo, queue, new)
     return study, quota
 
 
@@ -256,10 +259,9 @@ def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
     if not repo.retry_analysis(a.id):
         raise ApiError(409, f"day {day} of study '{study_id}' changed meanwhile; read the study again", "date")
     if v.study.callback_url is not None:
-        from ccong.api import webhooks
 
-        v.study.webhook_state = webhooks.PENDING  # the study ends again: its webhook is sent again
-    services.enqueue_committed(repo, queue, [a])
+        v.study.webhook_state = PENDING  # the study ends again: its webhook is sent again
+    enqueue_committed(repo, queue, [a])
 
 
 def delete(repo: Repo, study_id: str) -> None:

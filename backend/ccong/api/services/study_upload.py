@@ -19,8 +19,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ccong.api.errors import ApiError
-from ccong.api.observed_upload import Part, _basename, _unpack_zip
+from ccong.api.http.errors import ApiError
+from ccong.api.services.observed_upload import Part, _basename, _unpack_zip
 from ccong.settings import Settings
 from ccong.study.days import (
     StationGrid,
