@@ -1,48 +1,49 @@
-"""Request and response bodies of /api/v1 (apart from the ORM models). Request bodies forbid unknown
-fields, so a misspelt field answers 422 naming it."""
+"""Bodies of /api/v1/corridors and /api/v1/scenarios: a corridor (its segments), a scenario's series, a full
+scenario, and their answers. The request bodies are built from the engine's models (:mod:`ccong.scenario`),
+with the service's narrower ranges."""
 
 from __future__ import annotations
 
+from copy import copy
 from datetime import datetime
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any
 
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    field_validator,
-)
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
+from pydantic.fields import FieldInfo
 
 from ccong.api.schemas.common import Out, Page, Strict
-from ccong.scenario import ControlZone, InitialState, OffRamp, OnRamp, Segment
-
-# ---- corridors and scenarios ----
+from ccong.scenario import Scenario, Segment
 
 
-class SegmentIn(Segment):
-    """A segment as the service takes it: the engine's bounds narrowed to physical ranges, so that values
-    such as v_free_kmh = 5e-324 or tau_s = 1e-300 are refused here instead of diverging at step 1."""
+def _from_engine(model: type[BaseModel], name: str, ranges: dict[str, tuple[float, float]] | None = None
+                 ) -> tuple[Any, FieldInfo]:
+    """The engine model's field ``name`` (its type, default and description, declared once there), with its
+    range narrowed to ``ranges[name]`` where the service takes less than the engine (the range is appended to
+    the description)."""
+    field = model.model_fields[name]
+    if ranges is None or name not in ranges:
+        return field.annotation, copy(field)
+    lo, hi = ranges[name]
+    default = {} if field.is_required() else {"default": field.default}
+    return field.annotation, Field(**default, ge=lo, le=hi, description=f"{field.description} ({lo:g}..{hi:g})")
 
-    v_free_kmh: float = Field(ge=5, le=200, description="free-flow speed, km/h (5..200)")
-    rho_cr_veh_km_lane: float = Field(ge=1, le=150, description="critical density, veh/km/lane (1..150)")
-    alpha: float = Field(ge=0.1, le=10, description="exponent of the fundamental diagram (0.1..10)")
-    tau_s: float = Field(ge=1, le=600, description="relaxation time, s (1..600; the paper's is 18)")
-    nu_km2_h: float = Field(ge=0, le=500, description="anticipation constant, km^2/h (0..500)")
-    kappa_veh_km_lane: float = Field(ge=0.1, le=500, description="anticipation offset, veh/km/lane (0.1..500)")
-    length_km: float = Field(ge=0.01, le=10, description="segment length, km (0.01..10)")
-    lanes: float = Field(ge=1, le=12, description="lanes (1..12); fractional where the count changes inside the segment")
+
+#: the physical ranges the service takes of the engine's Segment fields
+SEGMENT_RANGES: dict[str, tuple[float, float]] = {
+    "v_free_kmh": (5, 200), "rho_cr_veh_km_lane": (1, 150), "alpha": (0.1, 10), "tau_s": (1, 600),
+    "nu_km2_h": (0, 500), "kappa_veh_km_lane": (0.1, 500), "length_km": (0.01, 10), "lanes": (1, 12)}
+#: the same of the Scenario's corridor-wide fields
+CORRIDOR_RANGES: dict[str, tuple[float, float]] = {
+    "capacity_veh_h_lane": (100, 4000), "rho_max_veh_km_lane": (10, 400), "step_s": (0.1, 600),
+    "posted_speed_limit_kmh": (5, 200)}
+#: the Scenario's fields of one analysis period (the rest is the corridor)
+SERIES_FIELDS = ("steps", "demand_veh_h", "downstream", "on_ramps", "off_ramps", "initial_state")
+_SERIES = {name: _from_engine(Scenario, name) for name in SERIES_FIELDS}
 
 
-class CorridorIn(Strict):
-    """Geometry and METANET parameters of a corridor: a Scenario without its series."""
-
+class _CorridorBase(Strict):
     name: str = Field(default="corridor", min_length=1, max_length=200)
     segments: list[SegmentIn] = Field(min_length=1, max_length=400)
-    capacity_veh_h_lane: float = Field(default=2400.0, ge=100, le=4000, description="Q, veh/h/lane (100..4000)")
-    rho_max_veh_km_lane: float = Field(default=180.0, ge=10, le=400, description="jam density, veh/km/lane (10..400)")
-    step_s: float = Field(default=10.0, ge=0.1, le=600, description="time step, s (0.1..600)")
-    control_zone: ControlZone
-    posted_speed_limit_kmh: float | None = Field(default=None, ge=5, le=200, description="km/h (5..200)")
 
     @field_validator("segments", mode="before")
     @classmethod
@@ -51,6 +52,42 @@ class CorridorIn(Strict):
         if isinstance(v, list):
             return [s.model_dump() if isinstance(s, BaseModel) else s for s in v]
         return v
+
+
+class _ScenarioInBase(Strict):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"name": "am peak", "steps": 6, "demand_veh_h": [3000, 3500, 4000, 4500, 4000, 3500]},
+    ]})
+
+    name: str | None = Field(default=None, max_length=200)
+
+
+if TYPE_CHECKING:
+    SegmentIn = Segment
+    CorridorIn = _CorridorBase
+    ScenarioIn = _ScenarioInBase
+    ScenarioFullIn = _CorridorBase
+else:  # built from the engine's models: each field, its type and its description declared once, in ccong.scenario
+    SegmentIn = create_model(
+        "SegmentIn", __base__=Segment, __module__=__name__,
+        __doc__="A segment as the service takes it: the engine's bounds narrowed to physical ranges, so that values\n"
+        "such as v_free_kmh = 5e-324 or tau_s = 1e-300 are refused here instead of diverging at step 1.",
+        **{name: _from_engine(Segment, name, SEGMENT_RANGES) for name in SEGMENT_RANGES})
+    _CorridorBase.model_rebuild()
+    CorridorIn = create_model(
+        "CorridorIn", __base__=_CorridorBase, __module__=__name__,
+        __doc__="Geometry and METANET parameters of a corridor: a Scenario without its series.",
+        **{name: _from_engine(Scenario, name, CORRIDOR_RANGES)
+           for name in ("capacity_veh_h_lane", "rho_max_veh_km_lane", "step_s", "control_zone",
+                        "posted_speed_limit_kmh")})
+    ScenarioIn = create_model(
+        "ScenarioIn", __base__=_ScenarioInBase, __module__=__name__,
+        __doc__="The series of one analysis period on a corridor (demand and boundary).", **_SERIES)
+    ScenarioFullIn = create_model(
+        "ScenarioFullIn", __base__=CorridorIn, __module__=__name__,
+        __doc__="A full scenario (corridor and series in one JSON, as ``ccong run`` reads it): POST /corridors "
+        "stores\nthe corridor and the scenario (``scenario_id`` in the answer).",
+        name=(str, Field(default="scenario", min_length=1, max_length=200)), **_SERIES)
 
 
 CORRIDOR_FIELDS = tuple(CorridorIn.model_fields)
@@ -64,35 +101,6 @@ class CorridorOut(Out):
     definition: dict[str, Any]
     created_at: datetime
     scenario_id: str | None = Field(default=None, description="set when the upload was a full scenario")
-
-
-class ScenarioIn(Strict):
-    """The series of one analysis period on a corridor (demand and boundary)."""
-
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"name": "am peak", "steps": 6, "demand_veh_h": [3000, 3500, 4000, 4500, 4000, 3500]},
-    ]})
-
-    name: str | None = Field(default=None, max_length=200)
-    steps: int = Field(ge=1, le=100_000)
-    demand_veh_h: list[float]
-    downstream: Literal["free"] | list[float] = "free"
-    on_ramps: list[OnRamp] = Field(default_factory=list)
-    off_ramps: list[OffRamp] = Field(default_factory=list)
-    initial_state: InitialState | None = None
-
-
-class ScenarioFullIn(CorridorIn):
-    """A full scenario (corridor and series in one JSON, as ``ccong run`` reads it): POST /corridors stores
-    the corridor and the scenario (``scenario_id`` in the answer)."""
-
-    name: str = Field(default="scenario", min_length=1, max_length=200)
-    steps: int = Field(ge=1, le=100_000)
-    demand_veh_h: list[float]
-    downstream: Literal["free"] | list[float] = "free"
-    on_ramps: list[OnRamp] = Field(default_factory=list)
-    off_ramps: list[OffRamp] = Field(default_factory=list)
-    initial_state: InitialState | None = None
 
 
 class ScenarioOut(Out):
