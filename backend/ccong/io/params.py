@@ -8,13 +8,13 @@ boundary cell (cell 1 of the observed fields).
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
 from ccong.io.errors import DataFormatError
+from ccong.io.finite import first_non_finite
 from ccong.io.metanet_calibration import is_results_folder, load_results_folder
 from ccong.io.param_models import PARAMS_FORMAT, CalibratedParams, OffRampFit, OnRampFit
 
@@ -24,23 +24,6 @@ def _loc(err: Any) -> str:
     for part in err.get("loc", ()):
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out
-
-
-def _first_non_finite(raw: Any, where: str = "") -> str | None:
-    """The field path of the first NaN or infinity in parsed JSON (Python's json reads NaN/Infinity)."""
-    if isinstance(raw, float) and not math.isfinite(raw):
-        return where or "value"
-    if isinstance(raw, dict):
-        for k, v in raw.items():
-            found = _first_non_finite(v, f"{where}.{k}" if where else str(k))
-            if found:
-                return found
-    if isinstance(raw, list):
-        for i, v in enumerate(raw):
-            found = _first_non_finite(v, f"{where}[{i}]")
-            if found:
-                return found
-    return None
 
 
 def parse_params(data: bytes, name: str) -> CalibratedParams:
@@ -59,7 +42,7 @@ def parse_params(data: bytes, name: str) -> CalibratedParams:
         raw = json.loads(text)
     except json.JSONDecodeError as e:
         raise DataFormatError(name, f"invalid JSON ({e.msg})", "fix the JSON syntax", row=e.lineno) from e
-    bad = _first_non_finite(raw)
+    bad = first_non_finite(raw)
     if bad:
         raise DataFormatError(name, f"{bad} is NaN or infinite", "give a finite number (or remove the field to "
                               "use its default)", column=bad)

@@ -7,11 +7,9 @@ an agency's active analyses (:mod:`ccong.api.services.quota`, 429).
 
 from __future__ import annotations
 
-import math
-from typing import Any
-
 from ccong.api.http.errors import ApiError
 from ccong.checks import implausible_demand
+from ccong.io.finite import first_non_finite
 from ccong.options import AnalysisOptions
 from ccong.scenario import Scenario
 from ccong.settings import Settings
@@ -61,7 +59,7 @@ def check_scenario(settings: Settings, scenario: Scenario, prefix: str = "") -> 
 
 def check_options(settings: Settings, options: AnalysisOptions, prefix: str = "options") -> AnalysisOptions:
     """Horizons and solver budgets within the limits; the total budget defaults to ``max_analysis_s``."""
-    bad = _non_finite(options.model_dump(mode="python"), prefix)
+    bad = first_non_finite(options.model_dump(mode="python"), prefix)
     if bad is not None:
         raise ApiError(422, f"{bad} is not a finite number; give a number (or leave it out for no bound)", bad)
     n_p, n_c = options.horizons
@@ -86,22 +84,6 @@ def check_options(settings: Settings, options: AnalysisOptions, prefix: str = "o
         options = options.model_copy(update={"max_total_s": settings.max_analysis_s})
     return options
 
-
-def _non_finite(obj: Any, path: str) -> str | None:
-    """The path of the first NaN or infinite number in a nested dict/list, or None."""
-    if isinstance(obj, float):
-        return None if math.isfinite(obj) else path
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            found = _non_finite(v, f"{path}.{k}")
-            if found:
-                return found
-    if isinstance(obj, list):
-        for i, v in enumerate(obj):
-            found = _non_finite(v, f"{path}[{i}]")
-            if found:
-                return found
-    return None
 
 
 
