@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from ccong.api.http.asgi import replay_body
+from ccong.api.http.errors import error_response
 from ccong.api.http.uploads import too_large
 from ccong.settings import Settings
 
@@ -49,8 +48,5 @@ class BodyLimit:
         await self.app(scope, replay, send)
 
     async def _refuse(self, scope: Scope, receive: Receive, send: Send, size: int | None) -> None:
-        from fastapi.responses import JSONResponse
-
         err = too_large(self.settings.max_upload_bytes, size)
-        body: dict[str, Any] = {"message": err.message, "errors": [{"field": err.field, "message": err.message}]}
-        await JSONResponse(body, status_code=413, headers={"Connection": "close"})(scope, receive, send)
+        await error_response(413, err.message, err.field, {"Connection": "close"})(scope, receive, send)

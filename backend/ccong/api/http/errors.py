@@ -74,10 +74,18 @@ def validation_items(errors: list[Any], prefix: str = "", drop_body: bool = True
     return items
 
 
+def error_response(status: int, message: str, field: str | None, headers: dict[str, str] | None = None,
+                   items: list[dict[str, str]] | None = None) -> JSONResponse:
+    """The one error body of the service (:class:`ccong.api.schemas.common.ErrorOut`): ``message``, and in
+    ``errors`` the field it names with the same message (none without a field), or ``items`` when given."""
+    errors = items if items is not None else ([{"field": field, "message": message}] if field else [])
+    return JSONResponse({"message": message, "errors": errors}, status_code=status, headers=headers)
+
+
 def validation_response(items: list[dict[str, str]], status: int = 422) -> JSONResponse:
     head = "; ".join(f"{i['field']}: {i['message']}" for i in items[:5])
     more = f" (and {len(items) - 5} more)" if len(items) > 5 else ""
-    return JSONResponse({"message": f"invalid request: {head}{more}", "errors": items}, status_code=status)
+    return error_response(status, f"invalid request: {head}{more}", None, items=items)
 
 
 def _resources(app: FastAPI) -> str:
@@ -90,10 +98,7 @@ def _resources(app: FastAPI) -> str:
 def install(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
-        body: dict[str, Any] = {"message": exc.message, "errors": []}
-        if exc.field:
-            body["errors"] = [{"field": exc.field, "message": exc.message}]
-        return JSONResponse(body, status_code=exc.status, headers=exc.headers)
+        return error_response(exc.status, exc.message, exc.field, exc.headers)
 
     @app.exception_handler(RequestValidationError)
     async def _request_validation(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -109,14 +114,11 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(NulInText)
     async def _nul(_: Request, exc: NulInText) -> JSONResponse:
-        message = str(exc)
-        return JSONResponse({"message": message, "errors": [{"field": exc.field, "message": message}]},
-                            status_code=422)
+        return error_response(422, str(exc), exc.field)
 
     @app.exception_handler(JsonProblem)
     async def _json(_: Request, exc: JsonProblem) -> JSONResponse:
-        return JSONResponse({"message": exc.message, "errors": [{"field": exc.field, "message": exc.message}]},
-                            status_code=exc.status)
+        return error_response(exc.status, exc.message, exc.field)
 
     @app.exception_handler(OperationalError)
     async def _database_unavailable(_: Request, exc: OperationalError) -> JSONResponse:
@@ -125,16 +127,14 @@ def install(app: FastAPI) -> None:
         # again, so 503 with Retry-After, as declared on every operation, never a 500
         logger.warning("database unavailable: %s", str(exc.orig or exc).splitlines()[0][:200])
         message = "the database cannot be reached or is busy; send the request again after Retry-After seconds"
-        return JSONResponse({"message": message, "errors": [{"field": "database", "message": message}]},
-                            status_code=503, headers={"Retry-After": str(DATABASE_RETRY_AFTER_S)})
+        return error_response(503, message, "database", {"Retry-After": str(DATABASE_RETRY_AFTER_S)})
 
     @app.exception_handler(ArithmeticError)
     async def _arithmetic(_: Request, exc: ArithmeticError) -> JSONResponse:
         # a safety net: numbers that pass every bound yet overflow or divide by zero in a check
         message = (f"the numbers of the request cannot be computed with ({type(exc).__name__}: {exc}); check "
                    "step_s, the segment lengths and the series for extreme values")
-        return JSONResponse({"message": message, "errors": [{"field": "body", "message": message}]},
-                            status_code=422)
+        return error_response(422, message, "body")
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -147,5 +147,4 @@ def install(app: FastAPI) -> None:
         if exc.status_code == 405:
             message = f"method not allowed here: {message}"
             field = "method"
-        return JSONResponse({"message": message, "errors": [{"field": field, "message": message}]},
-                            status_code=exc.status_code, headers=getattr(exc, "headers", None))
+        return error_response(exc.status_code, message, field, getattr(exc, "headers", None))

@@ -25,11 +25,12 @@ from urllib.parse import parse_qsl
 from fastapi import APIRouter
 from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
-from starlette.responses import JSONResponse, Response
+from starlette.responses import Response
 from starlette.routing import compile_path
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from ccong.api.http.asgi import replay_body
+from ccong.api.http.errors import error_response
 from ccong.api.http.jsonbody import JsonProblem, loads_strict
 
 request_id: contextvars.ContextVar[str] = contextvars.ContextVar("request_id", default="-")
@@ -58,11 +59,6 @@ def install_log_record_ids() -> None:
 
     factory._ccong_request_id = True  # type: ignore[attr-defined]
     logging.setLogRecordFactory(factory)
-
-
-def error_response(status: int, message: str, field: str, headers: dict[str, str] | None = None) -> JSONResponse:
-    return JSONResponse({"message": message, "errors": [{"field": field, "message": message}]},
-                        status_code=status, headers=headers)
 
 
 class RequestId:

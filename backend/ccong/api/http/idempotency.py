@@ -27,7 +27,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from ccong.api.http.asgi import replay_body
-from ccong.api.http.guard import error_response
+from ccong.api.http.errors import error_response
 from ccong.db.models import IdempotencyRecord
 from ccong.db.repo import Agencies, Repo
 
