@@ -87,3 +87,90 @@ def test_the_engine_imports_nothing_of_the_service() -> None:
     for module in engine:
         service = {d for d in graph[module] if part(d) in {"api", "db", "jobs"}}
         assert not service, (module, service)
+
+
+# ---- the service's layers (issue 32): SQL lives in db/, threads below api/, schemas below services ----
+
+#: SQLAlchemy's statement builders: a module that imports one writes SQL
+SQL_BUILDERS = {"select", "update", "delete", "insert", "text", "func", "and_", "or_", "exists", "literal",
+                "literal_column", "column", "table", "case", "cast", "union", "union_all"}
+#: calls that run a statement on a session or connection (with an argument: a Redis pipeline's execute() has none)
+SQL_CALLS = {"execute", "scalar", "scalars", "exec_driver_sql"}
+#: where SQL may be written: the repositories, and the job store (the job machinery's unscoped operations)
+SQL_HOMES = ("ccong.db", "ccong.jobs.store")
+
+
+def _modules() -> dict[str, ast.Module]:
+    return {".".join(p.relative_to(BACKEND).with_suffix("").parts).removesuffix(".__init__"): ast.parse(p.read_text())
+            for p in BACKEND.rglob("*.py")}
+
+
+def _sql_uses(tree: ast.Module) -> list[str]:
+    """What in ``tree`` writes or runs SQL, each as ``line: what``."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "sqlalchemy":
+            if (node.module or "").startswith("sqlalchemy.sql"):
+                found.append(f"{node.lineno}: from {node.module} import ...")
+            found += [f"{node.lineno}: from {node.module} import {a.name}" for a in node.names if a.name in SQL_BUILDERS]
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
+                and node.value.id in ("sqlalchemy", "sa") and node.attr in SQL_BUILDERS:
+            found.append(f"{node.lineno}: {node.value.id}.{node.attr}")
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in SQL_CALLS \
+                and node.args:
+            found.append(f"{node.lineno}: .{node.func.attr}(...)")
+    return found
+
+
+def _threads(tree: ast.Module) -> list[str]:
+    """Threads that ``tree`` defines or creates: a Thread subclass, ``Thread(...)`` or ``Timer(...)``, or those
+    names imported from threading."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef):
+            for base in node.bases:
+                name = base.attr if isinstance(base, ast.Attribute) else getattr(base, "id", "")
+                if name.endswith("Thread"):
+                    found.append(f"{node.lineno}: class {node.name}({name})")
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "threading" \
+                and node.attr in ("Thread", "Timer"):
+            found.append(f"{node.lineno}: threading.{node.attr}")
+        elif isinstance(node, ast.ImportFrom) and node.module == "threading":
+            found += [f"{node.lineno}: from threading import {a.name}" for a in node.names
+                      if a.name in ("Thread", "Timer")]
+    return found
+
+
+def test_the_layer_checkers_find_violations() -> None:
+    assert _sql_uses(ast.parse("from sqlalchemy import select, update\nrows = s.execute(q)\nsa.text('x')\n")) == [
+        "1: from sqlalchemy import select", "1: from sqlalchemy import update", "2: .execute(...)", "3: sa.text"]
+    assert _sql_uses(ast.parse("from sqlalchemy.orm import Session\npipe.execute()\n")) == []
+    assert sorted(_threads(ast.parse("import threading\nclass W(threading.Thread): pass\nthreading.Timer(1, f)\n"))) == [
+        "2: class W(Thread)", "2: threading.Thread", "3: threading.Timer"]
+    assert _threads(ast.parse("import threading\nlock = threading.Lock()\n")) == []
+
+
+def test_only_db_writes_sql() -> None:
+    """Queries live in ccong.db (where ``Repo`` scopes every lookup to its agency) and the job store; nothing
+    else builds or runs a statement."""
+    outside = {m: _sql_uses(tree) for m, tree in _modules().items()
+               if not m.startswith(SQL_HOMES)}
+    assert "ccong.api.routes.webhooks" in outside and "ccong.webhooks.delivery" in outside
+    assert {m: uses for m, uses in outside.items() if uses} == {}
+
+
+def test_the_api_holds_no_threads() -> None:
+    """Background workers (the reaper, the webhook dispatcher) live below api/; its lifespan only starts and
+    stops them."""
+    api = {m: _threads(tree) for m, tree in _modules().items() if m.startswith("ccong.api")}
+    assert "ccong.api.app" in api
+    assert {m: found for m, found in api.items() if found} == {}
+
+
+def test_schemas_import_no_services_or_routes() -> None:
+    graph = _imports()
+    schemas = [m for m in graph if m.startswith("ccong.api.schemas")]
+    assert "ccong.api.schemas.corridors" in schemas
+    above = ("ccong.api.services", "ccong.api.routes", "ccong.api.app", "ccong.api.deps")
+    assert {m: sorted(d for d in graph[m] if d.startswith(above)) for m in schemas
+            if any(d.startswith(above) for d in graph[m])} == {}
