@@ -251,3 +251,43 @@ def test_large_uploads_parsed_in_the_parsing_process_are_refused_the_same_way(cl
     ok = json.dumps(body | {"on_ramps": [{"segment": 1, "inflow_veh_h": [100.25] * 8000}] * 4}).encode()
     r = client.post("/api/v1/corridors", content=ok, headers=JSON)
     assert r.status_code == 201 and r.json()["scenario_id"], r.text[:500]
+    scenario = client.get(f"/api/v1/scenarios/{r.json()['scenario_id']}").json()
+    assert scenario["steps"] == 8000 and scenario["n_segments"] == len(body["segments"])
+    assert scenario["scenario"]["on_ramps"][0]["inflow_veh_h"] == [100.25] * 8000  # the text the process encoded
+
+
+def test_a_large_json_bodys_strict_parse_refuses_from_the_upload_process(client: TestClient) -> None:
+    """Bodies of 64 kB and more are checked strictly in the upload process (ccong.api.offload): its
+    refusals cross back with their status, message and field, as the in-process check gives them."""
+    from ccong.api.offload import PROCESS_BYTES
+
+    body = corridor_body() | {"steps": 8000, "demand_veh_h": [3000.5] * 8000}
+    text = json.dumps(body)
+    assert len(text) >= PROCESS_BYTES
+    refused(client.post("/api/v1/corridors", content=text[:-1].encode(), headers=JSON), 400, "body")
+    huge = text.replace("3000.5", "1e999", 1)  # a number no float holds: 422 naming where it is
+    refused(client.post("/api/v1/corridors", content=huge.encode(), headers=JSON), 422, "demand_veh_h[0]")
+    nul = json.dumps(body | {"name": "wide\x00day"})
+    refused(client.post("/api/v1/corridors", content=nul.encode(), headers=JSON), 422, "name", "NUL")
+
+
+def test_a_large_scenario_on_a_corridor_is_stored_from_the_upload_process(client: TestClient) -> None:
+    """A scenario JSON of 64 kB and more on an existing corridor: validated, checked, warned about and
+    encoded in the upload process; the answer and the stored scenario are what a small one gives."""
+    from ccong.api.offload import PROCESS_BYTES
+
+    corridor = client.post("/api/v1/corridors", json=corridor_body()).json()
+    series = {"steps": 8600, "demand_veh_h": [3000.25] * 8600, "name": "long day"}
+    assert len(json.dumps(series)) >= PROCESS_BYTES
+    r = client.post(f"/api/v1/corridors/{corridor['id']}/scenarios", json=series)
+    assert r.status_code == 201, r.text[:500]
+    out = r.json()
+    stored = client.get(f"/api/v1/scenarios/{out['id']}").json()
+    assert (out["steps"], out["name"], out["n_segments"]) == (8600, "long day", stored["n_segments"])
+    assert out["warnings"] == stored["warnings"] and out["created_at"] == stored["created_at"]
+    assert stored["scenario"]["demand_veh_h"] == [3000.25] * 8600
+    small = client.post(f"/api/v1/corridors/{corridor['id']}/scenarios",
+                        json=series | {"steps": 80, "demand_veh_h": [3000.5] * 80}).json()
+    assert small.keys() == out.keys()
+    refused(client.post(f"/api/v1/corridors/{corridor['id']}/scenarios",
+                        json=series | {"steps": 100_000, "demand_veh_h": [3000.5] * 100_000}), 422, "steps", "limit")

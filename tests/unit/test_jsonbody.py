@@ -54,11 +54,11 @@ def test_what_is_taken_is_what_the_exact_parse_gives() -> None:
 
 def test_the_database_guard_finds_a_nul_among_numbers() -> None:
     """The before-flush check passes over lists of numbers in bulk, and still names a NUL anywhere else."""
-    from ccong.db.session import _nul_path
+    from ccong.db.encoded import nul_path
 
     series = [float(i) for i in range(10_000)]
-    assert _nul_path({"demand": series, "on_ramps": [{"inflow": series}], "name": "ok"}, "body") is None
-    assert _nul_path({"a": [1.0, 2, {"b": "x\x00"}]}, "body") == "body.a[2].b"
-    assert _nul_path({"a": [[1, 2], [3, "\x00"]]}, "c") == "c.a[1][1]"
-    assert _nul_path({"a\x00": 1}, "k") == "k" and _nul_path(("a", "b\x00"), "t") == "t[1]"
-    assert _nul_path([1, True, None, "\x00"], "n") == "n[3]"
+    assert nul_path({"demand": series, "on_ramps": [{"inflow": series}], "name": "ok"}, "body") is None
+    assert nul_path({"a": [1.0, 2, {"b": "x\x00"}]}, "body") == "body.a[2].b"
+    assert nul_path({"a": [[1, 2], [3, "\x00"]]}, "c") == "c.a[1][1]"
+    assert nul_path({"a\x00": 1}, "k") == "k" and nul_path(("a", "b\x00"), "t") == "t[1]"
+    assert nul_path([1, True, None, "\x00"], "n") == "n[3]"

@@ -8,7 +8,7 @@
   - NUL characters in the path or the query (PostgreSQL cannot compare text holding them) and query
     parameters the endpoint does not have answer 422 naming the parameter, as unknown body fields do;
   - a JSON body is parsed strictly once (:mod:`ccong.api.jsonbody`) before any route reads it, off the
-    event loop when it is large, so that syntax errors are 400 and unusable numbers 422 on every endpoint.
+    API's interpreter when it is large, so that syntax errors are 400 and unusable numbers 422 on every endpoint.
 """
 
 from __future__ import annotations
@@ -24,18 +24,19 @@ from urllib.parse import parse_qsl
 
 from fastapi import APIRouter
 from fastapi.routing import APIRoute
-from starlette.concurrency import run_in_threadpool
 from starlette.responses import JSONResponse, Response
 from starlette.routing import compile_path
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from ccong.api import offload
 from ccong.api.asgi import replay_body
-from ccong.api.jsonbody import JsonProblem, loads_strict
+from ccong.api.jsonbody import JsonProblem, check_strict, loads_strict
 
 request_id: contextvars.ContextVar[str] = contextvars.ContextVar("request_id", default="-")
 access_log = logging.getLogger("ccong.api.access")
 _SANE_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
-#: bodies above this are parsed in a worker thread, so one large upload does not stall other requests
+#: bodies above this are parsed in the upload process (ccong.api.offload), so one large upload does not stall
+#: other requests
 _THREAD_PARSE_BYTES = 64 * 1024
 BODY_METHODS = ("POST", "PUT", "PATCH")
 
@@ -189,7 +190,9 @@ class RouteGuard:
         if body.strip():
             try:
                 if len(body) > _THREAD_PARSE_BYTES:
-                    await run_in_threadpool(loads_strict, body)
+                    # a large body's strict parse in the upload process: a 3 MB scenario's parse and number
+                    # check held the API's interpreter 0.2 s, every read that arrived meanwhile waiting
+                    await offload.run(check_strict, body, size=len(body))
                 else:
                     loads_strict(body)
             except JsonProblem as e:

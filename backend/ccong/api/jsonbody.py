@@ -122,6 +122,13 @@ def check_tree(obj: Any, what: str = "body") -> None:
                     raise _NumberToName
 
 
+def check_strict(data: bytes) -> None:
+    """:func:`loads_strict` for its refusal only: the parsed value stays where it was parsed (the upload
+    process, for a large body: sending a 3 MB scenario's objects back would cost the API's process more than
+    the parse it was spared)."""
+    loads_strict(data)
+
+
 def loads_strict(data: bytes | str, what: str = "body", syntax_status: int = 400) -> Any:
     """Parse JSON strictly (see the module doc); ``what`` names the body or file in messages."""
     if isinstance(data, bytes):

@@ -28,6 +28,7 @@ from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from ccong.api.errors import ApiError, ValidationItems, validation_items
+from ccong.api.jsonbody import JsonProblem
 
 log = logging.getLogger("ccong.api.offload")
 T = TypeVar("T")
@@ -64,6 +65,8 @@ def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[Any, ...]:
         return ("api", e.status, e.message, e.field, e.headers)
     except ValidationError as e:
         return ("validation", validation_items(list(e.errors()), drop_body=False))
+    except JsonProblem as e:
+        return ("json", e.status, e.message, e.field)
 
 
 def _unpack(out: tuple[Any, ...]) -> Any:
@@ -71,6 +74,8 @@ def _unpack(out: tuple[Any, ...]) -> Any:
         return out[1]
     if out[0] == "api":
         raise ApiError(out[1], out[2], out[3], out[4])
+    if out[0] == "json":
+        raise JsonProblem(out[1], out[2], out[3])
     raise ValidationItems(out[1])
 
 

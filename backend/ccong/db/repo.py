@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
+from ccong.db.encoded import EncodedJSON
 from ccong.db.models import (
     Agency,
     Analysis,
@@ -136,8 +137,10 @@ class Repo:
         ).all()
 
     # ---- scenarios ----
-    def add_scenario(self, name: str, source: str, body: dict[str, Any], corridor_id: str | None) -> ScenarioRow:
-        return self._add(ScenarioRow(name=name, source=source, body=body, corridor_id=corridor_id))
+    def add_scenario(self, name: str, source: str, body: dict[str, Any] | EncodedJSON,
+                     corridor_id: str | None) -> ScenarioRow:
+        # an EncodedJSON is written as its text (ccong.db.encoded): the column's type does not see it
+        return self._add(ScenarioRow(name=name, source=source, body=body, corridor_id=corridor_id))  # type: ignore[arg-type]
 
     def get_scenario(self, id_: str) -> ScenarioRow | None:
         return self._get(ScenarioRow, id_)

@@ -12,6 +12,8 @@ from sqlalchemy import Engine, create_engine, event, inspect
 from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 
+from ccong.db.encoded import EncodedJSON, nul_path, serialize
+
 
 class NulInText(ValueError):
     """Text holding a NUL character on its way into the database: PostgreSQL cannot store it (SQLite
@@ -22,46 +24,16 @@ class NulInText(ValueError):
         self.field = field
 
 
-_MAY_HOLD_TEXT = (str, dict, list, tuple)
-
-
-def _numbers_only(values: list[Any] | tuple[Any, ...]) -> bool:
-    """Every item is a number (no text anywhere in it): one C-speed pass."""
-    try:
-        max(map(abs, values), default=0)
-    except TypeError:
-        return False
-    return True
-
-
-def _nul_path(value: Any, path: str) -> str | None:
-    """The path of the first text holding a NUL in a column's value, or None. A scenario's series are lists
-    of thousands of numbers: each such list is passed over in one C-speed test (it was one json.dumps of
-    the whole value, as long as the database's own serialization: 0.35 s of the API's interpreter for a
-    3 MB scenario), and no path string is built for a number."""
-    stack = [(value, path)]
-    while stack:
-        node, at = stack.pop()
-        if isinstance(node, str):
-            if "\x00" in node:
-                return at
-        elif isinstance(node, dict):
-            for k, v in node.items():
-                if isinstance(k, str) and "\x00" in k:
-                    return at
-                if isinstance(v, _MAY_HOLD_TEXT):
-                    stack.append((v, f"{at}.{k}"))
-        elif isinstance(node, (list, tuple)) and not _numbers_only(node):
-            stack.extend((v, f"{at}[{i}]") for i, v in enumerate(node) if isinstance(v, _MAY_HOLD_TEXT))
-    return None
-
-
 def _refuse_nul(session: Session, _context: Any, _instances: Any) -> None:
     """before_flush: the last line of defence for text from multipart forms, file names and meta.json."""
     for obj in (*session.new, *session.dirty):
         state = inspect(obj)
         for attr in state.mapper.column_attrs:
-            found = _nul_path(getattr(obj, attr.key, None), attr.key)
+            value = getattr(obj, attr.key, None)
+            if isinstance(value, EncodedJSON):  # encoded where it was parsed, its NUL check made there
+                found = None if value.nul_path is None else attr.key + value.nul_path
+            else:
+                found = nul_path(value, attr.key)
             if found is not None:
                 raise NulInText(found)
 
@@ -85,10 +57,10 @@ MAX_OVERFLOW = 10
 
 def make_engine(url: str, pool_size: int = DEFAULT_POOL_SIZE) -> Engine:
     if url.startswith("sqlite"):
-        eng = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+        eng = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30}, json_serializer=serialize)
         event.listen(eng, "connect", _sqlite_pragmas)
         return eng
-    eng = create_engine(url, pool_size=pool_size, max_overflow=MAX_OVERFLOW)
+    eng = create_engine(url, pool_size=pool_size, max_overflow=MAX_OVERFLOW, json_serializer=serialize)
     event.listen(eng, "connect", _note_checkin)  # a connection just opened works: no ping on its first use
     event.listen(eng, "checkin", _note_checkin)
     event.listen(eng, "checkout", _ping_if_idle)

@@ -8,10 +8,11 @@ from fastapi import APIRouter, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile as StarletteUpload
 
-from ccong.api import deletion, limits, observed_upload, offload, services
+from ccong.api import deletion, limits, observed_upload, offload, prepared_upload, services
 from ccong.api.deps import IdempotencyKey, RepoDep, SettingsDep
 from ccong.api.errors import ApiError, not_found
 from ccong.api.observed_upload import ObservedDay, ObservedUpload
+from ccong.api.prepared_upload import PreparedScenario
 from ccong.api.schemas import (
     CORRIDOR_FIELDS,
     CorridorIn,
@@ -148,29 +149,31 @@ async def _create_corridor(request: Request, repo: Repo, settings: Settings) -> 
         if series is not None:
             limits.check_table_rows(settings, series[0] or "series", series[1], "steps")
         # parsing is CPU work: off the event loop, so that other requests do not wait for it
-        corridor, scenario = await offload.run(services.corridor_from_csv, name, data, *(series or (None, None)),
-                                               settings.max_segments,
+        corridor, prepared = await offload.run(prepared_upload.corridor_from_csv, name, data,
+                                               *(series or (None, None)), settings,
                                                size=len(data) + len(series[1] if series else b""))
-        return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
+        return await run_in_threadpool(_store_corridor, repo, settings, corridor, prepared)
     if fmt is None:
         raise ApiError(415, f"'{name}': corridor files are JSON (the scenario schema) or CSV (a segment table as "
                        "field 'file', with the time-series table as field 'series'); an observed day goes as the "
                        "fields 'observed' (the field files, or one .zip) and 'params'; see docs/formats.md", "file")
-    corridor, scenario = await offload.run(services.corridor_from_json, data, "file" if name else "body",
-                                           settings.max_segments,
-                                           size=len(data))
-    return await run_in_threadpool(_store_corridor, repo, settings, corridor, scenario)
+    corridor, prepared = await offload.run(prepared_upload.corridor_from_json, data, "file" if name else "body",
+                                           settings, size=len(data))
+    return await run_in_threadpool(_store_corridor, repo, settings, corridor, prepared)
 
 
-def _store_corridor(repo: Repo, settings: Settings, corridor: Any, scenario: Scenario | None,
+def _store_corridor(repo: Repo, settings: Settings, corridor: Any, scenario: Scenario | PreparedScenario | None,
                     source: str = "json", observed: ObservedDay | None = None) -> CorridorOut:
-    """The corridor, its scenario and an observed day's fields in one transaction: all or nothing."""
+    """The corridor, its scenario and an observed day's fields in one transaction: all or nothing. A
+    prepared scenario was checked where it was parsed."""
     limits.check_segments(settings, len(corridor.segments))
-    if scenario is not None:
+    if isinstance(scenario, Scenario):
         limits.check_scenario(settings, scenario)
     row = repo.add_corridor(corridor.name, services.corridor_definition(corridor))
     scenario_id = None
-    if scenario is not None:
+    if isinstance(scenario, PreparedScenario):
+        scenario_id = prepared_upload.store_scenario(repo, scenario, source, row.id).id
+    elif scenario is not None:
         scenario_id = services.add_scenario(repo, scenario, source, row.id, observed).id
     repo.s.commit()
     return services.corridor_out(row, scenario_id)
@@ -229,11 +232,18 @@ async def _create_scenario(corridor_id: str, request: Request, repo: Repo, setti
     name, data = await _read_body(request, settings.max_upload_bytes)
     if name:
         scenario = await run_in_threadpool(services.scenario_from_file, corridor, name, data)
-    else:
-        scenario = await offload.run(services.scenario_from_json, corridor.definition, corridor.name, data,
-                                     size=len(data))
-    limits.check_scenario(settings, scenario)
-    return await run_in_threadpool(_store_scenario, repo, scenario, "json", corridor.id)
+        limits.check_scenario(settings, scenario)
+        return await run_in_threadpool(_store_scenario, repo, scenario, "json", corridor.id)
+    prepared = await offload.run(prepared_upload.scenario_from_json, corridor.definition, corridor.name, data,
+                                 settings, size=len(data))
+    return await run_in_threadpool(_store_prepared_scenario, repo, prepared, corridor.id)
+
+
+def _store_prepared_scenario(repo: Repo, prepared: PreparedScenario, corridor_id: str) -> dict[str, Any]:
+    row = prepared_upload.store_scenario(repo, prepared, "json", corridor_id)
+    out = prepared_upload.scenario_out(row, prepared)
+    repo.s.commit()
+    return out
 
 
 def _store_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str,
