@@ -37,15 +37,7 @@ import httpx
 from sqlalchemy.orm import Session, sessionmaker
 
 from ccong.db import webhooks as store
-from ccong.db.models import (
-    TERMINAL,
-    Analysis,
-    AnalysisStatus,
-    Study,
-    Sweep,
-    WebhookDelivery,
-    new_id,
-)
+from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Study, Sweep, WebhookDelivery, new_id
 from ccong.webhooks import egress
 
 log = logging.getLogger("ccong.api.webhooks")
@@ -53,8 +45,6 @@ PENDING, SENDING, DELIVERED, FAILED = "pending", "sending", "delivered", "failed
 MAX_ATTEMPTS = 5
 BACKOFF_S = 1.0
 TIMEOUT_S = 10.0
-
-
 
 
 def signature(secret: str, timestamp: int, body: bytes) -> str:

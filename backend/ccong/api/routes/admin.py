@@ -39,16 +39,6 @@ def require_operator(request: Request, settings: SettingsDep,
 router = APIRouter(prefix="/admin", tags=["admin"], dependencies=[Depends(require_operator)])
 
 
-
-
-
-
-
-
-
-
-
-
 def _agency_out(a: Agency, keys: list[ApiKey]) -> AgencyOut:
     return AgencyOut(id=a.id, name=a.name, created_at=a.created_at,
                      keys=[KeyOut(prefix=k.prefix, created_at=k.created_at, revoked_at=k.revoked_at) for k in keys])

@@ -164,26 +164,6 @@ class ScenarioDetail(ScenarioOut):
 # ---- analyses ----
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 class CorridorList(Page):
     items: list[CorridorOut]
 
@@ -193,27 +173,5 @@ class ScenarioList(Page):
 
 
 # ---- sweeps ----
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 

@@ -20,6 +20,7 @@ from ccong.scenario import Scenario
 from ccong.settings import Settings
 
 log = logging.getLogger("ccong.api")
+DEFAULT_PEAK_VEH_H = 5500.0
 
 
 def builtin_scenario(name: str, peak: float | None, steps: int | None) -> Scenario:
@@ -89,6 +90,3 @@ def get_analysis_or_404(repo: Repo, analysis_id: str) -> Analysis:
     if a is None:
         raise not_found("analysis", analysis_id)
     return a
-
-
-DEFAULT_PEAK_VEH_H = 5500.0

@@ -34,8 +34,6 @@ def corridor_definition(body: CorridorIn) -> dict[str, Any]:
     return definition
 
 
-
-
 def corridor_from_upload(obj: Any, max_segments: int) -> tuple[CorridorIn, Scenario | None]:
     """A corridor JSON object, or a full scenario JSON (then its series become a scenario too). The
     segments are counted against ``max_segments`` (CCONG_MAX_SEGMENTS) before any validation, so that
@@ -146,8 +144,6 @@ def add_scenario(repo: Repo, scenario: Scenario, source: str, corridor_id: str |
     return row
 
 
-
-
 def corridor_out(c: Corridor, scenario_id: str | None = None) -> CorridorOut:
     segs = c.definition["segments"]
     return CorridorOut(
@@ -189,22 +185,6 @@ def scenario_out(row: ScenarioRow, detail: bool = False, warnings: bool = False,
 # ---- analyses ----
 
 
-
-
-
-
-
-
-
-
 # ---- sweeps ----
-
-
-
-
-
-
-
-
 
 

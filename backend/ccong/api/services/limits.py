@@ -29,22 +29,6 @@ def check_segment_count(max_segments: int, n: int, field: str = "segments") -> N
                        "(CCONG_MAX_SEGMENTS): merge segments or split the corridor", field)
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 def check_scenario(settings: Settings, scenario: Scenario, prefix: str = "") -> None:
     """Size limits and numerically impossible demand of a scenario (its own validation has run)."""
     check_segments(settings, scenario.n_segments, f"{prefix}segments")
@@ -83,10 +67,5 @@ def check_options(settings: Settings, options: AnalysisOptions, prefix: str = "o
     if options.max_total_s is None:
         options = options.model_copy(update={"max_total_s": settings.max_analysis_s})
     return options
-
-
-
-
-
 
 
