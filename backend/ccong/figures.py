@@ -170,7 +170,8 @@ def delay_bars(rows: list[dict[str, Any]], units: str = "metric", x_key: str = "
     fig = go.Figure()
     fig.add_bar(x=x, y=delay - removed, name="delay left with control", marker_color="#9e9e9e")
     fig.add_bar(x=x, y=removed, name="delay removed by speed limits", marker_color="#2e7d32",
-                text=[f"{100 * c:.0f}%" for c in cc], textposition="outside")
+                text=[f"{100 * c:.0f}%" + _band_label(r) for c, r in zip(cc, rows, strict=True)],
+                textposition="outside")
     fig.update_layout(barmode="stack", title="Delay per vehicle and controllable congestion",
                       xaxis_title=x_label, yaxis_title="delay per vehicle (min)", height=460)
     return fig
@@ -209,6 +210,7 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
             x=[p["delay_per_vehicle_min"] for p in members], y=[100 * p["controllable_congestion"] for p in members],
             mode="markers+text", text=[p.get("label", "") for p in members], textposition="top center",
             customdata=[p.get("id") for p in members], marker={"size": 12, "color": members[0]["_colour"]},
+            error_y=_range_bars(members),
             hovertemplate="%{text}<br>delay %{x:.2f} min/veh<br>CC %{y:.1f} %<extra>" + group + "</extra>",
             name=group))
     realized = _realized_traces(fig, points)
@@ -224,6 +226,25 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
                       yaxis_title="controllable congestion (%)", xaxis_range=[0, x_max],
                       yaxis_range=[y_min, 105], height=480, showlegend=len(fig.data) > 1, margin={"r": 80})
     return fig
+
+
+def _range_bars(points: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Error bars from the points' ``controllable_congestion_range`` (a calibration ensemble's kept members,
+    issue 29): from the point's CC down to the range's min and up to its max; none where no point has one."""
+    bands = [p.get("controllable_congestion_range") for p in points]
+    if not any(bands):
+        return None
+    pairs = list(zip(points, bands, strict=True))
+    up = [100 * (b["max"] - p["controllable_congestion"]) if b else 0.0 for p, b in pairs]
+    down = [100 * (p["controllable_congestion"] - b["min"]) if b else 0.0 for p, b in pairs]
+    return {"type": "data", "symmetric": False, "array": up, "arrayminus": down, "thickness": 1.5, "width": 6}
+
+
+def _band_label(row: dict[str, Any]) -> str:
+    """' (63-70)' after a bar's CC when the row has its range over a calibration ensemble's fits."""
+    if row.get("controllable_congestion_min") is None:
+        return ""
+    return f" ({100 * row['controllable_congestion_min']:.0f}-{100 * row['controllable_congestion_max']:.0f})"
 
 
 #: colours of the decision chart's groups (intervention set, measure), the first as before issue 13

@@ -433,3 +433,31 @@ def test_two_studies_of_one_new_day_submitted_at_once_compute_it_once(
     assert len({a.json()["days"][0]["analysis_id"] for a in answers}) == 1
     assert sorted(a.json()["days"][0]["reused"] for a in answers) == [False, True, True, True]
     assert stored(api_settings, agency[0])[3] == 1  # one day's inputs, one analysis
+
+
+def test_a_study_with_an_ensemble_reports_each_days_range_as_ccong_study(
+    client: TestClient, api_settings: Settings, tmp_path: Path, days: dict[str, Path]
+) -> None:
+    """options.ensemble 2: the day's job fits the day twice and runs the MPC on each kept fit; the table row
+    carries the range, equal to ccong study --ensemble 2's on the same day (issue 29)."""
+    folder = days[MILD.date]
+    r = client.post("/api/v1/studies", files=[("days", zipped(folder))],
+                    data={"options": json.dumps({**OPTIONS, "ensemble": 2})})
+    assert r.status_code == 202, r.text
+    study = r.json()
+    assert study["options"]["ensemble"] == 2
+    (day,) = study["days"]
+    assert run_job(day["analysis_id"], api_settings.database_url, 1.0) == "succeeded"
+    (row,) = client.get(f"/api/v1/studies/{study['id']}").json()["table"]
+    assert row["ensemble_kept"] >= 1 and row["params"] == "calibrated"
+    assert row["controllable_congestion_min"] <= row["controllable_congestion"] <= row["controllable_congestion_max"]
+    options = StudyOptions(analysis=AnalysisOptions.model_validate({**OPTIONS["analysis"],
+                                                                    "max_total_s": api_settings.max_analysis_s}),
+                           ensemble=2)
+    (engine,) = study_summary(run_study([day_from_folder(folder)], options, tmp_path / "cache"))["days"]
+    for key in ("controllable_congestion", "controllable_congestion_min", "controllable_congestion_max",
+                "ensemble_kept"):
+        assert row[key] == engine[key], key
+    refused = client.post("/api/v1/studies", files=[("days", zipped(folder))],
+                          data={"options": json.dumps({**OPTIONS, "ensemble": 0})})
+    assert refused.status_code == 422 and refused.json()["errors"][0]["field"] == "options.ensemble"

@@ -220,3 +220,33 @@ def test_a_station_file_of_two_dates_is_two_days(tmp_path: Path) -> None:
     assert [d.label for d in days] == ["2022-11-30", "2022-12-01"] and [d.weekday for d in days] == ["Wed", "Thu"]
     assert days[0].observed.steps == days[1].observed.steps == 360
     np.testing.assert_allclose(days[0].observed.speed_kmh, days[1].observed.speed_kmh)
+
+
+def test_a_study_with_an_ensemble_gives_each_day_its_range(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """--ensemble 2: each day calibrated twice, the MPC on each kept fit, the day's CC with its range over
+    them in the table, the CSV, the day's record, the report and the CLI's lines (issue 29)."""
+    day = make_day(STUDY_DAYS[0], tmp_path / "days", STEPS)
+    out = tmp_path / "out"
+    study = _study(capsys, [day], out, tmp_path / "cache", "--ensemble", "2")
+    row = study["days"][0]
+    assert "failed" not in row["flags"], row["error"]
+    record = json.loads(next((out / "days").rglob("day.json")).read_text())
+    band = record["summary"]["controllable_congestion_range"]
+    assert record["calibration"]["ensemble"] == 2 and len(record["calibration"]["members"]) == 2
+    assert [m["member"] for m in band["members"]] == record["calibration"]["kept"]
+    assert row["ensemble_kept"] == len(band["members"]) >= 1
+    assert row["controllable_congestion_min"] == band["min"] <= row["controllable_congestion"] <= band["max"] == \
+        row["controllable_congestion_max"]
+    analysed = record["calibration"]["analysed_member"]
+    assert {m["member"]: m["controllable_congestion"] for m in band["members"]}[analysed] == \
+        row["controllable_congestion"]
+    with (out / "study.csv").open() as f:
+        csv_row = next(r for r in csv.DictReader(f) if r["date"] == row["date"])
+    assert float(csv_row["controllable_congestion_min (fraction)"]) == pytest.approx(band["min"])
+    assert f"over {row['ensemble_kept']} fits" in (out / "report.html").read_text()
+    code = main(["study", str(day), "--out", str(out), "--cache", str(tmp_path / "cache"), "--quiet", *MPC,
+                 "--ensemble", "2"])
+    assert code == 0 and f"over {row['ensemble_kept']} fits" in capsys.readouterr().out  # from the cache
+    assert main(["study", str(day), "--out", str(out), "--ensemble", "0"]) == 2
+    assert "--ensemble 0" in capsys.readouterr().err

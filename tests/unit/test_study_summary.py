@@ -93,3 +93,18 @@ def test_the_content_key_follows_the_data_and_the_options_not_the_date() -> None
     assert content_key(a, StudyOptions(analysis=AnalysisOptions(np=20))) != content_key(a, opts)
     b.observed.speed_kmh = b.observed.speed_kmh * 1.01
     assert content_key(b, opts) != content_key(a, opts)
+
+
+def test_study_options_come_back_from_what_a_day_job_stores() -> None:
+    import json
+
+    from ccong.calibration.options import CalibrationBounds, CalibrationOptions
+    from ccong.options import AnalysisOptions
+    from ccong.study.run import StudyOptions
+
+    for options in (StudyOptions(), StudyOptions(analysis=AnalysisOptions(np=12, nc=4), ramp_capacity_veh_h=1500.0,
+                                                 calibration=CalibrationOptions(bounds=CalibrationBounds(
+                                                     tau_s=(12.0, 60.0))), fit_tts_error_bar=0.03, ensemble=3)):
+        stored = json.loads(json.dumps(options.as_dict()))  # as the service stores it (a JSON column)
+        back = StudyOptions.from_dict(stored)
+        assert back == options and json.loads(json.dumps(back.as_dict())) == stored

@@ -31,6 +31,10 @@ class StudyOptionsIn(BaseModel):
                                             "(TTS error share; default 0.05): a day above it is flagged poor-fit")
     no_congestion_delay_min: float | None = Field(default=None, ge=0, le=60.0, description="below this delay per "
                                                   "vehicle (min) a day is uncongested: CC 0, no MPC")
+    ensemble: int = Field(default=1, ge=1, le=16, description="fits per day: with 2 or more each day is calibrated "
+                          "that many times, the MPC runs on every fit kept (error goals met, stability check "
+                          "passed) and the day's row gets controllable_congestion_min/_max over them (ccong study "
+                          "--ensemble)")
 
 
 class StudyDayOut(BaseModel):

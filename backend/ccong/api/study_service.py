@@ -38,7 +38,7 @@ def study_options(settings: Settings, body: StudyOptionsIn) -> StudyOptions:
     """The study's options within the service's limits (horizons, budgets)."""
     analysis = limits.check_options(settings, body.analysis, "options.analysis")
     return StudyOptions(
-        analysis=analysis, ramp_capacity_veh_h=body.ramp_capacity_veh_h,
+        analysis=analysis, ramp_capacity_veh_h=body.ramp_capacity_veh_h, ensemble=body.ensemble,
         fit_tts_error_bar=FIT_TTS_ERROR_BAR if body.fit_tts_error_bar is None else body.fit_tts_error_bar,
         no_congestion_delay_min=(NO_CONGESTION_DELAY_MIN_PER_VEH if body.no_congestion_delay_min is None
                                  else body.no_congestion_delay_min))

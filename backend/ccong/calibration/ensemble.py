@@ -175,6 +175,11 @@ def calibrate_ensemble(obs: ObservedFields, k: int, options: CalibrationOptions 
     return document()
 
 
+def member_params(doc: dict[str, Any]) -> dict[int, CalibratedParams]:
+    """The kept members' parameters of an ensemble document in memory (:func:`calibrate_ensemble`'s)."""
+    return {int(m["member"]): CalibratedParams.model_validate(m["params"]) for m in doc["members"] if m["kept"]}
+
+
 def member_file(index: int) -> str:
     return f"member-{index:02d}.json"
 

@@ -82,11 +82,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run_ensemble(args: argparse.Namespace) -> int:
     """``ccong run --observed DAY --ensemble K`` or ``--params-ensemble DIR``: the MPC on every kept member."""
-    from ccong.calibration.ensemble import calibrate_ensemble, load_ensemble, save_ensemble
+    from ccong.calibration.ensemble import calibrate_ensemble, load_ensemble, member_params, save_ensemble
     from ccong.cli.common import analyses_progress
     from ccong.ensemble_run import range_line, run_members
     from ccong.io.observed import load_observed
-    from ccong.io.params import CalibratedParams
 
     if not args.observed:
         raise UsageError("--ensemble and --params-ensemble need --observed DIR (the day the members were fitted to)")
@@ -103,8 +102,7 @@ def _run_ensemble(args: argparse.Namespace) -> int:
         doc = calibrate_ensemble(obs, args.ensemble, workers=args.workers, progress=None if quiet else report)
         if args.out:
             save_ensemble(doc, Path(args.out) / "ensemble")
-        params = {int(m["member"]): CalibratedParams.model_validate(m["params"])
-                  for m in doc["members"] if m["kept"]}
+        params = member_params(doc)
     options = with_controllers(options_from_args(args), args)
     out = run_members(obs, doc, params, options, args.workers,
                       progress=None if quiet else analyses_progress("ccong run: the kept members' MPCs"))

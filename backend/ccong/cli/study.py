@@ -38,6 +38,10 @@ def register(subparsers: Subparsers) -> None:
     p.add_argument("--out", required=True, help="folder for study.csv, study.json, report.html and days/")
     p.add_argument("--workers", type=int, default=2, help="days computed in parallel (processes, default 2)")
     p.add_argument("--json", action="store_true", help="print the study (table and figures) as one JSON object")
+    p.add_argument("--ensemble", type=int, default=1, metavar="K",
+                   help="fits per day (default 1): with K >= 2 each day is calibrated K times from different starts "
+                        "and bounds, the MPC runs on every fit that meets the error goals and passes the stability "
+                        "check, and the day's CC gets its range over them (a params.json beside a day is not used)")
     p.add_argument("--cache", default=None,
                    help=f"folder of computed days, by content key (default {default_cache()})")
     p.add_argument("--no-cache", action="store_true", help="compute every day again (the cache is not read)")
@@ -102,11 +106,13 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise UsageError("--workers must be at least 1")
+    if args.ensemble < 1:
+        raise UsageError(f"--ensemble {args.ensemble}: give the number of fits per day, 1 (one fit) or more")
     if args.days_per_year <= 0 or args.value_of_time < 0:
         raise UsageError("--days-per-year must be above 0 and --value-of-time at least 0")
     days = load_days(args.days, _grid(args))  # every day read and checked before anything runs
     options = StudyOptions(analysis=with_controllers(options_from_args(args), args),
-                           ramp_capacity_veh_h=args.ramp_capacity)
+                           ramp_capacity_veh_h=args.ramp_capacity, ensemble=args.ensemble)
     with tempfile.TemporaryDirectory(prefix="ccong-study-") as scratch:
         cache = Path(scratch) if args.no_cache else Path(args.cache) if args.cache else default_cache()
         outcomes = run_study(days, options, cache, args.workers, _progress(args.quiet))
@@ -126,6 +132,8 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def summary_lines(study: dict[str, Any], out: Path) -> str:
+    from ccong.study.report import band_text
+
     lines = []
     for r in study["days"]:
         if "failed" in r["flags"]:
@@ -133,7 +141,8 @@ def summary_lines(study: dict[str, Any], out: Path) -> str:
             continue
         lines.append(f"{r['date']} {r['weekday']}  TTS error {100 * r['tts_error']:4.1f} %  TTS "
                      f"{r['uncontrolled_tts_veh_h']:7.1f} -> {r['controlled_tts_veh_h']:7.1f} veh-h  delay "
-                     f"{r['delay_per_vehicle_min']:5.2f} min/veh  CC {100 * r['controllable_congestion']:5.1f} %  "
+                     f"{r['delay_per_vehicle_min']:5.2f} min/veh  CC {100 * r['controllable_congestion']:5.1f} %"
+                     f"{band_text(r)}  "
                      f"saved {r['tt_reduced_per_vehicle_min']:4.2f} min/veh  {' '.join(r['flags'])}")
     mean, corr = study["weighted_mean_cc"], study["correlation_delay_cc"]
     lines.append(f"TTS-weighted mean CC over {study['congested_days']} congested days: "

@@ -167,18 +167,12 @@ class _Attempt:
         from pathlib import Path
 
         try:
-            from ccong.calibration.options import CalibrationOptions
             from ccong.result import arrays_npz
             from ccong.study.run import StudyOptions, compute_day, observed_from_bytes
         except ImportError as e:
             return self.end(AnalysisStatus.FAILED, f"the engine could not be loaded on worker {worker_name()}: {e}")
         try:
-            opts = job.options
-            options = StudyOptions(analysis=AnalysisOptions.model_validate(opts["analysis"]),
-                                   calibration=CalibrationOptions(**_calibration_fields(opts.get("calibration"))),
-                                   ramp_capacity_veh_h=opts.get("ramp_capacity_veh_h"),
-                                   fit_tts_error_bar=float(opts["fit_tts_error_bar"]),
-                                   no_congestion_delay_min=float(opts["no_congestion_delay_min"]))
+            options = StudyOptions.from_dict(job.options)
             obs = observed_from_bytes(job.observed_npz)
         except Exception as e:  # noqa: BLE001 - stored inputs that cannot be read: the day fails, with why
             return self.end(AnalysisStatus.FAILED, f"the stored study day cannot be read ({type(e).__name__}: {e})")
@@ -249,20 +243,6 @@ class _Attempt:
         ok = store.store_result(self.url, self.claim, summary, data, npz, windows_total, self.elapsed_s(),
                                 stored_figures(data, npz))
         return AnalysisStatus.SUCCEEDED if ok else SUPERSEDED
-
-
-def _calibration_fields(stored: dict[str, Any] | None) -> dict[str, Any]:
-    """``CalibrationOptions`` keyword arguments from their stored ``dataclasses.asdict`` (bounds nested)."""
-    from ccong.calibration.options import CalibrationBounds
-
-    fields = dict(stored or {})
-    if isinstance(fields.get("bounds"), dict):
-        fields["bounds"] = CalibrationBounds(**{k: tuple(v) if isinstance(v, list) else v
-                                                for k, v in fields["bounds"].items()})
-    for key in ("shared_params",):
-        if isinstance(fields.get(key), list):
-            fields[key] = tuple(fields[key])
-    return fields
 
 
 #: the units the worker builds figures in (the dashboard's default); other units are built on request

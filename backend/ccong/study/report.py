@@ -87,6 +87,15 @@ def _num(x: float | None, digits: int = 1) -> str:
     return "n/a" if x is None else f"{x:,.{digits}f}"
 
 
+def band_text(row: dict[str, Any]) -> str:
+    """The day's CC band over its kept fits (a study with --ensemble K), as the table and the CLI show it; ''
+    without."""
+    if row.get("controllable_congestion_min") is None:
+        return ""
+    return (f" ({100 * row['controllable_congestion_min']:.0f}-{100 * row['controllable_congestion_max']:.0f} % "
+            f"over {row['ensemble_kept']} fits)")
+
+
 def _table_html(rows: list[dict[str, Any]]) -> str:
     head = ("<tr><th>date</th><th>flags</th><th>TTS error</th><th>MAPE speed</th><th>MAPE density</th>"
             "<th>uncontrolled TTS (veh-h)</th><th>controlled TTS (veh-h)</th><th>delay per vehicle (min)</th>"
@@ -100,7 +109,8 @@ def _table_html(rows: list[dict[str, Any]]) -> str:
             f"<tr{style}><td>{html.escape(r['date'])} ({r['weekday']})</td><td>{html.escape(flags)}</td>"
             f"<td>{_pct(r['tts_error'])}</td><td>{_pct(r['mape_speed'])}</td><td>{_pct(r['mape_density'])}</td>"
             f"<td>{_num(r['uncontrolled_tts_veh_h'], 0)}</td><td>{_num(r['controlled_tts_veh_h'], 0)}</td>"
-            f"<td>{_num(r['delay_per_vehicle_min'], 2)}</td><td><b>{_pct(r['controllable_congestion'], 0)}</b></td>"
+            f"<td>{_num(r['delay_per_vehicle_min'], 2)}</td><td><b>{_pct(r['controllable_congestion'], 0)}</b>"
+            f"{band_text(r)}</td>"
             f"<td>{_num(r['tt_reduced_per_vehicle_min'], 1)}</td><td>{html.escape(note)}</td></tr>")
     return f"<table>{head}{''.join(body)}</table>"
 

@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 import ccong
-from ccong.calibration.options import CalibrationOptions
+from ccong.calibration.options import CalibrationBounds, CalibrationOptions
 from ccong.io.observed import ObservedFields, save_observed
+from ccong.io.params import CalibratedParams
 from ccong.metrics import UNCONGESTED_DELAY_MIN_PER_VEH
 from ccong.options import AnalysisOptions
 from ccong.result import AnalysisResult
@@ -58,12 +59,34 @@ class StudyOptions:
     ramp_capacity_veh_h: float | None = None
     fit_tts_error_bar: float = FIT_TTS_ERROR_BAR
     no_congestion_delay_min: float = NO_CONGESTION_DELAY_MIN_PER_VEH
+    #: fits per day (issue 29): above 1, each day is calibrated K times (``ccong.calibration.ensemble``), the
+    #: MPC runs on every kept member and the day's row gets ``controllable_congestion_range``; the day's own
+    #: figures are those of the first kept member (member 0 is the single fit's defaults); a params.json beside
+    #: a day's fields is not used then
+    ensemble: int = 1
 
     def as_dict(self) -> dict[str, Any]:
         return {"analysis": self.analysis.model_dump(mode="json"),
                 "calibration": dataclasses.asdict(self.calibration),
                 "ramp_capacity_veh_h": self.ramp_capacity_veh_h, "fit_tts_error_bar": self.fit_tts_error_bar,
-                "no_congestion_delay_min": self.no_congestion_delay_min}
+                "no_congestion_delay_min": self.no_congestion_delay_min,
+                **({"ensemble": self.ensemble} if self.ensemble > 1 else {})}  # one fit: the keys as before
+
+    @classmethod
+    def from_dict(cls, stored: dict[str, Any]) -> StudyOptions:
+        """The options from their :meth:`as_dict` (a study day's stored job)."""
+        calibration = dict(stored.get("calibration") or {})
+        if isinstance(calibration.get("bounds"), dict):
+            calibration["bounds"] = CalibrationBounds(**{k: tuple(v) if isinstance(v, list) else v
+                                                         for k, v in calibration["bounds"].items()})
+        if isinstance(calibration.get("shared_params"), list):
+            calibration["shared_params"] = tuple(calibration["shared_params"])
+        return cls(analysis=AnalysisOptions.model_validate(stored["analysis"]),
+                   calibration=CalibrationOptions(**calibration),
+                   ramp_capacity_veh_h=stored.get("ramp_capacity_veh_h"),
+                   fit_tts_error_bar=float(stored["fit_tts_error_bar"]),
+                   no_congestion_delay_min=float(stored["no_congestion_delay_min"]),
+                   ensemble=int(stored.get("ensemble", 1)))
 
 
 #: the packages of ccong a day's result does not depend on (their changes keep the cache)
@@ -180,7 +203,10 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
     started = time.perf_counter()
     work.mkdir(parents=True, exist_ok=True)
     calibration: dict[str, Any] = {"params": "given" if params_path else "calibrated"}
-    if params_path:
+    members: dict[int, CalibratedParams] = {}
+    if options.ensemble > 1:  # the band needs fits from several starts: a day's own params.json is not one
+        calibration, members = _calibrate_members(obs, options, work)
+    elif params_path:
         shutil.copyfile(params_path, work / "params.json")
     else:
         fitted = calibrate(obs, options.calibration)
@@ -206,11 +232,64 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
         result = run_analysis(scenario, options.analysis, observed=observed, progress=progress,
                               should_cancel=should_cancel)
         result.summary.update(mpc=True, reason=None)
+    if members:
+        result.summary["controllable_congestion_range"] = _member_range(
+            obs, members, calibration["members"], result.summary, options)
     fit = {k: report[k] for k in ("tts_error", "mape_speed", "mape_density", "tts_observed_veh_h",
                                   "tts_simulated_veh_h", "segment_mape_speed", "segment_mape_density")}
     fit["poor"] = bool(report["tts_error"] > options.fit_tts_error_bar)
     fit["bar"] = options.fit_tts_error_bar
     return ComputedDay(calibration, fit, result, scenario, time.perf_counter() - started)
+
+
+def _calibrate_members(obs: ObservedFields, options: StudyOptions,
+                       work: Path) -> tuple[dict[str, Any], dict[int, CalibratedParams]]:
+    """The day's ensemble: its calibration record and the kept members' parameters; the first kept member's
+    go to ``work/params.json`` (the day's own analysis). No member kept: the day fails, saying so."""
+    from ccong.calibration.ensemble import calibrate_ensemble, member_params
+    from ccong.io.params import save_params
+
+    doc = calibrate_ensemble(obs, options.ensemble, options.calibration)
+    kept = member_params(doc)
+    if not kept:
+        raise ValueError(f"none of the {options.ensemble} fits of the ensemble met the error goals and passed the "
+                         "stability check, so the day has no range; give a larger --ensemble or look at the fits")
+    first = min(kept)
+    save_params(kept[first], work / "params.json")
+    rows = [{k: v for k, v in m.items() if k != "params"} for m in doc["members"]]
+    return {"params": "calibrated", "ensemble": options.ensemble, "kept": sorted(kept), "analysed_member": first,
+            "members": rows, "wall_s": doc["wall_s"]}, kept
+
+
+def _member_range(obs: ObservedFields, members: dict[int, CalibratedParams], rows: list[dict[str, Any]],
+                  first_summary: dict[str, Any], options: StudyOptions) -> dict[str, Any]:
+    """The range of the day's CC over its kept members: the first member's from the day's own analysis, the
+    others' from an MPC on each (CC 0 where a member's model of the day is uncongested)."""
+    from ccong.engine import metrics_of, run_analysis, simulate_plan
+    from ccong.ensemble_run import cc_range
+    from ccong.io.observed_scenario import scenario_from_fields
+
+    fit_of = {int(r["member"]): r for r in rows}
+    first = min(members)
+    out = []
+    for member, cp in sorted(members.items()):
+        if member == first:
+            cc = float(first_summary["controllable_congestion"])
+        else:
+            scenario, observed = scenario_from_fields(obs, cp, params_source=f"ensemble member {member}")
+            if options.ramp_capacity_veh_h is not None:
+                scenario = scenario.with_ramp_capacity(options.ramp_capacity_veh_h)
+            uncontrolled = simulate_plan(scenario, None)
+            if metrics_of(scenario, uncontrolled, uncontrolled).delay_per_vehicle_min < options.no_congestion_delay_min:
+                cc = 0.0
+            else:
+                cc = float(run_analysis(scenario, options.analysis, observed=observed).summary[
+                    "controllable_congestion"])
+        fit = fit_of.get(member, {})
+        out.append({"member": member, "label": fit.get("label"), "controllable_congestion": cc,
+                    **{k: fit.get(k) for k in ("tts_error", "mape_speed", "mape_density")},
+                    "stability_diverged": (fit.get("stability") or {}).get("diverged")})
+    return cc_range(out)
 
 
 def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, tmp: Path,

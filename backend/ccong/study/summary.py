@@ -38,7 +38,10 @@ COLUMNS: dict[str, str] = {
     "tts_error": "fraction", "mape_speed": "fraction", "mape_density": "fraction",
     "uncontrolled_tts_veh_h": "veh-h", "controlled_tts_veh_h": "veh-h", "freeflow_tts_veh_h": "veh-h",
     "uncontrolled_delay_veh_h": "veh-h", "controlled_delay_veh_h": "veh-h",
-    "delay_per_vehicle_min": "min", "controllable_congestion": "fraction", "tt_reduced_per_vehicle_min": "min",
+    "delay_per_vehicle_min": "min", "controllable_congestion": "fraction",
+    # a study with --ensemble K: the day's CC over its kept fits (issue 29); empty for one fit per day
+    "controllable_congestion_min": "fraction", "controllable_congestion_max": "fraction", "ensemble_kept": "",
+    "tt_reduced_per_vehicle_min": "min",
     "vehicles": "veh", "co2_reduced_kg": "kg", "congested": "", "windows": "", "windows_failed": "",
     "flags": "", "reason": "", "reused": "", "wall_s": "s", "error": "",
 }
@@ -77,6 +80,10 @@ def row_of(date: str, weekday: str, synthetic: bool, source: str, record: dict[s
                 "controlled_delay_veh_h", "delay_per_vehicle_min", "controllable_congestion",
                 "tt_reduced_per_vehicle_min", "vehicles", "congested", "windows", "windows_failed"):
         row[key] = s.get(key)
+    band = s.get("controllable_congestion_range")
+    if band:
+        row.update(controllable_congestion_min=band["min"], controllable_congestion_max=band["max"],
+                   ensemble_kept=len(band["members"]))
     co2 = (s.get("measures") or {}).get("co2")
     row["co2_reduced_kg"] = float(co2["uncontrolled"] - co2["controlled"]) if co2 else 0.0
     if fit["poor"]:
