@@ -458,6 +458,11 @@ def test_a_study_with_an_ensemble_reports_each_days_range_as_ccong_study(
     for key in ("controllable_congestion", "controllable_congestion_min", "controllable_congestion_max",
                 "ensemble_kept"):
         assert row[key] == engine[key], key
+    chart = client.get("/api/v1/decision-chart").json()  # the day's point with its range as an error bar
+    (trace,) = [t for t in chart["data"] if day["analysis_id"] in (t.get("customdata") or [])]
+    at = trace["customdata"].index(day["analysis_id"])
+    assert trace["error_y"]["array"][at] == pytest.approx(
+        100 * (row["controllable_congestion_max"] - row["controllable_congestion"]))
     refused = client.post("/api/v1/studies", files=[("days", zipped(folder))],
                           data={"options": json.dumps({**OPTIONS, "ensemble": 0})})
     assert refused.status_code == 422 and refused.json()["errors"][0]["field"] == "options.ensemble"

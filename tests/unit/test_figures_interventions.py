@@ -83,3 +83,18 @@ def test_decision_chart_groups_by_intervention_and_measure() -> None:
     assert [list(t.customdata) for t in fig.data] == [["a"], ["b"], ["c"]]
     # one group (or points that predate interventions): one trace, as before
     assert [t.name for t in figures.decision_chart(points[:1]).data] == ["analyses"]
+
+
+def test_a_points_range_over_an_ensemble_is_drawn_as_error_bars() -> None:
+    """Issue 29: a point with controllable_congestion_range (a study day fitted K times) gets an error bar from
+    its range's min to its max; a point without one gets none, and a chart without any has no error bars."""
+    from ccong.figures import decision_chart
+
+    points = [{"id": "a", "delay_per_vehicle_min": 1.2, "controllable_congestion": 0.6,
+               "controllable_congestion_range": {"min": 0.5, "median": 0.6, "max": 0.7, "members": []}},
+              {"id": "b", "delay_per_vehicle_min": 0.8, "controllable_congestion": 0.3}]
+    (trace,) = decision_chart(points).data
+    assert list(trace.error_y.array) == pytest.approx([10.0, 0.0])
+    assert list(trace.error_y.arrayminus) == pytest.approx([10.0, 0.0]) and trace.error_y.symmetric is False
+    (plain,) = decision_chart(points[1:]).data
+    assert plain.error_y.array is None

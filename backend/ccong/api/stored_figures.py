@@ -116,6 +116,8 @@ def decision_point(a: Analysis, summary: dict[str, Any], corridor: str | None = 
         "delay_per_vehicle_min": summary.get("delay_per_vehicle_min"),
         "controllable_congestion": summary.get("controllable_congestion"),
         "controllers": summary.get("controllers"),  # issue 12: what deployable controllers realize
+        # issue 29: a study day fitted K times: its CC's range over the kept fits, drawn as an error bar
+        "controllable_congestion_range": summary.get("controllable_congestion_range"),
         "interventions": summary.get("interventions"),  # issue 13: the chart groups by these two
         "measure": summary.get("measure"),
     }
