@@ -43,6 +43,15 @@ def test_an_ensemble_sweep_shows_its_cc_band(page: Any, server: Server, tmp_path
     text = page.wait_for_selector("[data-testid=cc-range]").inner_text()
     assert f"{100 * band['min']:.1f}–{100 * band['max']:.1f} %" in text and "over 2 members" in text, text
     assert page.locator("#main table tbody tr").count() == 2
+    # a member's result page: the band beside the headline number and the members' table (issue 29)
+    member = band["members"][0]
+    page.goto(f"/#/analyses/{member['analysis_id']}")
+    card = page.wait_for_selector("[data-testid=cc-band]").inner_text()
+    assert f"range {100 * band['min']:.1f}–{100 * band['max']:.1f} % over 2 fits" in card, card
+    members = page.locator("[data-testid=cc-range-members] table tbody tr")
+    assert members.count() == 2
+    assert f"{100 * member['controllable_congestion']:.1f} %" in members.first.inner_text()
+    shot(page, "analysis-ensemble-band")
     # the form offers no ensemble sweep: its members come from uploads, not from a list of values
     page.goto("/#/sweeps")
     page.wait_for_selector("h1:has-text('Sweeps')")

@@ -10,17 +10,19 @@ import { comparisonPanel } from '../components/comparison.js';
 import { sortableTable, kv } from '../components/table.js';
 import { schematic, describe } from '../components/schematic.js';
 import { HEADLINE, headlineValue } from '../components/headline.js';
+import { bandText, rangePanel } from '../components/cc-range.js';
 import { fitReportPanel } from '../components/fit-report.js';
 import { emissionsPanel, boundPanel, candidatesPanel, rampPanel, hasRamps, interventionsText, FIGURE_LABELS } from '../components/interventions.js';
 
 // ---- the headline numbers ----
 
-function cards(summary) {
+function cards(summary, band) {
   return h('div.cards', { role: 'list', 'aria-label': 'Headline figures' }, HEADLINE.map((it) => {
     const v = headlineValue(summary, it);
     return h('div.card', { role: 'listitem', class: it.primary ? 'primary' : '', dataset: { metric: it.key } },
       h('div.k', it.label),
       h('div.v', v === undefined ? '–' : fmt(v, it.digits), h('span.u', it.unit)),
+      band && it.key === 'controllable_congestion' ? h('div.d.band', { dataset: { testid: 'cc-band' } }, bandText(band)) : null,
       it.note ? h('div.d', it.note) : null);
   }));
 }
@@ -212,7 +214,11 @@ export async function detail(root, ctx) {
     const s = a.result || {};
     const fit = fitReportPanel(scenario && scenario.observed && scenario.observed.fit_report);
     if (fit) body.append(fit);
-    body.append(cards(s));
+    // issue 29: the range over the calibration ensemble, from a study day's own summary or the member's sweep
+    const sweep = a.sweep_id && !s.controllable_congestion_range ? await get(`sweeps/${a.sweep_id}`, { signal: ctx.signal }) : null;
+    const band = s.controllable_congestion_range || (sweep && sweep.controllable_congestion_range);
+    body.append(cards(s, band));
+    if (band) body.append(rangePanel(band));
     if (Array.isArray(s.warnings) && s.warnings.length) {
       body.append(h('div.msg.warn', { role: 'note' }, h('strong', 'Notes on this result'), h('ul', s.warnings.map((w) => h('li', w)))));
     }
