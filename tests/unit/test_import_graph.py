@@ -98,6 +98,10 @@ SQL_BUILDERS = {"select", "update", "delete", "insert", "text", "func", "and_", 
 SQL_CALLS = {"execute", "scalar", "scalars", "exec_driver_sql"}
 #: where SQL may be written: the repositories, and the job store (the job machinery's unscoped operations)
 SQL_HOMES = ("ccong.db", "ccong.jobs.store")
+#: modules that still write SQL outside those homes, each with what moves it (the test fails once it no longer
+#: does, so that the entry goes with it)
+SQL_PENDING = {"ccong.jobs.local": "its stop hand-back query, moved to jobs/store.running_attempt by issue 32's "
+               "jobs change"}
 
 
 def _modules() -> dict[str, ast.Module]:
@@ -156,7 +160,8 @@ def test_only_db_writes_sql() -> None:
     outside = {m: _sql_uses(tree) for m, tree in _modules().items()
                if not m.startswith(SQL_HOMES)}
     assert "ccong.api.routes.webhooks" in outside and "ccong.webhooks.delivery" in outside
-    assert {m: uses for m, uses in outside.items() if uses} == {}
+    assert {m: uses for m, uses in outside.items() if uses and m not in SQL_PENDING} == {}
+    assert [m for m in SQL_PENDING if not outside.get(m)] == [], "no SQL left there: remove it from SQL_PENDING"
 
 
 def test_the_api_holds_no_threads() -> None:

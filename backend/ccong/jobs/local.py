@@ -21,7 +21,10 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from ccong.db.models import AnalysisStatus
+from sqlalchemy import select
+
+from ccong.db.models import Analysis, AnalysisStatus
+from ccong.db.session import session_scope
 from ccong.jobs import store
 from ccong.jobs.priority import SOLVER_NICENESS
 from ccong.jobs.runner import run_job
@@ -150,7 +153,12 @@ class LocalQueue:
         """A running attempt of a pool process that was just stopped: queued again (it runs at the next
         start, as an attempt of its max_attempts), or cancelled when a cancel was requested."""
         url = self.settings.database_url
-        row = store.running_attempt(url, analysis_id)
+        with session_scope(url) as s:
+            row = s.execute(
+                select(Analysis.run_token, Analysis.attempts, Analysis.max_attempts, Analysis.cancel_requested,
+                       Analysis.worker)
+                .where(Analysis.id == analysis_id, Analysis.status == AnalysisStatus.RUNNING)
+            ).one_or_none()
         if row is None:
             return  # it ended (or never started) before the stop
         token, attempts, max_attempts, cancel, worker = row

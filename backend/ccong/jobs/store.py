@@ -338,17 +338,6 @@ def running_attempts(url: str) -> list[RunningAttempt]:
     return [RunningAttempt(r[0], r[1], int(r[2]), int(r[3]), bool(r[4]), r[5]) for r in rows]
 
 
-def running_attempt(url: str, analysis_id: str) -> tuple[str | None, int, int, bool, str | None] | None:
-    """(run_token, attempts, max_attempts, cancel_requested, worker) of the analysis while it runs, else None."""
-    with session_scope(url) as s:
-        row = s.execute(
-            select(Analysis.run_token, Analysis.attempts, Analysis.max_attempts, Analysis.cancel_requested,
-                   Analysis.worker)
-            .where(Analysis.id == analysis_id, Analysis.status == AnalysisStatus.RUNNING)
-        ).one_or_none()
-    return None if row is None else (row[0], int(row[1]), int(row[2]), bool(row[3]), row[4])
-
-
 def release_stale(url: str, analysis_id: str, token: str | None, status: AnalysisStatus, error: str) -> bool:
     """CAS: move a stale running attempt to ``status`` (queued/failed/cancelled) unless someone else did."""
     values: dict[str, Any] = {"status": status, "error": error, "run_token": None, "eta_s": None}
