@@ -84,3 +84,11 @@ def synthetic_merge(peak_ramp_demand_veh_h: float = 1200.0, steps: int = 720) ->
 BUILTINS: dict[str, Callable[[float, int], Scenario]] = {SYNTHETIC: synthetic_bottleneck, SYNTHETIC_MERGE: synthetic_merge}
 #: the peak each built-in uses when none is given, veh/h
 DEFAULT_PEAK_VEH_H = {SYNTHETIC: 5500.0, SYNTHETIC_MERGE: 1200.0}
+#: the steps of a built-in when none are given (two hours of 10 s)
+DEFAULT_STEPS = 720
+
+
+def builtin_scenario(name: str, peak: float | None = None, steps: int | None = None) -> Scenario:
+    """The built-in ``name`` at ``peak`` veh/h (its own default when None) over ``steps`` steps (720 when None):
+    the one reading of a built-in's defaults, for the CLI and the service alike."""
+    return BUILTINS[name](DEFAULT_PEAK_VEH_H[name] if peak is None else peak, DEFAULT_STEPS if steps is None else steps)

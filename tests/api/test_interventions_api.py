@@ -83,3 +83,18 @@ def test_unknown_intervention_and_measure_are_refused_by_name(client: TestClient
                                               "options": {"interventions": ["vsl", "rm"]}})
     assert r.status_code == 422, r.text
     assert r.json()["errors"][0]["field"] == "options.interventions" and "capacity_veh_h" in r.text
+
+
+def test_a_builtin_without_a_peak_takes_its_own_default_as_the_cli_does(client: TestClient) -> None:
+    """synthetic-merge's default peak is its ramp's 1200 veh/h (builtin.DEFAULT_PEAK_VEH_H, the schema and
+    `ccong run`), not the bottleneck's 5500 the service once used for every built-in."""
+    from ccong.builtin import builtin_scenario
+
+    for name in ("synthetic-merge", "synthetic-bottleneck"):
+        r = client.post("/api/v1/analyses", json={"builtin": name, "steps": 20, "options": {"np": 8, "nc": 4}})
+        assert r.status_code == 202, r.text
+        scenario_id = client.get(f"/api/v1/analyses/{r.json()['id']}").json()["scenario_id"]
+        stored = client.get(f"/api/v1/scenarios/{scenario_id}").json()["scenario"]
+        expected = json.loads(builtin_scenario(name, None, 20).model_dump_json())
+        assert stored["demand_veh_h"] == expected["demand_veh_h"], name
+        assert [o["inflow_veh_h"] for o in stored["on_ramps"]] == [o["inflow_veh_h"] for o in expected["on_ramps"]]

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from ccong.builtin import BUILTINS, DEFAULT_PEAK_VEH_H
+from ccong.builtin import BUILTINS, builtin_scenario
 from ccong.measures import MEASURES
 from ccong.optimize.ipopt import MAX_CPU_S, MAX_ITER
 from ccong.options import AnalysisOptions, ConstraintOptions, RampMeteringOptions
@@ -52,7 +52,7 @@ def load_scenario(spec: str, peak: float | None, steps: int | None, series: str 
     """A built-in (``peak``, ``steps`` apply) or a corridor file in one of ``ccong.io.formats``'s formats
     (``series``: the time-series CSV of a segment table)."""
     if spec in BUILTINS:
-        return BUILTINS[spec](DEFAULT_PEAK_VEH_H[spec] if peak is None else peak, steps or 720)
+        return builtin_scenario(spec, peak, steps or None)
     from ccong.io.formats import load_scenario_file
 
     path = Path(spec)

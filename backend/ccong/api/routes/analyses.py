@@ -21,7 +21,6 @@ from ccong.api.schemas.common import ErrorOut, Units, error_responses
 from ccong.api.services import deletion
 from ccong.api.services.analyses import (
     analysis_out,
-    builtin_scenario,
     enqueue_committed,
     get_analysis_or_404,
     new_analysis,
@@ -31,6 +30,7 @@ from ccong.api.services.figures import FigureJson, analysis_figure
 from ccong.api.services.limits import check_options, check_scenario
 from ccong.api.services.quota import check_active
 from ccong.api.services.webhooks import check_callback_url
+from ccong.builtin import builtin_scenario
 from ccong.db.models import TERMINAL, Analysis, AnalysisStatus
 from ccong.scenario import Scenario
 from ccong.webhooks.delivery import PENDING

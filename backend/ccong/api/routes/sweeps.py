@@ -12,13 +12,14 @@ from ccong.api.http.errors import ApiError, not_found
 from ccong.api.schemas.common import ErrorOut, Units, error_responses
 from ccong.api.schemas.sweeps import SweepCreate, SweepFigure, SweepList, SweepOut
 from ccong.api.services import deletion
-from ccong.api.services.analyses import builtin_scenario, enqueue_committed, new_analysis
+from ccong.api.services.analyses import enqueue_committed, new_analysis
 from ccong.api.services.corridors import add_scenario
 from ccong.api.services.figures import FigureJson, sweep_figure
 from ccong.api.services.limits import check_options, check_scenario
 from ccong.api.services.quota import check_active
 from ccong.api.services.sweeps import scaled_peak, sweep_options, sweep_out
 from ccong.api.services.webhooks import check_callback_url
+from ccong.builtin import builtin_scenario
 from ccong.scenario import Scenario
 from ccong.webhooks.delivery import PENDING
 

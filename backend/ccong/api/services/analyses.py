@@ -10,21 +10,14 @@ from ccong.api.http.errors import ApiError, not_found
 from ccong.api.schemas.analyses import AnalysisOut
 from ccong.api.schemas.common import ProgressOut
 from ccong.api.schemas.results import ResultSummary
-from ccong.builtin import BUILTINS
 from ccong.db.models import Analysis, AnalysisStatus, ScenarioRow, Sweep
 from ccong.db.repo import Repo
 from ccong.jobs import store
 from ccong.jobs.queue import JobQueue
 from ccong.options import AnalysisOptions
-from ccong.scenario import Scenario
 from ccong.settings import Settings
 
 log = logging.getLogger("ccong.api")
-DEFAULT_PEAK_VEH_H = 5500.0
-
-
-def builtin_scenario(name: str, peak: float | None, steps: int | None) -> Scenario:
-    return BUILTINS[name](DEFAULT_PEAK_VEH_H if peak is None else peak, 720 if steps is None else steps)
 
 
 def enqueue_committed(repo: Repo, queue: JobQueue, analyses: list[Analysis]) -> None:
