@@ -16,11 +16,11 @@ from ccong.api.deps import EgressDep, IdempotencyKey, QueueDep, RepoDep, Setting
 from ccong.api.http import caching
 from ccong.api.http.errors import ApiError, ValidationItems, validation_items
 from ccong.api.http.uploads import parse_json_bytes, too_large
-from ccong.api.routes.stations import station_grid_form
 from ccong.api.schemas.common import ErrorOut, Units
 from ccong.api.schemas.studies import ReportFormat, StudyFigure, StudyList, StudyOptionsIn, StudyOut
 from ccong.api.services import studies as study_service
 from ccong.api.services.observed_upload import Part
+from ccong.api.services.stations import station_grid_form
 from ccong.api.services.study_upload import StudyUpload, read_days
 from ccong.api.services.webhooks import check_callback_url
 from ccong.study.days import StationGrid

@@ -68,13 +68,13 @@ class ObservedDay:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
-def _basename(name: str) -> str:
+def upload_basename(name: str) -> str:
     return PurePosixPath((name or "").replace("\\", "/")).name
 
 
-def _unpack_zip(part: Part, dest: Path, max_bytes: int) -> list[str]:
+def unpack_zip(part: Part, dest: Path, max_bytes: int) -> list[str]:
     """Write the observed-field members of a zip into ``dest`` (flattened to their file names)."""
-    zname = _basename(part.filename)
+    zname = upload_basename(part.filename)
     try:
         archive = zipfile.ZipFile(io.BytesIO(part.data))
     except (zipfile.BadZipFile, ValueError, OSError) as e:
@@ -135,7 +135,7 @@ def _too_large(zname: str, max_bytes: int) -> ApiError:
 def _write_parts(parts: list[Part], dest: Path) -> list[str]:
     names: list[str] = []
     for part in parts:
-        base = _basename(part.filename)
+        base = upload_basename(part.filename)
         if not base:
             raise ApiError(422, "an 'observed' part has no file name; send each field as a file "
                            "(curl -F observed=@q_hat.npy ...)", "observed")
@@ -177,17 +177,17 @@ def build(upload: ObservedUpload, settings: Settings) -> ObservedDay:
     field files, take the parameter file, check both JSON files, read the fields within the size limits,
     read the parameters, build the scenario."""
     zipped = _archive_part(upload.observed)
-    archive = _basename(zipped.filename) if zipped else None
+    archive = upload_basename(zipped.filename) if zipped else None
     with tempfile.TemporaryDirectory(prefix="ccong-observed-") as tmp:
         fields_dir, params_dir = Path(tmp) / "fields", Path(tmp) / "params"
         fields_dir.mkdir()
         params_dir.mkdir()
         clean = _Clean(fields_dir, params_dir, archive)
-        names = _unpack_zip(zipped, fields_dir, settings.max_upload_bytes) if zipped else _write_parts(
+        names = unpack_zip(zipped, fields_dir, settings.max_upload_bytes) if zipped else _write_parts(
             upload.observed, fields_dir)
         params = _params_part(upload.params, fields_dir)
         names = [n for n in names if n != PARAMS_IN_FIELDS]
-        params_name = _basename(params.filename) or "params.json"
+        params_name = upload_basename(params.filename) or "params.json"
         _check_json_files(params, params_name, fields_dir, archive)
         params_path = params_dir / params_name
         params_path.write_bytes(params.data)
@@ -231,7 +231,7 @@ def _archive_part(observed: list[Part]) -> Part | None:
                        f"{NAMES_HINT}) or one .zip holding them", "observed")
     zips = [p for p in observed if p.filename.lower().endswith(".zip")]
     if zips and len(observed) > 1:
-        sent = ", ".join(_basename(p.filename) or "?" for p in observed)
+        sent = ", ".join(upload_basename(p.filename) or "?" for p in observed)
         raise ApiError(422, f"send the observed day either as files or as one .zip, not both ({sent})", "observed")
     return zips[0] if zips else None
 
@@ -243,7 +243,7 @@ def _params_part(sent: Part | None, fields_dir: Path) -> Part:
     if params is None and beside.exists():
         params = Part(PARAMS_IN_FIELDS, beside.read_bytes())
     elif params is not None and beside.exists():
-        raise ApiError(422, f"two parameter files: the part 'params' ({_basename(params.filename) or 'text'}) and "
+        raise ApiError(422, f"two parameter files: the part 'params' ({upload_basename(params.filename) or 'text'}) and "
                        f"{PARAMS_IN_FIELDS} among the observed files. Fix: send one of them", "params")
     if params is None:
         raise ApiError(422, "the observed fields need their calibrated parameters: add the form field 'params' "

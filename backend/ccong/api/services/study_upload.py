@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ccong.api.http.errors import ApiError
-from ccong.api.services.observed_upload import Part, _basename, _unpack_zip
+from ccong.api.services.observed_upload import Part, unpack_zip, upload_basename
 from ccong.settings import Settings
 from ccong.study.days import (
     StationGrid,
@@ -64,7 +64,7 @@ def read_days(upload: StudyUpload, settings: Settings) -> list[UploadedDay]:
     by_source: dict[str, UploadedDay] = {}
     with tempfile.TemporaryDirectory(prefix="ccong-study-") as tmp:
         for i, part in enumerate(upload.days):
-            name = _basename(part.filename) or f"day {i + 1}"
+            name = upload_basename(part.filename) or f"day {i + 1}"
             field = f"days[{i}]"
             if not name.lower().endswith(".zip"):
                 raise ApiError(422, f"day {name}: a study day is one .zip of the day's field files (q_hat, rho_hat, "
@@ -73,7 +73,7 @@ def read_days(upload: StudyUpload, settings: Settings) -> list[UploadedDay]:
             folder = Path(tmp) / str(i) / Path(name).stem
             folder.mkdir(parents=True)
             try:
-                _unpack_zip(part, folder, settings.max_upload_bytes)
+                unpack_zip(part, folder, settings.max_upload_bytes)
             except ApiError as e:
                 raise ApiError(e.status, f"day {name}: {e.message}", field, e.headers) from e
             try:
@@ -88,7 +88,7 @@ def read_days(upload: StudyUpload, settings: Settings) -> list[UploadedDay]:
             out.append(item)
             by_source[name] = item
         for i, part in enumerate(upload.stations):
-            name = _basename(part.filename) or f"stations {i + 1}"
+            name = upload_basename(part.filename) or f"stations {i + 1}"
             field = f"stations[{i}]"
             if upload.grid is None:
                 raise ApiError(422, f"station file {name} without the station metadata and grid: give 'meta', "
