@@ -30,9 +30,8 @@ from ccong.controls import interventions_of
 from ccong.model.simulate import simulate
 from ccong.optimize.casadi_backend import one_step_function, set_blas_threads
 from ccong.optimize.ipopt import ipopt_options, objective_scale
-from ccong.optimize.window import SolverLimits
 from ccong.optimize.window_controls import window_controls
-from ccong.options import AnalysisOptions
+from ccong.options import AnalysisOptions, SolverLimits
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_floor import state_at  # noqa: E402

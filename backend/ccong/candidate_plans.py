@@ -36,8 +36,8 @@ from ccong.model.ops import EXACT
 from ccong.model.simulate import Trajectory
 from ccong.optimize.feasibility import Plan
 from ccong.optimize.mpc import MpcRun, run_mpc
-from ccong.optimize.window import SolverLimits, WindowSolver
-from ccong.options import AnalysisOptions
+from ccong.optimize.window import WindowSolver
+from ccong.options import AnalysisOptions, SolverLimits
 from ccong.plant import simulate_plan
 from ccong.result import BudgetExceeded, Progress
 from ccong.scenario import Scenario

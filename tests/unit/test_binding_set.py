@@ -15,8 +15,8 @@ from ccong.optimize.feasibility import make_feasible
 from ccong.optimize.formulation import next_pattern
 from ccong.optimize.pyomo_backend import PyomoWindowSolver
 from ccong.optimize.relaxed_start import relaxed_start
-from ccong.optimize.window import SolverLimits, WindowProblem, make_start, window_objective_exact
-from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.optimize.window import WindowProblem, make_start, window_objective_exact
+from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.scenario import Scenario
 
 CONSTRAINED = ConstraintOptions(max_spatial_step_kmh=10.0, max_temporal_step_kmh=5.0)

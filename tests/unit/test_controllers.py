@@ -23,10 +23,9 @@ from ccong.controllers import (
     run_controller,
 )
 from ccong.controllers.bottleneck import bottleneck_segment
-from ccong.controllers.posting import BLANK_KMH
 from ccong.engine import run_analysis, simulate_plan
 from ccong.optimize.constraints import violations
-from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.options import BLANK_KMH, AnalysisOptions, ConstraintOptions
 from ccong.scenario import Scenario
 from ccong.units import KM_PER_MI
 

@@ -15,8 +15,8 @@ from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.feasibility import feasible_plan
 from ccong.optimize.ipopt import PROFILE_ENV
 from ccong.optimize.mpc import _solve_window, free_flow_window, rules_shape_least_control, screens_free_flow
-from ccong.optimize.window import SolverLimits, WindowProblem
-from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.optimize.window import WindowProblem
+from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 
 
 def _window(t0: int, options: AnalysisOptions | None = None, steps: int = 40) -> WindowProblem:

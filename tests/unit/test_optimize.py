@@ -13,8 +13,8 @@ from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.constraints import violations
 from ccong.optimize.mpc import FREE_FLOW_STATUS, run_mpc
 from ccong.optimize.pyomo_backend import PyomoWindowSolver
-from ccong.optimize.window import SolverLimits, WindowProblem, WindowStart, make_start, window_objective_exact
-from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.optimize.window import WindowProblem, WindowStart, make_start, window_objective_exact
+from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.scenario import Scenario
 
 

@@ -13,8 +13,8 @@ from ccong.model import EXACT, SMOOTH, simulate, vehicle_balance
 from ccong.model.metanet import RAMP_RATE, SPEED_LIMIT
 from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.pyomo_backend import PyomoWindowSolver
-from ccong.optimize.window import SolverLimits, WindowProblem, make_start, window_objective_exact
-from ccong.options import AnalysisOptions, RampMeteringOptions
+from ccong.optimize.window import WindowProblem, make_start, window_objective_exact
+from ccong.options import AnalysisOptions, RampMeteringOptions, SolverLimits
 from ccong.scenario import Scenario, ScenarioError
 
 

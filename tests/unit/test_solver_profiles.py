@@ -15,8 +15,8 @@ from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize import casadi_backend
 from ccong.optimize.casadi_backend import CasadiWindowSolver, set_blas_threads
 from ccong.optimize.ipopt import DEFAULT_SOLVER_PROFILE, PROFILE_ENV, SOLVER_PROFILES, solver_profile
-from ccong.optimize.window import SolverLimits, WindowProblem, make_start, window_objective_exact
-from ccong.options import AnalysisOptions
+from ccong.optimize.window import WindowProblem, make_start, window_objective_exact
+from ccong.options import AnalysisOptions, SolverLimits
 
 
 def _congested_window(steps: int = 12, t0: int = 120) -> WindowProblem:

@@ -10,8 +10,8 @@ from ccong.builtin import synthetic_bottleneck
 from ccong.engine import run_analysis
 from ccong.optimize import mpc
 from ccong.optimize.casadi_backend import CasadiWindowSolver
-from ccong.optimize.window import SolverLimits, WindowProblem
-from ccong.options import AnalysisOptions
+from ccong.optimize.window import WindowProblem
+from ccong.options import AnalysisOptions, SolverLimits
 
 OPTIONS = AnalysisOptions(np=10, nc=5)
 

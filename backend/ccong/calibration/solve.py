@@ -100,7 +100,7 @@ def _ipopt(problem: CalibrationNLP, opt: CalibrationOptions, barrier: dict[str, 
 
     from ccong.optimize.casadi_backend import set_blas_threads
     from ccong.optimize.ipopt import BLAS_THREADS, ipopt_options, solver_profile
-    from ccong.optimize.window import SolverLimits
+    from ccong.options import SolverLimits
 
     ipopt = ipopt_options(SolverLimits(max_iter=max_iter, max_cpu_s=10 * max_wall_s))
     ipopt.update({"tol": opt.tol, "acceptable_tol": opt.acceptable_tol, "acceptable_iter": opt.acceptable_iter,

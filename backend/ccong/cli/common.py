@@ -20,8 +20,7 @@ from pydantic import ValidationError
 
 from ccong.builtin import BUILTINS, DEFAULT_PEAK_VEH_H
 from ccong.measures import MEASURES
-from ccong.optimize.ipopt import MAX_CPU_S, MAX_ITER
-from ccong.options import AnalysisOptions, ConstraintOptions, RampMeteringOptions
+from ccong.options import MAX_CPU_S, MAX_ITER, AnalysisOptions, ConstraintOptions, RampMeteringOptions
 from ccong.result import AnalysisResult, Progress
 from ccong.scenario import Scenario
 from ccong.units import UNIT_SYSTEMS

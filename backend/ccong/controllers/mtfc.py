@@ -33,7 +33,7 @@ import numpy as np
 
 from ccong.controllers.bottleneck import bottleneck_segment
 from ccong.controllers.closed_loop import Measurement
-from ccong.controllers.posting import BLANK_KMH, PostingRules
+from ccong.options import BLANK_KMH, PostingRules
 from ccong.scenario import Scenario
 
 #: the tuned gains (see the module doc): ratio per (veh/km/lane) per control period

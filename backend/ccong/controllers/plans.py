@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ccong.controllers.posting import PostingRules
 from ccong.io.csv_columns import nul_at
 from ccong.metrics import CongestionMetrics
 from ccong.model.simulate import Trajectory
+from ccong.options import PostingRules
 from ccong.scenario import Scenario
 
 #: a plan CSV longer than this is refused before parsing (a 720-step day is ~50 kB)

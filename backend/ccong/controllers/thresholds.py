@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ccong.controllers.closed_loop import Measurement
-from ccong.controllers.posting import BLANK_KMH, PostingRules
+from ccong.options import BLANK_KMH, PostingRules
 from ccong.scenario import Scenario
 
 #: (on threshold of the measured speed, posted limit), km/h, lowest limit first

@@ -39,7 +39,6 @@ from ccong.optimize.ipopt import (
     warm_profile,
 )
 from ccong.optimize.window import (
-    SolverLimits,
     WindowProblem,
     WindowSolution,
     WindowStart,
@@ -47,7 +46,7 @@ from ccong.optimize.window import (
     outcome_of,
 )
 from ccong.optimize.window_controls import WindowControl, max_ramp_queue, window_controls
-from ccong.options import AnalysisOptions
+from ccong.options import AnalysisOptions, SolverLimits
 
 #: states stay inside these bounds (speeds in km/h); never active at a sensible optimum
 SPEED_UPPER_KMH = 250.0

@@ -24,13 +24,12 @@ from ccong.model.simulate import Exogenous
 from ccong.optimize.feasibility import Plan, feasible_plan, plan_violates
 from ccong.optimize.starts import cascade
 from ccong.optimize.window import (
-    SolverLimits,
     WindowProblem,
     WindowSolver,
     make_start,
     window_objective_exact,
 )
-from ccong.options import AnalysisOptions
+from ccong.options import AnalysisOptions, SolverLimits
 
 
 @dataclass

@@ -1,6 +1,6 @@
-"""IPOPT options shared by both backends and the calibration, and the per-window limits' defaults
-(``AnalysisOptions``, ``SolverLimits`` and the CLI take theirs from here). A leaf module: the options
-and the window import it."""
+"""IPOPT options shared by both backends and the calibration, from the limits of one solve
+(:class:`ccong.options.SolverLimits`, whose defaults ``AnalysisOptions`` and the CLI take too), and the
+solver profiles."""
 
 from __future__ import annotations
 
@@ -11,13 +11,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from ccong.model.metanet import Params
-    from ccong.optimize.window import SolverLimits
-
-#: IPOPT iterations per window (the paper's limit)
-MAX_ITER = 40_000
-#: IPOPT CPU seconds per window
-MAX_CPU_S = 180.0
-
+    from ccong.options import SolverLimits
 
 def objective_scale(p: Params) -> float:
     """Scale the TTS objective so a density's gradient is O(1): delta * L * lambda is ~1e-3 veh-h per

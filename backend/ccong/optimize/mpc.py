@@ -26,7 +26,6 @@ from ccong.optimize.ipopt import SCREENS_FREE_FLOW, solver_profile
 from ccong.optimize.relaxed_start import needs_relaxed_start, relaxed_start
 from ccong.optimize.starts import LEAST_CONTROL_START, NO_CONTROL_START, cascade
 from ccong.optimize.window import (
-    SolverLimits,
     WindowProblem,
     WindowSolution,
     WindowSolver,
@@ -34,7 +33,7 @@ from ccong.optimize.window import (
     objective_of,
     window_objective_exact,
 )
-from ccong.options import AnalysisOptions
+from ccong.options import AnalysisOptions, SolverLimits
 from ccong.result import BudgetExceeded, Cancelled, Progress
 
 #: a solved plan counts as a success when its exact window objective is within this share of the best

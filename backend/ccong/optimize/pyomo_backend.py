@@ -27,7 +27,6 @@ from ccong.optimize.constraints import difference_bounds
 from ccong.optimize.formulation import Round, cap_mode, decision_steps, solve_in_rounds
 from ccong.optimize.ipopt import ipopt_options, objective_scale
 from ccong.optimize.window import (
-    SolverLimits,
     WindowProblem,
     WindowSolution,
     WindowStart,
@@ -35,6 +34,7 @@ from ccong.optimize.window import (
     objective_of,
 )
 from ccong.optimize.window_controls import WindowControl, max_ramp_queue, window_controls
+from ccong.options import SolverLimits
 
 
 def build_window_model(

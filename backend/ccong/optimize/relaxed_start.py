@@ -19,8 +19,8 @@ from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize.constraints import has_spatial_rows, has_temporal_rows
 from ccong.optimize.feasibility import feasible_plan, make_feasible
 from ccong.optimize.formulation import BINDING_TOL_KMH, free_speed
-from ccong.optimize.window import SolverLimits, WindowProblem, WindowSolver, WindowStart, make_start
-from ccong.options import ConstraintOptions
+from ccong.optimize.window import WindowProblem, WindowSolver, WindowStart, make_start
+from ccong.options import ConstraintOptions, SolverLimits
 
 
 def needs_relaxed_start(c: ConstraintOptions) -> bool:

@@ -12,8 +12,7 @@ from ccong.measures import Measure, measure_of
 from ccong.model.metanet import SPEED_LIMIT, Params, State
 from ccong.model.ops import EXACT, SMOOTH
 from ccong.model.simulate import Exogenous, Trajectory, simulate
-from ccong.optimize.ipopt import MAX_CPU_S, MAX_ITER
-from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 
 #: a mapping of IPOPT's return statuses onto the few outcomes the driver acts on
 OUTCOMES = ("optimal", "acceptable", "infeasible", "limit", "error")
@@ -81,12 +80,6 @@ class WindowStart:
     def u(self) -> np.ndarray:
         """The speed limits of the plan (K, m); (K, 0) when speed limits are not an intervention."""
         return self.plan.get(SPEED_LIMIT, np.zeros((len(next(iter(self.plan.values()))), 0)))
-
-
-@dataclass
-class SolverLimits:
-    max_iter: int = MAX_ITER
-    max_cpu_s: float = MAX_CPU_S
 
 
 @dataclass
