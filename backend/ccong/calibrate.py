@@ -30,36 +30,38 @@ from ccong.calibration.nlp import (
     ramp_start,
     unpack,
 )
-from ccong.calibration.observed_model import (
-    _boundaries,
-    _exogenous,
-    _numeric_params,
-    check_divergence,
-    fit_errors,
-    moving_average,
-    observed_day,
-    observed_rows,
-    ramp_series,
-    simulate_observed,
-    warmup_rows,
-)
+from ccong.calibration.observed_model import check_divergence, fit_errors, simulate_observed, warmup_rows
 from ccong.calibration.options import CAPACITY, PARAM_NAMES, RHO_MAX, CalibrationBounds, CalibrationOptions
 from ccong.calibration.report import fit_report
 from ccong.calibration.solve import solve_nlp
 from ccong.calibration.stability import stability
 from ccong.io.errors import DataFormatError
 from ccong.io.observed import ObservedFields
+from ccong.io.observed_inputs import (
+    moving_average,
+    observed_boundaries,
+    observed_day,
+    observed_exogenous,
+    observed_params,
+    observed_rows,
+    ramp_series,
+)
 from ccong.io.observed_scenario import scenario_from_fields, scenario_from_observed
 from ccong.io.params import CalibratedParams
 from ccong.model.simulate import Trajectory
 
+#: the private names these had in ``calibration.observed_model`` before they were made public in
+#: ``io.observed_inputs`` (kept for the scripts and tests that import them from this facade)
+_boundaries, _exogenous, _numeric_params = observed_boundaries, observed_exogenous, observed_params
+
 __all__ = [
-    "CAPACITY", "PARAM_NAMES", "RHO_MAX", "CalibrationBounds", "CalibrationNLP", "CalibrationOptions",
-    "CalibrationResult", "VariableLayout", "_boundaries", "_exogenous", "_numeric_params", "build_nlp",
+    "CAPACITY", "CalibrationBounds", "CalibrationNLP", "CalibrationOptions", "CalibrationResult",
+    "PARAM_NAMES", "RHO_MAX", "VariableLayout", "_boundaries", "_exogenous", "_numeric_params", "build_nlp",
     "calibrate", "calibrate_with_holdout", "check_divergence", "fit_errors", "fit_report",
-    "fundamental_diagram_start", "holdout_errors", "identifiability", "moving_average", "observed_day",
-    "observed_rows", "parameters_on_bounds", "ramp_series", "ramp_start", "scenario_from_fields",
-    "scenario_from_observed", "simulate_observed", "solve_nlp", "unpack", "warmup_rows",
+    "fundamental_diagram_start", "holdout_errors", "identifiability", "moving_average", "observed_boundaries",
+    "observed_day", "observed_exogenous", "observed_params", "observed_rows", "parameters_on_bounds",
+    "ramp_series", "ramp_start", "scenario_from_fields", "scenario_from_observed", "simulate_observed",
+    "solve_nlp", "unpack", "warmup_rows",
 ]
 
 
@@ -110,7 +112,7 @@ def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) ->
         raise DataFormatError(obs.source or "observed fields", f"the fitted parameters diverge on the exact model "
                               f"({e.problem})", "calibrate with more stable bounds (e.g. a higher kappa lower bound "
                               "or --error-scale max) or a smoother ramp series (--ramp-block-steps 6)") from e
-    errs = fit_errors(obs, traj, _numeric_params(obs, cp))
+    errs = fit_errors(obs, traj, observed_params(obs, cp))
     # the NLP's own (smoothed) trajectory, to show how far the exact plant drifts from it
     rho_nlp, _, w_nlp = problem.layout.states(xs)
     tts_nlp = float(obs.step_s / 3600.0 * (np.sum(rho_nlp * obs.cell_km * obs.lanes[1:-1]) + np.sum(w_nlp)))
@@ -173,7 +175,7 @@ def identifiability(obs: ObservedFields, cp: CalibratedParams, options: Calibrat
             return float("inf"), {}
         j = (opt.weight_speed * np.mean(((traj.v[1:] - v_obs) / v_scale) ** 2)
              + opt.weight_density * np.mean(((traj.rho[1:] - k_obs) / k_scale) ** 2))
-        return float(j), fit_errors(day, traj, _numeric_params(day, candidate))
+        return float(j), fit_errors(day, traj, observed_params(day, candidate))
 
     base, base_errs = objective(cp)
     out: dict[str, Any] = {"objective": base, "relative_step": rel, "errors": base_errs, "parameters": {}}

@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from ccong.calibration.observed_model import _boundaries, moving_average
 from ccong.calibration.options import CAPACITY, PARAM_NAMES, RHO_MAX, SOLVER_SETTINGS, CalibrationOptions
 from ccong.io.observed import ObservedFields
+from ccong.io.observed_inputs import moving_average, observed_boundaries
 from ccong.io.params import CalibratedParams, OffRampFit, OnRampFit
 from ccong.model.metanet import Params, State, StepExogenous, step
 from ccong.model.ops import as_objects, casadi_ops
@@ -216,7 +216,7 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
                             on_segments=on_idx, off_segments=off_idx,
                             ramp_block_steps=max(1, min(opt.ramp_block_steps, K)))
     n_on, n_off, nb = len(on_idx), len(off_idx), layout.blocks
-    demand, down = _boundaries(obs, opt.boundary_moving_average)
+    demand, down = observed_boundaries(obs, opt.boundary_moving_average)
     k_obs = obs.density_per_lane[:, 1:-1]
     v_obs = obs.speed_kmh[:, 1:-1]
 

@@ -19,15 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from ccong.calibration.observed_model import (
-    _exogenous,
-    _numeric_params,
-    check_divergence,
-    first_divergence,
-    observed_day,
-)
+from ccong.calibration.observed_model import check_divergence, first_divergence
 from ccong.calibration.options import PARAM_NAMES
 from ccong.io.observed import ObservedFields
+from ccong.io.observed_inputs import observed_day, observed_exogenous, observed_params
 from ccong.io.params import CalibratedParams
 from ccong.model.metanet import Params, State
 from ccong.model.simulate import Exogenous, simulate
@@ -83,9 +78,9 @@ def stability(obs: ObservedFields, cp: CalibratedParams, perturbation: float = S
     share). ``diverged_by_parameter`` counts the divergences per parameter; ``diverging`` lists them
     (segment, parameter, sign); ``wall_s`` the check's time."""
     started = time.perf_counter()
-    exo_day = _exogenous(obs, cp)
+    exo_day = observed_exogenous(obs, cp)
     day = observed_day(obs, cp)
-    p = _numeric_params(day, cp)
+    p = observed_params(day, cp)
     exo = exo_day.window(cp.first_step, day.steps - 1)
     start = State(np.minimum(day.density_per_lane[0, 1:-1], cp.rho_max_veh_km_lane), day.speed_kmh[0, 1:-1], 0.0)
     with np.errstate(all="ignore"):

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ccong.calibration.observed_model import _exogenous, _numeric_params, observed_day
 from ccong.io.errors import DataFormatError
 from ccong.io.observed import ObservedFields, load_observed
+from ccong.io.observed_inputs import observed_day, observed_exogenous, observed_params
 from ccong.io.params import CalibratedParams, load_params
 from ccong.scenario import ControlZone, InitialState, OffRamp, OnRamp, Scenario, Segment
 
@@ -35,9 +35,9 @@ def scenario_from_fields(
     obs: ObservedFields, cp: CalibratedParams, params_source: str = "parameter file"
 ) -> tuple[Scenario, dict[str, np.ndarray]]:
     try:
-        exo_day = _exogenous(obs, cp)  # ramp series count from the observed file's row 0
+        exo_day = observed_exogenous(obs, cp)  # ramp series count from the observed file's row 0
         obs = observed_day(obs, cp)
-        p = _numeric_params(obs, cp)
+        p = observed_params(obs, cp)
         # T observed rows are T - 1 transitions: the scenario covers what was observed and what was fitted,
         # not one step more driven by boundary values held past the data (a fit on a stability edge
         # diverged there)
