@@ -21,10 +21,6 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from sqlalchemy import select
-
-from ccong.db.models import Analysis, AnalysisStatus
-from ccong.db.session import session_scope
 from ccong.jobs import store
 from ccong.jobs.priority import SOLVER_NICENESS
 from ccong.jobs.runner import run_job
@@ -153,23 +149,11 @@ class LocalQueue:
         """A running attempt of a pool process that was just stopped: queued again (it runs at the next
         start, as an attempt of its max_attempts), or cancelled when a cancel was requested."""
         url = self.settings.database_url
-        with session_scope(url) as s:
-            row = s.execute(
-                select(Analysis.run_token, Analysis.attempts, Analysis.max_attempts, Analysis.cancel_requested,
-                       Analysis.worker)
-                .where(Analysis.id == analysis_id, Analysis.status == AnalysisStatus.RUNNING)
-            ).one_or_none()
-        if row is None:
+        attempt = store.running_attempt(url, analysis_id)
+        if attempt is None:
             return  # it ended (or never started) before the stop
-        token, attempts, max_attempts, cancel, worker = row
-        if worker not in workers:
+        if attempt.worker not in workers:
             return  # another process's attempt: not ours to change
-        status: AnalysisStatus
-        if cancel:
-            status, msg = AnalysisStatus.CANCELLED, "cancelled; the service stopped while it ran"
-        else:
-            status = AnalysisStatus.QUEUED
-            msg = (f"the service stopped during attempt {attempts} of {max_attempts}; requeued: it runs again "
-                   "when the service starts")
-        if store.release_stale(url, analysis_id, token, status, msg):
+        status, msg = store.after_lost_attempt(attempt, "the service stopped while it ran", may_fail=False)
+        if store.release_stale(url, analysis_id, attempt.token, status, msg):
             log.warning("analysis %s -> %s at stop: %s", analysis_id, status, msg)

@@ -65,19 +65,11 @@ def reap(database_url: str, stale_s: float, requeue: Callable[[str], None],
     removes the lost attempt's message from the broker (``JobQueue.drop_deliveries``) before it is sent again."""
     watch = watch if watch is not None else HeartbeatWatch()
     changed: list[tuple[str, str]] = []
-    status: AnalysisStatus
     for r, silent_s in watch.stale(store.running_attempts(database_url), stale_s):
         beat = r.heartbeat_at.isoformat() if r.heartbeat_at else "never"
         why = (f"its worker stopped sending heartbeats (last at {beat}, none for {silent_s:.0f} s; "
                f"limit {stale_s:g} s)")
-        if r.cancel_requested:
-            status, msg = AnalysisStatus.CANCELLED, f"cancelled; {why}"
-        elif r.attempts < r.max_attempts:
-            status, msg = AnalysisStatus.QUEUED, f"attempt {r.attempts} of {r.max_attempts} was lost: {why}; requeued"
-        else:
-            status = AnalysisStatus.FAILED
-            msg = (f"worker lost: {why} on attempt {r.attempts} of {r.max_attempts}; giving up. "
-                   "Resubmit the analysis, or raise CCONG_MAX_ATTEMPTS if workers are restarted often")
+        status, msg = store.after_lost_attempt(r, why)
         if not store.release_stale(database_url, r.analysis_id, r.token, status, msg):
             continue
         log.warning("analysis %s -> %s: %s", r.analysis_id, status, msg)

@@ -317,7 +317,7 @@ def fail_unsent(s: Session, analysis_id: str, error: str) -> bool:
 
 @dataclass(frozen=True)
 class RunningAttempt:
-    """A running attempt as the reaper sees it."""
+    """A running attempt as the reaper (and the embedded pool's stop) sees it."""
 
     analysis_id: str
     token: str | None
@@ -325,17 +325,48 @@ class RunningAttempt:
     max_attempts: int
     cancel_requested: bool
     heartbeat_at: datetime | None
+    worker: str | None = None  # host:pid of the process that claimed it
+
+
+_RUNNING_COLUMNS = (Analysis.id, Analysis.run_token, Analysis.attempts, Analysis.max_attempts,
+                    Analysis.cancel_requested, Analysis.heartbeat_at, Analysis.worker)
+
+
+def _running(row: Any) -> RunningAttempt:
+    return RunningAttempt(row[0], row[1], int(row[2]), int(row[3]), bool(row[4]), row[5], row[6])
 
 
 def running_attempts(url: str) -> list[RunningAttempt]:
     """Every running attempt (one per busy worker process) with its last heartbeat."""
     with session_scope(url) as s:
-        rows = s.execute(
-            select(Analysis.id, Analysis.run_token, Analysis.attempts, Analysis.max_attempts,
-                   Analysis.cancel_requested, Analysis.heartbeat_at)
-            .where(Analysis.status == AnalysisStatus.RUNNING)
-        ).all()
-    return [RunningAttempt(r[0], r[1], int(r[2]), int(r[3]), bool(r[4]), r[5]) for r in rows]
+        rows = s.execute(select(*_RUNNING_COLUMNS).where(Analysis.status == AnalysisStatus.RUNNING)).all()
+    return [_running(r) for r in rows]
+
+
+def running_attempt(url: str, analysis_id: str) -> RunningAttempt | None:
+    """The running attempt of one analysis, or None when it is not running."""
+    with session_scope(url) as s:
+        row = s.execute(select(*_RUNNING_COLUMNS).where(Analysis.id == analysis_id,
+                                                        Analysis.status == AnalysisStatus.RUNNING)).one_or_none()
+    return None if row is None else _running(row)
+
+
+def after_lost_attempt(attempt: RunningAttempt, why: str, may_fail: bool = True) -> tuple[AnalysisStatus, str]:
+    """The one policy for a running attempt whose process is gone (a worker the reaper found silent, a pool
+    process the stopping service ended): the status :func:`release_stale` moves it to, and the reason
+    recorded. Cancelled when a cancel was requested; else queued again while attempts are left, failed
+    once ``max_attempts`` were spent. ``may_fail=False`` (the service stopped its own pool: not the job's
+    fault) queues it whatever it spent; the claim at the next start fails it if none is left."""
+    a, m = attempt.attempts, attempt.max_attempts
+    if attempt.cancel_requested:
+        return AnalysisStatus.CANCELLED, f"cancelled; {why}"
+    if not may_fail:
+        return AnalysisStatus.QUEUED, (f"attempt {a} of {m} was lost: {why}; requeued: it runs again when the "
+                                       "service starts")
+    if a < m:
+        return AnalysisStatus.QUEUED, f"attempt {a} of {m} was lost: {why}; requeued"
+    return AnalysisStatus.FAILED, (f"worker lost: {why} on attempt {a} of {m}; giving up. "
+                                   "Resubmit the analysis, or raise CCONG_MAX_ATTEMPTS if workers are restarted often")
 
 
 def release_stale(url: str, analysis_id: str, token: str | None, status: AnalysisStatus, error: str) -> bool:
