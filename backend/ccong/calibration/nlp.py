@@ -199,35 +199,80 @@ def ramp_start(obs: ObservedFields, on_idx: tuple[int, ...], off_idx: tuple[int,
     return on, off
 
 
-def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
-    """The calibration NLP of ``obs`` (boundary cells first and last) under ``opt``."""
-    import casadi as ca
+class ConstraintRows:
+    """The NLP's constraint rows g as named blocks with their bounds, in the order added. A block is found
+    by its name (:meth:`slices`), not by counting the blocks added before it: the rows' counterpart of
+    :class:`VariableLayout`."""
 
+    def __init__(self) -> None:
+        self._blocks: list[tuple[str, Any, np.ndarray, np.ndarray]] = []
+
+    def add(self, name: str, rows: Any, lower: np.ndarray, upper: np.ndarray) -> None:
+        self._blocks.append((name, rows, lower, upper))
+
+    def slices(self) -> dict[str, slice]:
+        out, at = {}, 0
+        for name, _, lower, _ in self._blocks:
+            out[name] = slice(at, at + len(lower))
+            at += len(lower)
+        return out
+
+    def g(self) -> Any:
+        import casadi as ca
+
+        return ca.vertcat(*[rows for _, rows, _, _ in self._blocks])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return (np.concatenate([lower for _, _, lower, _ in self._blocks]),
+                np.concatenate([upper for _, _, _, upper in self._blocks]))
+
+
+#: the rows of the METANET update, one block per state (n K densities, n K speeds, K origin queues),
+#: first in g
+DYNAMICS_ROWS = ("rho", "v", "w")
+
+
+@dataclass
+class _Symbols:
+    """The decision vector x and the model quantities it holds, as CasADi matrices (column k = step k + 1)."""
+
+    x: Any
+    theta: Any  # (6 n,) segment parameters per PARAM_NAMES, shared ones repeated
+    rho: Any  # (n, K)
+    v: Any  # (n, K)
+    w: Any  # (1, K)
+    r_on: Any  # (n_on, blocks), 1000 veh/h
+    b_off: Any  # (n_off, blocks)
+    r_full: Any  # (n, K) on-ramp inflow per cell and step, veh/h
+    b_full: Any  # (n, K) split per cell and step
+
+
+def _layout(obs: ObservedFields, opt: CalibrationOptions) -> VariableLayout:
+    """Where each block of the decision vector lies: ramp cells from the fields, shared parameters from
+    ``opt``."""
     n, K = obs.n_segments, obs.steps - 1
-    b = opt.bounds
-    settings = SOLVER_SETTINGS[opt.solver]
     on_idx = tuple(i - 1 for i in range(1, obs.cells - 1) if obs.on_ramp[i])
     off_idx = tuple(i - 1 for i in range(1, obs.cells - 1) if obs.off_ramp[i])
     shared = set(opt.shared_params) if opt.fixed_segments is None else set()
     unknown = shared - set(PARAM_NAMES)
     if unknown:
         raise ValueError(f"shared_params: unknown {sorted(unknown)}; choose from {', '.join(PARAM_NAMES)}")
-    layout = VariableLayout(n=n, steps=K, param_sizes=tuple(1 if nm in shared else n for nm in PARAM_NAMES),
-                            on_segments=on_idx, off_segments=off_idx,
-                            ramp_block_steps=max(1, min(opt.ramp_block_steps, K)))
-    n_on, n_off, nb = len(on_idx), len(off_idx), layout.blocks
-    demand, down = observed_boundaries(obs, opt.boundary_moving_average)
-    k_obs = obs.density_per_lane[:, 1:-1]
-    v_obs = obs.speed_kmh[:, 1:-1]
+    return VariableLayout(n=n, steps=K, param_sizes=tuple(1 if nm in shared else n for nm in PARAM_NAMES),
+                          on_segments=on_idx, off_segments=off_idx,
+                          ramp_block_steps=max(1, min(opt.ramp_block_steps, K)))
 
+
+def _symbols(layout: VariableLayout) -> _Symbols:
+    import casadi as ca
+
+    n, K, nb = layout.n, layout.steps, layout.blocks
+    on_idx, off_idx = layout.on_segments, layout.off_segments
+    n_on, n_off = len(on_idx), len(off_idx)
     x = ca.MX.sym("x", layout.size)
     s = layout.slices()
     params = x[s["params"]]
     theta = ca.vertcat(*[ca.repmat(params[sl], n // (sl.stop - sl.start), 1)
                          for sl in layout.param_slices().values()])
-    RHO = ca.reshape(x[s["rho"]], n, K)
-    V = ca.reshape(x[s["v"]], n, K)
-    W = ca.reshape(x[s["w"]], 1, K)
     R_on = ca.reshape(x[s["r_on"]], n_on, nb)
     B_off = ca.reshape(x[s["b_off"]], n_off, nb)
     expand = ca.DM(layout.block_expansion())
@@ -235,20 +280,95 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
     m_on[list(on_idx), range(n_on)] = 1.0
     m_off = np.zeros((n, n_off))
     m_off[list(off_idx), range(n_off)] = 1.0
-    r_full = ca.mtimes(ca.mtimes(ca.DM(m_on), R_on), expand) * 1000.0 if n_on else ca.DM.zeros(n, K)
-    b_full = ca.mtimes(ca.mtimes(ca.DM(m_off), B_off), expand) if n_off else ca.DM.zeros(n, K)
+    return _Symbols(
+        x=x, theta=theta, rho=ca.reshape(x[s["rho"]], n, K), v=ca.reshape(x[s["v"]], n, K),
+        w=ca.reshape(x[s["w"]], 1, K), r_on=R_on, b_off=B_off,
+        r_full=ca.mtimes(ca.mtimes(ca.DM(m_on), R_on), expand) * 1000.0 if n_on else ca.DM.zeros(n, K),
+        b_full=ca.mtimes(ca.mtimes(ca.DM(m_off), B_off), expand) if n_off else ca.DM.zeros(n, K),
+    )
 
+
+def _dynamics_rows(rows: ConstraintRows, obs: ObservedFields, opt: CalibrationOptions, sym: _Symbols
+                   ) -> tuple[Any, tuple[Any, ...]]:
+    """The METANET update from each step's state to the next as equality rows (speeds scaled by 1/10); the
+    first step starts from the observed first row. Returns the one-step function and its K steps' inputs."""
+    import casadi as ca
+
+    n, K = obs.n_segments, obs.steps - 1
+    demand, down = observed_boundaries(obs, opt.boundary_moving_average)
+    k_obs = obs.density_per_lane[:, 1:-1]
+    v_obs = obs.speed_kmh[:, 1:-1]
     step_fn = _step_function(obs, RHO_MAX, CAPACITY)
-    F = step_fn.map(K)
-    rho_prev = ca.horzcat(ca.DM(np.minimum(k_obs[0], RHO_MAX)), RHO[:, : K - 1])
-    v_prev = ca.horzcat(ca.DM(v_obs[0]), V[:, : K - 1])
-    w_prev = ca.horzcat(ca.DM(0.0), W[:, : K - 1])
-    rho_next, v_next, w_next = F(rho_prev, v_prev, w_prev, theta, ca.DM(demand[:K]).T, ca.DM(down[:K]).T,
-                                 r_full, b_full)
-    g = [ca.vec(RHO - rho_next), ca.vec((V - v_next) / 10.0), ca.vec(W - w_next)]
-    bounds_g: list[tuple[np.ndarray, np.ndarray]] = [(np.zeros(n * K), np.zeros(n * K))] * 2 + [
-        (np.zeros(K), np.zeros(K))]
+    rho_prev = ca.horzcat(ca.DM(np.minimum(k_obs[0], RHO_MAX)), sym.rho[:, : K - 1])
+    v_prev = ca.horzcat(ca.DM(v_obs[0]), sym.v[:, : K - 1])
+    w_prev = ca.horzcat(ca.DM(0.0), sym.w[:, : K - 1])
+    step_inputs = (rho_prev, v_prev, w_prev, sym.theta, ca.DM(demand[:K]).T, ca.DM(down[:K]).T, sym.r_full,
+                   sym.b_full)
+    rho_next, v_next, w_next = step_fn.map(K)(*step_inputs)
+    rows.add("rho", ca.vec(sym.rho - rho_next), np.zeros(n * K), np.zeros(n * K))
+    rows.add("v", ca.vec((sym.v - v_next) / 10.0), np.zeros(n * K), np.zeros(n * K))
+    rows.add("w", ca.vec(sym.w - w_next), np.zeros(K), np.zeros(K))
+    return step_fn, step_inputs
 
+
+def _tts_row(rows: ConstraintRows, obs: ObservedFields, sym: _Symbols, tts_obs: float, s_tts: Any) -> None:
+    """The model's TTS as one auxiliary variable tied by a linear row (keeps the Hessian sparse)."""
+    import casadi as ca
+
+    lam_l = ca.DM(obs.cell_km * obs.lanes[1:-1])
+    tts_model = obs.step_s / 3600.0 * (ca.sum2(ca.mtimes(lam_l.T, sym.rho)) + ca.sum2(sym.w))
+    rows.add("tts", (s_tts - tts_model) / tts_obs, np.zeros(1), np.zeros(1))
+
+
+def _anticipation_rows(rows: ConstraintRows, obs: ObservedFields, opt: CalibrationOptions,
+                       sym: _Symbols) -> None:
+    """Per segment, the anticipation number nu delta^2 / (tau L^2) rho_max / (rho_max + kappa) at most
+    ``opt.anticipation_limit``."""
+    n = obs.n_segments
+    theta = sym.theta
+    tau_s, nu, kappa = (theta[PARAM_NAMES.index(nm) * n : (PARAM_NAMES.index(nm) + 1) * n]
+                        for nm in ("tau_s", "nu_km2_h", "kappa_veh_km_lane"))
+    dt_h = obs.step_s / 3600.0
+    rows.add("anticipation", nu * dt_h**2 / (tau_s / 3600.0) / obs.cell_km**2 * RHO_MAX / (RHO_MAX + kappa),
+             np.full(n, -np.inf), np.full(n, opt.anticipation_limit))
+
+
+def _outflow_rows(rows: ConstraintRows, obs: ObservedFields, opt: CalibrationOptions, sym: _Symbols,
+                  layout: VariableLayout, outflow_as_speed_bounds: bool) -> None:
+    import casadi as ca
+
+    assert opt.outflow_limit is not None
+    n, K, nb = layout.n, layout.steps, layout.blocks
+    off_idx, n_off = layout.off_segments, len(layout.off_segments)
+    # the explicit update keeps a density >= 0 only while a step's outflow, v delta / L / (1 - beta) of
+    # the content, stays below 1; the NLP's trajectory keeps a margin, so that the exact plant, which
+    # drifts a little from it, does not empty a cell (linear in v and beta: v delta / L + c beta <= c)
+    courant = obs.step_s / 3600.0 / obs.cell_km
+    # with settings.outflow_as_speed_bounds a cell without an off-ramp gets the limit as a bound on its
+    # speeds (v_max of _variable_bounds) instead of rows: 4224 of 4928 rows and their slacks fewer on 11/30
+    row_cells = list(off_idx) if outflow_as_speed_bounds else list(range(n))
+    if row_cells:
+        outflow = ca.vec(sym.v[row_cells, :] * courant + opt.outflow_limit * sym.b_full[row_cells, :])
+        rows.add("outflow", outflow, np.full(len(row_cells) * K, -np.inf), np.full(len(row_cells) * K, opt.outflow_limit))
+    if n_off:
+        # the same at each off-ramp cell's free speed, the fastest its traffic goes once speed limits
+        # clear a jam: the fitted trajectory's speeds say nothing of a controlled run's (a fit whose split
+        # of 0.24 sat beside v_free 120 km/h emptied that cell, 1.2 of its content a step, in an MPC
+        # window of 11/30 when the limits upstream let it run free)
+        v_free = sym.theta[[PARAM_NAMES.index("v_free_kmh") * n + i for i in off_idx]]
+        at_free_speed = ca.vec(ca.repmat(v_free * courant, 1, nb) + opt.outflow_limit * sym.b_off)
+        rows.add("outflow_at_free_speed", at_free_speed, np.full(n_off * nb, -np.inf), np.full(n_off * nb, opt.outflow_limit))
+
+
+def _objective(obs: ObservedFields, opt: CalibrationOptions, sym: _Symbols, layout: VariableLayout,
+               tts_obs: float, s_tts: Any) -> Any:
+    """The weighted least-squares error on speed and density (relative to the observed values or to their
+    maxima), the ramp series' roughness and size, and the TTS term."""
+    import casadi as ca
+
+    n, K, nb = layout.n, layout.steps, layout.blocks
+    k_obs = obs.density_per_lane[:, 1:-1]
+    v_obs = obs.speed_kmh[:, 1:-1]
     v_scale: Any
     k_scale: Any
     if opt.error_scale == "observed":
@@ -257,51 +377,29 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
     else:
         v_scale, k_scale = float(np.max(v_obs[1:])), float(np.max(k_obs[1:]))
     m = n * K
-    obj = (opt.weight_speed * ca.sumsqr((V - ca.DM(v_obs[1:].T)) / v_scale)
-           + opt.weight_density * ca.sumsqr((RHO - ca.DM(k_obs[1:].T)) / k_scale)) / m
-    for series, count in ((R_on, n_on), (B_off, n_off)):
+    obj = (opt.weight_speed * ca.sumsqr((sym.v - ca.DM(v_obs[1:].T)) / v_scale)
+           + opt.weight_density * ca.sumsqr((sym.rho - ca.DM(k_obs[1:].T)) / k_scale)) / m
+    for series, count in ((sym.r_on, len(layout.on_segments)), (sym.b_off, len(layout.off_segments))):
         if count and opt.weight_ramp_smoothness > 0 and nb > 1:
             obj += opt.weight_ramp_smoothness * ca.sumsqr(series[:, 1:] - series[:, :-1]) / (count * nb)
         if count and opt.weight_ramp_size > 0:
             obj += opt.weight_ramp_size * ca.sumsqr(series) / (count * nb)
-
-    # the model's TTS as one auxiliary variable tied by a linear constraint (keeps the Hessian sparse)
-    tts_obs = obs.tts_veh_h(first_step=1)
-    S = x[s["tts"]]
-    lam_l = ca.DM(obs.cell_km * obs.lanes[1:-1])
-    g.append((S - obs.step_s / 3600.0 * (ca.sum2(ca.mtimes(lam_l.T, RHO)) + ca.sum2(W))) / tts_obs)
-    bounds_g.append((np.zeros(1), np.zeros(1)))
     if opt.weight_tts > 0:
-        obj += opt.weight_tts * ((S - tts_obs) / tts_obs) ** 2
+        obj += opt.weight_tts * ((s_tts - tts_obs) / tts_obs) ** 2
+    return obj
 
-    ps = layout.param_slices()
-    if opt.anticipation_limit is not None and opt.fixed_segments is None:
-        tau_s, nu, kappa = (theta[PARAM_NAMES.index(nm) * n : (PARAM_NAMES.index(nm) + 1) * n]
-                            for nm in ("tau_s", "nu_km2_h", "kappa_veh_km_lane"))
-        dt_h = obs.step_s / 3600.0
-        g.append(nu * dt_h**2 / (tau_s / 3600.0) / obs.cell_km**2 * RHO_MAX / (RHO_MAX + kappa))
-        bounds_g.append((np.full(n, -np.inf), np.full(n, opt.anticipation_limit)))
 
-    if opt.outflow_limit is not None:
-        # the explicit update keeps a density >= 0 only while a step's outflow, v delta / L / (1 - beta) of
-        # the content, stays below 1; the NLP's trajectory keeps a margin, so that the exact plant, which
-        # drifts a little from it, does not empty a cell (linear in v and beta: v delta / L + c beta <= c)
-        courant = obs.step_s / 3600.0 / obs.cell_km
-        # with settings.outflow_as_speed_bounds a cell without an off-ramp gets the limit as a bound on its
-        # speeds (v_max below) instead of rows: 4224 of 4928 rows and their slacks fewer on 11/30
-        row_cells = list(off_idx) if settings.outflow_as_speed_bounds else list(range(n))
-        if row_cells:
-            g.append(ca.vec(V[row_cells, :] * courant + opt.outflow_limit * b_full[row_cells, :]))
-            bounds_g.append((np.full(len(row_cells) * K, -np.inf), np.full(len(row_cells) * K, opt.outflow_limit)))
-        if n_off:
-            # the same at each off-ramp cell's free speed, the fastest its traffic goes once speed limits
-            # clear a jam: the fitted trajectory's speeds say nothing of a controlled run's (a fit whose split
-            # of 0.24 sat beside v_free 120 km/h emptied that cell, 1.2 of its content a step, in an MPC
-            # window of 11/30 when the limits upstream let it run free)
-            v_free = theta[[PARAM_NAMES.index("v_free_kmh") * n + i for i in off_idx]]
-            g.append(ca.vec(ca.repmat(v_free * courant, 1, nb) + opt.outflow_limit * B_off))
-            bounds_g.append((np.full(n_off * nb, -np.inf), np.full(n_off * nb, opt.outflow_limit)))
-
+def _variable_bounds(obs: ObservedFields, opt: CalibrationOptions, layout: VariableLayout,
+                     outflow_as_speed_bounds: bool, tts_obs: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x0, lbx, ubx, and the (6, n) lower and upper parameter bounds): the start from the data (the
+    observed states, the fundamental diagram's and the ramp series' fits) clipped to the bounds."""
+    n, K, nb, b = layout.n, layout.steps, layout.blocks, opt.bounds
+    on_idx, off_idx = layout.on_segments, layout.off_segments
+    n_on, n_off = len(on_idx), len(off_idx)
+    k_obs = obs.density_per_lane[:, 1:-1]
+    v_obs = obs.speed_kmh[:, 1:-1]
+    m = n * K
     lower, upper, start = _parameter_bounds(obs, opt)
     if opt.data_start and opt.start_segments is None and opt.fixed_segments is None:
         fd = fundamental_diagram_start(obs, opt)
@@ -314,7 +412,7 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
     blocks_of = layout.block_expansion() / np.maximum(layout.block_expansion().sum(axis=1, keepdims=True), 1.0)
     r0_blocks = (r0 @ blocks_of.T) / 1000.0  # (n_on, blocks), 1000 veh/h
     b0_blocks = b0 @ blocks_of.T
-    shared_cols = [0 if (sl.stop - sl.start) == 1 else slice(None) for sl in ps.values()]
+    shared_cols = [0 if (sl.stop - sl.start) == 1 else slice(None) for sl in layout.param_slices().values()]
 
     def pack(values: np.ndarray, reduce: Any) -> np.ndarray:
         return np.concatenate([np.atleast_1d(reduce(values[k]) if c == 0 else values[k])
@@ -324,7 +422,7 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
                           np.full(n_on * nb, b.on_ramp_veh_h[0] / 1000.0), np.full(n_off * nb, b.split_ratio[0]),
                           [0.0]])
     v_max = np.full((K, n), V_MAX)
-    if opt.outflow_limit is not None and settings.outflow_as_speed_bounds:
+    if opt.outflow_limit is not None and outflow_as_speed_bounds:
         v_max[:, [i for i in range(n) if i not in off_idx]] = min(
             V_MAX, opt.outflow_limit * obs.cell_km * 3600.0 / obs.step_s)
     ubx = np.concatenate([pack(upper, np.min), np.full(m, RHO_MAX), v_max.ravel(), np.full(K, np.inf),
@@ -332,24 +430,43 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
                           [np.inf]])
     x0 = np.concatenate([pack(start, np.median), np.minimum(k_obs[1:], RHO_MAX).ravel(), v_obs[1:].ravel(),
                          np.zeros(K), r0_blocks.T.ravel(), b0_blocks.T.ravel(), [tts_obs]])
-    x0 = np.clip(x0, lbx, ubx)
+    return np.clip(x0, lbx, ubx), lbx, ubx, lower, upper
+
+
+def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
+    """The calibration NLP of ``obs`` (boundary cells first and last) under ``opt``: the decision vector
+    (:func:`_layout`, :func:`_symbols`), the named rows (dynamics, TTS, anticipation, outflow), the
+    objective, the variables' bounds and start, and the derivatives the solver settings ask for."""
+    settings = SOLVER_SETTINGS[opt.solver]
+    layout = _layout(obs, opt)
+    sym = _symbols(layout)
+    s_tts = sym.x[layout.slices()["tts"]]
+    tts_obs = obs.tts_veh_h(first_step=1)
+
+    rows = ConstraintRows()
+    step_fn, step_inputs = _dynamics_rows(rows, obs, opt, sym)
+    _tts_row(rows, obs, sym, tts_obs, s_tts)
+    if opt.anticipation_limit is not None and opt.fixed_segments is None:
+        _anticipation_rows(rows, obs, opt, sym)
+    if opt.outflow_limit is not None:
+        _outflow_rows(rows, obs, opt, sym, layout, settings.outflow_as_speed_bounds)
+    obj = _objective(obs, opt, sym, layout, tts_obs, s_tts)
+    x0, lbx, ubx, lower, upper = _variable_bounds(obs, opt, layout, settings.outflow_as_speed_bounds, tts_obs)
+
+    blocks = rows.slices()
+    antic = blocks.get("anticipation")
     jac_g = hess_lag = hess_gn = None
-    rows = [len(lo) for lo, _ in bounds_g]
-    antic = slice(sum(rows[:4]), sum(rows[:5])) if opt.anticipation_limit is not None and \
-        opt.fixed_segments is None else None
     if opt.derivatives == "assembled":
-        step_inputs = (rho_prev, v_prev, w_prev, theta, ca.DM(demand[:K]).T, ca.DM(down[:K]).T, r_full, b_full)
-        jac_g, hess_lag, hess_gn = _assembled_derivatives(x, obj, ca.vertcat(*g), antic, step_fn, step_inputs,
+        jac_g, hess_lag, hess_gn = _assembled_derivatives(sym.x, obj, rows.g(), blocks, step_fn, step_inputs,
                                                           layout)
     if settings.hessian != "gauss-newton":
         hess_gn = None
     elif hess_gn is None:  # derivatives="casadi": the objective's Hessian from CasADi as well
-        hess_gn = _gauss_newton_hessian(x, obj, ca.vertcat(*g), antic)
+        hess_gn = _gauss_newton_hessian(sym.x, obj, rows.g(), antic)
+    lbg, ubg = rows.bounds()
     return CalibrationNLP(
-        nlp={"x": x, "f": obj, "g": ca.vertcat(*g)}, x0=x0, lbx=lbx, ubx=ubx, jac_g=jac_g, hess_lag=hess_lag,
-        hess_gauss_newton=hess_gn,
-        lbg=np.concatenate([lo for lo, _ in bounds_g]), ubg=np.concatenate([hi for _, hi in bounds_g]),
-        layout=layout, lower=lower, upper=upper,
+        nlp={"x": sym.x, "f": obj, "g": rows.g()}, x0=x0, lbx=lbx, ubx=ubx, jac_g=jac_g, hess_lag=hess_lag,
+        hess_gauss_newton=hess_gn, lbg=lbg, ubg=ubg, layout=layout, lower=lower, upper=upper,
     )
 
 
@@ -406,11 +523,12 @@ def _gauss_newton_hessian(x: Any, obj: Any, g: Any, antic: slice | None) -> Any:
                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
 
-def _assembled_derivatives(x: Any, obj: Any, g: Any, antic: slice | None, step_fn: Any,
+def _assembled_derivatives(x: Any, obj: Any, g: Any, blocks: dict[str, slice], step_fn: Any,
                            step_inputs: tuple[Any, ...], layout: VariableLayout) -> tuple[Any, Any, Any]:
     """(``nlp_jac_g``, ``nlp_hess_l``, the Gauss-Newton ``nlp_hess_l``): the constraint Jacobian and the
     upper triangle of the Lagrangian's Hessian, assembled from one step's (``calibration.derivatives``); the
-    dynamics rows are g's first 2 n K + K, the rest (TTS, anticipation, outflow) and the objective get
+    dynamics rows (``blocks``' DYNAMICS_ROWS, g's first 2 n K + K) are assembled, the rest (TTS, anticipation,
+    outflow) and the objective get
     CasADi's own derivatives. The Gauss-Newton Hessian leaves out the dynamics rows' curvature (the
     objective's and the anticipation rows' only)."""
     import casadi as ca
@@ -418,15 +536,19 @@ def _assembled_derivatives(x: Any, obj: Any, g: Any, antic: slice | None, step_f
     from ccong.calibration.derivatives import assembly_matrix, jacobian_assembly, step_hessian, step_jacobian
 
     n, K, s = layout.n, layout.steps, layout.slices()
-    dyn = 2 * n * K + K
+    rho_rows, v_rows, w_rows = (blocks[name] for name in DYNAMICS_ROWS)
+    dyn = w_rows.stop
+    assert rho_rows.start == 0 and v_rows.start == rho_rows.stop and w_rows.start == v_rows.stop == 2 * n * K
+    antic = blocks.get("anticipation")
     lam_f, lam_g, p = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0]), ca.MX.sym("p", 0)
     index, scale = step_variables(layout)
     xs = ca.SX.sym("x", x.shape[0])
     g_sx = ca.Function("g", [x], [g]).expand()(xs)
 
     k = np.arange(K)
-    rows_of = np.concatenate([np.arange(n)[None, :] + n * k[:, None], n * K + np.arange(n)[None, :] + n * k[:, None],
-                              (2 * n * K + k)[:, None]], axis=1)
+    rows_of = np.concatenate([rho_rows.start + np.arange(n)[None, :] + n * k[:, None],
+                              v_rows.start + np.arange(n)[None, :] + n * k[:, None], (w_rows.start + k)[:, None]],
+                             axis=1)
     jl, jl_sp = step_jacobian(step_fn, n)
     jm, j_pattern = jacobian_assembly(jl_sp, rows_of, index, scale, dyn, layout.size)
     state_cols = np.concatenate([s["rho"].start + np.arange(n * K), s["v"].start + np.arange(n * K),
@@ -442,9 +564,9 @@ def _assembled_derivatives(x: Any, obj: Any, g: Any, antic: slice | None, step_f
     rest = _objective_hessian(x, obj, g, antic, xs, g_sx)(x, lam_f, lam_g)
     h, local = step_hessian(step_fn, n)
     m, pattern = assembly_matrix(local, index, scale, layout.size)
-    lam_rho = ca.reshape(lam_g[: n * K], n, K)
-    lam_v = ca.reshape(lam_g[n * K : 2 * n * K], n, K)
-    lam_w = ca.reshape(lam_g[2 * n * K : dyn], 1, K)
+    lam_rho = ca.reshape(lam_g[rho_rows], n, K)
+    lam_v = ca.reshape(lam_g[v_rows], n, K)
+    lam_w = ca.reshape(lam_g[w_rows], 1, K)
     dynamics = ca.MX(pattern, ca.mtimes(ca.DM(m), ca.vec(h.map(K)(*step_inputs, lam_rho, lam_v, lam_w))))
     hess_lag, hess_gn = (ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hessian], ["x", "p", "lam_f", "lam_g"],
                                      ["triu_hess_gamma_x_x"]) for hessian in (rest + dynamics, rest))
