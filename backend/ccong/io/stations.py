@@ -242,16 +242,57 @@ def _in_space(x_st: np.ndarray, values: np.ndarray, x: np.ndarray) -> np.ndarray
     return np.stack([np.interp(x, x_st, row) for row in values])
 
 
-def stations_to_fields(
-    stations: tuple[str, bytes], meta: tuple[str, bytes], direction: str, from_mile: float, to_mile: float,
-    cell_m: float = 400.0, step_s: float = 10.0, density_from: str = "auto",
-    effective_vehicle_length_m: float = EFFECTIVE_VEHICLE_LENGTH_M, duration_s: float | None = None,
-) -> StationFields:
-    """Observed fields on a grid of ``cell_m`` x ``step_s`` from (name, bytes) of a station file and its
-    metadata (see the module doc). ``direction``: N, S, E or W (the direction of travel)."""
-    st_name, meta_name = stations[0], meta[0]
-    series, t0 = read_station_file(stations[1], st_name)
-    info = read_station_meta(meta[1], meta_name)
+@dataclass(frozen=True)
+class _Grid:
+    """The cells of the fields along the direction of travel: km from the upstream end of the mile range."""
+
+    direction: str  # N, S, E or W (of travel)
+    from_mile: float
+    to_mile: float
+    cell_m: float
+    cells: int
+
+    @property
+    def increasing(self) -> bool:
+        """North and east: postmiles grow in the direction of travel."""
+        return self.direction in "NE"
+
+    @property
+    def length_km(self) -> float:
+        return (self.to_mile - self.from_mile) * KM_PER_MI
+
+    @property
+    def centres(self) -> np.ndarray:
+        return (np.arange(self.cells) + 0.5) * self.cell_m / 1000.0
+
+    @property
+    def edges(self) -> np.ndarray:
+        return np.arange(self.cells + 1) * self.cell_m / 1000.0
+
+    def along(self, pm: float) -> float:
+        """A postmile's position, km from the upstream end."""
+        return (pm - self.from_mile) * KM_PER_MI if self.increasing else (self.to_mile - pm) * KM_PER_MI
+
+    def cell_of(self, pm: float) -> int:
+        return min(int(np.searchsorted(self.edges, self.along(pm), side="right") - 1), self.cells - 1)
+
+
+@dataclass
+class _MainlineStations:
+    """The mainline stations that have data, upstream first, each series at the fields' times."""
+
+    stations: list[str] = field(default_factory=list)
+    flow: list[np.ndarray] = field(default_factory=list)  # veh/h, all lanes
+    speed: list[np.ndarray] = field(default_factory=list)  # km/h
+    density: list[np.ndarray] = field(default_factory=list)  # veh/km/lane
+    pct_observed: list[np.ndarray] = field(default_factory=list)
+    km: list[float] = field(default_factory=list)
+    lanes: list[float] = field(default_factory=list)
+
+
+def _grid(st_name: str, meta_name: str, direction: str, from_mile: float, to_mile: float, cell_m: float,
+          density_from: str) -> _Grid:
+    """The checked arguments as a grid; refusals name the file and the fix."""
     d = direction.strip().upper()[:1]
     if d not in "NSEW":
         raise DataFormatError(st_name, f"direction '{direction}'", "give N, S, E or W (the direction of travel)")
@@ -260,28 +301,20 @@ def stations_to_fields(
                               "give --from-mile below --to-mile (absolute postmiles)")
     if density_from not in ("auto", "flow-speed", "occupancy"):
         raise ValueError("density_from: give auto, flow-speed or occupancy")
-    increasing = d in "NE"
-    unknown = sorted(set(series) - set(info))
-    notes = [f"stations without metadata (ignored): {', '.join(unknown)}"] if unknown else []
     length_km = (to_mile - from_mile) * KM_PER_MI
     cells = int(np.floor(length_km * 1000.0 / cell_m + 1e-9))
     if cells < 3:
         raise DataFormatError(meta_name, f"{length_km:.2f} km makes {cells} cells of {cell_m:g} m",
                               "give a longer mile range or shorter cells (at least 3 cells: 2 boundary + 1)")
-    # positions along the direction of travel, km from the upstream end
-    def along(pm: float) -> float:
-        return (pm - from_mile) * KM_PER_MI if increasing else (to_mile - pm) * KM_PER_MI
+    return _Grid(d, from_mile, to_mile, cell_m, cells)
 
-    centres = (np.arange(cells) + 0.5) * cell_m / 1000.0
-    edges = np.arange(cells + 1) * cell_m / 1000.0
-    in_range = {st: m for st, m in info.items() if 0.0 <= along(m.abs_pm) <= length_km + 1e-9}
-    mainline = sorted((st for st, m in in_range.items() if m.kind == "mainline" and st in series),
-                      key=lambda s: along(info[s].abs_pm))
-    t_end = max(float(s.time_s[-1]) for s in series.values()) + INTERVAL_S
-    duration = duration_s if duration_s is not None else t_end
-    steps = int(np.floor(duration / step_s + 1e-9))
-    t = np.arange(steps) * step_s + step_s / 2
-    q_st, v_st, k_st, pct_st, x_st, lanes_st = [], [], [], [], [], []
+
+def _mainline_at_times(series: dict[str, StationSeries], info: dict[str, StationMeta], mainline: list[str],
+                       t: np.ndarray, density_from: str, effective_vehicle_length_m: float, st_name: str,
+                       grid: _Grid, notes: list[str]) -> _MainlineStations:
+    """Each mainline station's flow, speed, density and % observed at times ``t``; density from flow / speed,
+    or from occupancy (then speed = flow / density); a station without any flow is noted and left out."""
+    out = _MainlineStations()
     for st in mainline:
         s, m = series[st], info[st]
         flow = _in_time(s, s.flow_veh_h, t)
@@ -299,42 +332,56 @@ def stations_to_fields(
             spd = np.where(k_lane > 0, flow / np.maximum(k_lane * m.lanes, 1e-9), np.nan)
         else:
             k_lane = flow / np.maximum(spd, 1.0) / m.lanes
-        q_st.append(flow)
-        v_st.append(spd)
-        k_st.append(k_lane)
-        pct_st.append(_in_time(s, s.pct_observed, t))
-        x_st.append(along(m.abs_pm))
-        lanes_st.append(m.lanes)
-    if len(q_st) < 1:
-        raise DataFormatError(meta_name, f"no mainline (Type ML) station with data between postmiles {from_mile:g} "
-                              f"and {to_mile:g}", "widen the mile range or check the station IDs of both files")
-    x_arr = np.array(x_st)
-    q_cells = _in_space(x_arr, np.array(q_st).T, centres)
-    v_raw = np.array(v_st).T
+        out.stations.append(st)
+        out.flow.append(flow)
+        out.speed.append(spd)
+        out.density.append(k_lane)
+        out.pct_observed.append(_in_time(s, s.pct_observed, t))
+        out.km.append(grid.along(m.abs_pm))
+        out.lanes.append(m.lanes)
+    return out
+
+
+def _mainline_in_space(ml: _MainlineStations, grid: _Grid, density_from: str, st_name: str
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(T, C) flow, density (veh/km, all lanes), speed and % observed of every cell, and its (C,) lanes (the
+    nearest station's): the stations' series interpolated in space."""
+    centres = grid.centres
+    x_arr = np.array(ml.km)
+    q_cells = _in_space(x_arr, np.array(ml.flow).T, centres)
+    v_raw = np.array(ml.speed).T
     if not np.isfinite(v_raw).all():
         raise DataFormatError(st_name, "a mainline station has no speed at some step (and zero occupancy)",
                               "give speeds, or use density from occupancy (--density-from occupancy)")
     v_cells = _in_space(x_arr, v_raw, centres)
-    lanes = np.array([lanes_st[int(np.argmin(np.abs(x_arr - c)))] for c in centres])
+    lanes = np.array([ml.lanes[int(np.argmin(np.abs(x_arr - c)))] for c in centres])
     if density_from == "occupancy":
-        k_cells = _in_space(x_arr, np.array(k_st).T, centres) * lanes
+        k_cells = _in_space(x_arr, np.array(ml.density).T, centres) * lanes
         v_cells = q_cells / np.maximum(k_cells, 1e-6)
     else:
         k_cells = q_cells / np.maximum(v_cells, 1.0)
     # each cell's % observed: the smaller of the two stations it lies between (the end station beyond them)
-    pct_raw = np.array(pct_st).T
+    pct_raw = np.array(ml.pct_observed).T
     hi = np.clip(np.searchsorted(x_arr, centres), 0, len(x_arr) - 1)
     lo = np.clip(hi - 1, 0, len(x_arr) - 1)
     lo = np.where(centres < x_arr[0], hi, lo)
     pct_cells = np.minimum(pct_raw[:, lo], pct_raw[:, hi])
+    return q_cells, k_cells, v_cells, pct_cells, lanes
+
+
+def _ramps(in_range: dict[str, StationMeta], series: dict[str, StationSeries], t: np.ndarray, grid: _Grid,
+           q_cells: np.ndarray, notes: list[str]
+           ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], np.ndarray, np.ndarray]:
+    """Each ramp station's cell marked (on- or off-ramp), with the on-ramp cells' inflows (veh/h, summed per
+    cell) and the off-ramp cells' splits exit / (mainline flow + exit); a ramp without flow is noted."""
     on_flow: dict[int, np.ndarray] = {}
     off_split: dict[int, np.ndarray] = {}
-    on_map = np.zeros(cells, dtype=bool)
-    off_map = np.zeros(cells, dtype=bool)
+    on_map = np.zeros(grid.cells, dtype=bool)
+    off_map = np.zeros(grid.cells, dtype=bool)
     for st, m in sorted(in_range.items()):
         if m.kind == "mainline":
             continue
-        cell = min(int(np.searchsorted(edges, along(m.abs_pm), side="right") - 1), cells - 1)
+        cell = grid.cell_of(m.abs_pm)
         measured = _in_time(series[st], series[st].flow_veh_h, t) if st in series else np.full(len(t), np.nan)
         ramp_flow = measured if np.isfinite(measured).any() else None
         if ramp_flow is None:
@@ -349,14 +396,49 @@ def stations_to_fields(
                 off_split[cell] = off_split.get(cell, 0.0) + ramp_flow
     for cell, exits in off_split.items():
         off_split[cell] = np.clip(exits / np.maximum(q_cells[:, cell] + exits, 1.0), 0.0, 0.95)
+    return on_flow, off_split, on_map, off_map
+
+
+def stations_to_fields(
+    stations: tuple[str, bytes], meta: tuple[str, bytes], direction: str, from_mile: float, to_mile: float,
+    cell_m: float = 400.0, step_s: float = 10.0, density_from: str = "auto",
+    effective_vehicle_length_m: float = EFFECTIVE_VEHICLE_LENGTH_M, duration_s: float | None = None,
+) -> StationFields:
+    """Observed fields on a grid of ``cell_m`` x ``step_s`` from (name, bytes) of a station file and its
+    metadata (see the module doc). ``direction``: N, S, E or W (the direction of travel). In steps: read
+    both files, check the arguments into a grid, the mainline stations' series at the fields' times, then
+    in space, the ramps' cells and series, and the meta of what was done."""
+    st_name, meta_name = stations[0], meta[0]
+    series, t0 = read_station_file(stations[1], st_name)
+    info = read_station_meta(meta[1], meta_name)
+    grid = _grid(st_name, meta_name, direction, from_mile, to_mile, cell_m, density_from)
+    unknown = sorted(set(series) - set(info))
+    notes = [f"stations without metadata (ignored): {', '.join(unknown)}"] if unknown else []
+    in_range = {st: m for st, m in info.items() if 0.0 <= grid.along(m.abs_pm) <= grid.length_km + 1e-9}
+    mainline = sorted((st for st, m in in_range.items() if m.kind == "mainline" and st in series),
+                      key=lambda s: grid.along(info[s].abs_pm))
+    t_end = max(float(s.time_s[-1]) for s in series.values()) + INTERVAL_S
+    duration = duration_s if duration_s is not None else t_end
+    steps = int(np.floor(duration / step_s + 1e-9))
+    t = np.arange(steps) * step_s + step_s / 2
+
+    ml = _mainline_at_times(series, info, mainline, t, density_from, effective_vehicle_length_m, st_name, grid,
+                            notes)
+    if len(ml.stations) < 1:
+        raise DataFormatError(meta_name, f"no mainline (Type ML) station with data between postmiles {from_mile:g} "
+                              f"and {to_mile:g}", "widen the mile range or check the station IDs of both files")
+    q_cells, k_cells, v_cells, pct_cells, lanes = _mainline_in_space(ml, grid, density_from, st_name)
+    on_flow, off_split, on_map, off_map = _ramps(in_range, series, t, grid, q_cells, notes)
+
     low = sorted({st for st in mainline if np.nanmean(series[st].pct_observed) < LOW_OBSERVED_PCT})
     meta_out: dict[str, Any] = {
-        "source": "stations", "start": t0.isoformat(), "stations_file": st_name, "meta_file": meta_name, "direction": d,
+        "source": "stations", "start": t0.isoformat(), "stations_file": st_name, "meta_file": meta_name,
+        "direction": grid.direction,
         "from_mile": from_mile, "to_mile": to_mile, "cell_km": cell_m / 1000.0, "step_s": step_s,
         "density_from": "occupancy" if density_from == "occupancy" else (
             "flow/speed" if density_from == "flow-speed" else "flow/speed, occupancy where no speed"),
         "effective_vehicle_length_m": effective_vehicle_length_m,
-        "mainline_stations": [{"station": st, "km": float(along(info[st].abs_pm)), "lanes": info[st].lanes,
+        "mainline_stations": [{"station": st, "km": float(grid.along(info[st].abs_pm)), "lanes": info[st].lanes,
                                "mean_pct_observed": float(np.nanmean(series[st].pct_observed))} for st in mainline],
         "low_observed_stations": low, "mean_pct_observed": float(np.mean(pct_cells)),
         "notes": notes,
