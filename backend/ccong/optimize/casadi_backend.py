@@ -11,7 +11,7 @@ from __future__ import annotations
 import ctypes
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -131,72 +131,137 @@ def controls_meter_mode(controls: list[WindowControl]) -> str:
     return modes[0] if modes else "smooth"
 
 
+@dataclass
+class _WindowSymbols:
+    """The window NLP's symbols: the decided states (column t = step t + 1) and each control's decisions
+    (column t = decision step t), and the parameters (the measured state, the window's series, each
+    control's value applied just before the window, the speed limits' binding pattern)."""
+
+    rho: ca.SX  # (n, K)
+    v: ca.SX
+    w: ca.SX  # (1, K)
+    wr: ca.SX  # (r, K)
+    decisions: list[ca.SX]  # (size, kd) per control
+    bind: ca.SX  # (m, kd)
+    rho0: ca.SX
+    v0: ca.SX
+    w0: ca.SX
+    wr0: ca.SX
+    demand: ca.SX  # (1, K)
+    down: ca.SX
+    ramp: ca.SX  # (n, K)
+    beta: ca.SX
+    ramp_demand: ca.SX  # (r, K)
+    previous: list[ca.SX]  # (size,) per control
+
+    @property
+    def states(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        return self.rho, self.v, self.w, self.wr
+
+    @property
+    def initial(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        return self.rho0, self.v0, self.w0, self.wr0
+
+    def z(self) -> ca.SX:
+        """The decision vector, in :class:`_Layout`'s order."""
+        return ca.vertcat(*[ca.vec(x) for x in (*self.states, *self.decisions)])
+
+    def p(self) -> ca.SX:
+        """The parameter vector, in the order ``CasadiWindowSolver.solve`` fills it."""
+        return ca.vertcat(*self.initial, ca.vec(self.demand), ca.vec(self.down), ca.vec(self.ramp),
+                          ca.vec(self.beta), ca.vec(self.ramp_demand), *self.previous, ca.vec(self.bind))
+
+
+def _window_symbols(layout: _Layout, controls: list[WindowControl], m: int) -> _WindowSymbols:
+    n, k, r, kd = layout.n, layout.k, layout.r, layout.kd
+    states = ca.SX.sym("rho", n, k), ca.SX.sym("v", n, k), ca.SX.sym("w", 1, k), ca.SX.sym("wr", r, k)
+    decisions = [ca.SX.sym(c.kind.key, c.size, kd) for c in controls]
+    bind = ca.SX.sym("bind", max(m, 0), kd)
+    initial = ca.SX.sym("rho0", n), ca.SX.sym("v0", n), ca.SX.sym("w0"), ca.SX.sym("wr0", r)
+    demand, down = ca.SX.sym("d", 1, k), ca.SX.sym("down", 1, k)
+    ramp, beta, ramp_demand = ca.SX.sym("ramp", n, k), ca.SX.sym("beta", n, k), ca.SX.sym("rd", r, k)
+    previous = [ca.SX.sym(f"prev_{c.kind.key}", c.size) for c in controls]
+    return _WindowSymbols(*states, decisions, bind, *initial, demand, down, ramp, beta, ramp_demand, previous)
+
+
+def _window_steps(f_step: ca.Function, sym: _WindowSymbols, layout: _Layout) -> tuple[ca.SX, ca.SX]:
+    """The one-step function over the K steps, each from the state before (the measured one first): the
+    dynamics defects (a column per step) and the formulation's rows of the kd decision steps."""
+    k, kd = layout.k, layout.kd
+
+    def all_steps(x: ca.SX) -> ca.SX:  # the last step repeats the one before
+        return ca.horzcat(x, x[:, kd - 1]) if kd < k else x
+
+    before = [ca.horzcat(x0, x[:, :-1]) for x0, x in zip(sym.initial, sym.states, strict=True)]
+    rho_n, v_n, w_n, wr_n, rows = f_step.map(k)(
+        *before, *[all_steps(x) for x in sym.decisions], all_steps(sym.bind),
+        sym.demand, sym.down, sym.ramp, sym.beta, sym.ramp_demand)
+    dyn = ca.vertcat(sym.rho - rho_n, sym.v - v_n, sym.w - w_n, sym.wr - wr_n)
+    return dyn, rows[:, :kd]
+
+
+@dataclass
+class _WindowRows:
+    """The constraint vector g in blocks: the dynamics, the formulation's rows, each control's temporal and
+    spatial difference rows (their bounds depend on the window: ``CasadiWindowSolver.solve``)."""
+
+    g: list[ca.SX] = field(default_factory=list)
+    #: (rows, steps) of each block of g, flattened column-major (a column per step)
+    blocks: list[tuple[int, int]] = field(default_factory=list)
+    fixed_lbg: list[np.ndarray] = field(default_factory=list)  # of the dynamics and formulation rows
+    fixed_ubg: list[np.ndarray] = field(default_factory=list)
+    cap_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    differences: list[tuple[WindowControl, bool, bool]] = field(default_factory=list)
+
+
+def _window_rows(dyn: ca.SX, rows: ca.SX, row_bounds: tuple[np.ndarray, np.ndarray], n_cap: int,
+                 sym: _WindowSymbols, controls: list[WindowControl], kd: int) -> _WindowRows:
+    out = _WindowRows(g=[ca.vec(dyn)], blocks=[(dyn.shape[0], dyn.shape[1])],
+                      fixed_lbg=[np.zeros(dyn.numel())], fixed_ubg=[np.zeros(dyn.numel())])
+    n_rows = rows.shape[0]
+    # the speed limits' cap rows in g, column-major (row, step): their multipliers update the pattern
+    if n_cap:
+        at = [dyn.numel() + t * n_rows + np.arange(n_cap) for t in range(kd)]
+        out.cap_rows = np.concatenate(at).astype(int)
+    if rows.numel():
+        out.g.append(ca.vec(rows))
+        out.blocks.append((n_rows, kd))
+        out.fixed_lbg.append(np.tile(row_bounds[0], kd))
+        out.fixed_ubg.append(np.tile(row_bounds[1], kd))
+    for c, x, prev in zip(controls, sym.decisions, sym.previous, strict=True):
+        u_mat = x.T  # rows = steps
+        temporal, spatial = c.rules.temporal_rows, c.rules.spatial_rows and c.size > 1
+        if temporal:
+            before = ca.vertcat(prev.T, u_mat[:-1, :])
+            out.g.append(ca.reshape((u_mat - before).T, -1, 1))
+            out.blocks.append((c.size, kd))
+        if spatial:
+            out.g.append(ca.reshape((u_mat[:, :-1] - u_mat[:, 1:]).T, -1, 1))
+            out.blocks.append((c.size - 1, kd))
+        out.differences.append((c, temporal, spatial))
+    return out
+
+
 class _BuiltWindow:
+    """The NLP of one window length, built once: symbols, the K steps, the measure as its cost, the
+    constraint rows; IPOPT solvers of it per limits and profile."""
+
     def __init__(self, f_step: ca.Function, params: Params, k: int, options: AnalysisOptions,
                  controls: list[WindowControl], row_bounds: tuple[np.ndarray, np.ndarray], n_cap: int) -> None:
-        n, r, m = params.n, params.n_ramps, params.n_controlled
         self.controls = controls
-        self.layout = _Layout(k, n, r, tuple(c.size for c in controls))
-        kd = self.layout.kd
-        z_rho = ca.SX.sym("rho", n, k)  # column t = step t+1
-        z_v = ca.SX.sym("v", n, k)
-        z_w = ca.SX.sym("w", 1, k)
-        z_wr = ca.SX.sym("wr", r, k)
-        z_dec = [ca.SX.sym(c.kind.key, c.size, kd) for c in controls]  # column t = step t
-
-        def all_steps(x: ca.SX) -> ca.SX:  # the last step repeats the one before
-            return ca.horzcat(x, x[:, kd - 1]) if kd < k else x
-
-        p_bind = ca.SX.sym("bind", max(m, 0), kd)
-        p_rho0, p_v0, p_w0, p_wr0 = ca.SX.sym("rho0", n), ca.SX.sym("v0", n), ca.SX.sym("w0"), ca.SX.sym("wr0", r)
-        p_d, p_down = ca.SX.sym("d", 1, k), ca.SX.sym("down", 1, k)
-        p_r, p_b, p_rd = ca.SX.sym("ramp", n, k), ca.SX.sym("beta", n, k), ca.SX.sym("rd", r, k)
-        p_prev = [ca.SX.sym(f"prev_{c.kind.key}", c.size) for c in controls]
-        rho_prev = ca.horzcat(p_rho0, z_rho[:, :-1])
-        v_prev = ca.horzcat(p_v0, z_v[:, :-1])
-        w_prev = ca.horzcat(p_w0, z_w[:, :-1])
-        wr_prev = ca.horzcat(p_wr0, z_wr[:, :-1])
-        rho_n, v_n, w_n, wr_n, rows = f_step.map(k)(
-            rho_prev, v_prev, w_prev, wr_prev, *[all_steps(x) for x in z_dec], all_steps(p_bind),
-            p_d, p_down, p_r, p_b, p_rd)
-        rows = rows[:, :kd]
-        dyn = ca.vertcat(z_rho - rho_n, z_v - v_n, z_w - w_n, z_wr - wr_n)  # column per step
-        fields = _symbolic_fields(params, (p_rho0, p_v0, p_w0, p_wr0), (z_rho, z_v, z_w, z_wr))
+        self.layout = _Layout(k, params.n, params.n_ramps, tuple(c.size for c in controls))
+        sym = _window_symbols(self.layout, controls, params.n_controlled)
+        dyn, rows = _window_steps(f_step, sym, self.layout)
         measure = measure_of(options.measure)
-        cost = measure.value(casadi_ops(), params, fields)
-        g = [ca.vec(dyn)]
-        #: (rows, steps) of each block of g, flattened column-major (a column per step)
-        self.g_blocks: list[tuple[int, int]] = [(dyn.shape[0], k)]
-        lbg_parts = [np.zeros(dyn.numel())]
-        ubg_parts = [np.zeros(dyn.numel())]
-        n_rows = rows.shape[0]
-        # the speed limits' cap rows in g, column-major (row, step): their multipliers update the pattern
-        self.cap_rows = np.concatenate(
-            [dyn.numel() + t * n_rows + np.arange(n_cap) for t in range(kd)]).astype(int) if n_cap else np.zeros(0, int)
-        if rows.numel():
-            g.append(ca.vec(rows))
-            self.g_blocks.append((n_rows, kd))
-            lbg_parts.append(np.tile(row_bounds[0], kd))
-            ubg_parts.append(np.tile(row_bounds[1], kd))
-        self.differences: list[tuple[WindowControl, bool, bool]] = []
-        for c, x, prev in zip(controls, z_dec, p_prev, strict=True):
-            u_mat = x.T  # rows = steps
-            temporal, spatial = c.rules.temporal_rows, c.rules.spatial_rows and c.size > 1
-            if temporal:
-                before = ca.vertcat(prev.T, u_mat[:-1, :])
-                g.append(ca.reshape((u_mat - before).T, -1, 1))
-                self.g_blocks.append((c.size, kd))
-            if spatial:
-                g.append(ca.reshape((u_mat[:, :-1] - u_mat[:, 1:]).T, -1, 1))
-                self.g_blocks.append((c.size - 1, kd))
-            self.differences.append((c, temporal, spatial))
-        self.fixed_lbg = np.concatenate(lbg_parts)
-        self.fixed_ubg = np.concatenate(ubg_parts)
-        z = ca.vertcat(ca.vec(z_rho), ca.vec(z_v), ca.vec(z_w), ca.vec(z_wr), *[ca.vec(x) for x in z_dec])
-        self.x_blocks: list[tuple[int, int]] = [(n, k), (n, k), (1, k), (r, k), *[(c.size, kd) for c in controls]]
-        pvec = ca.vertcat(p_rho0, p_v0, p_w0, p_wr0, ca.vec(p_d), ca.vec(p_down), ca.vec(p_r), ca.vec(p_b),
-                          ca.vec(p_rd), *p_prev, ca.vec(p_bind))
-        self.nlp = {"x": z, "p": pvec, "f": cost, "g": ca.vertcat(*g)}
+        cost = measure.value(casadi_ops(), params, _symbolic_fields(params, sym.initial, sym.states))
+        g = _window_rows(dyn, rows, row_bounds, n_cap, sym, controls, self.layout.kd)
+        self.g_blocks, self.cap_rows, self.differences = g.blocks, g.cap_rows, g.differences
+        self.fixed_lbg = np.concatenate(g.fixed_lbg)
+        self.fixed_ubg = np.concatenate(g.fixed_ubg)
+        n, r, kd = params.n, params.n_ramps, self.layout.kd
+        self.x_blocks: list[tuple[int, int]] = [(n, k), (n, k), (1, k), (r, k),
+                                                *[(c.size, kd) for c in controls]]
+        self.nlp = {"x": sym.z(), "p": sym.p(), "f": cost, "g": ca.vertcat(*g.g)}
         self.params = params
         self.obj_scale = objective_scale(params) / measure.per_veh_h
         self._solvers: dict[tuple[int, float, str], Any] = {}
