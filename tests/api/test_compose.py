@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.service
 
 
 def compose_command() -> list[str] | None:
@@ -20,10 +19,16 @@ def compose_command() -> list[str] | None:
     return [legacy] if legacy else None
 
 
+COMPOSE = compose_command()
+#: needs a compose client, not the test database or Redis; scripts/test.sh runs it where one exists
+pytestmark = [pytest.mark.compose,
+              pytest.mark.skipif(COMPOSE is None, reason="needs docker compose: no compose client (docker compose "
+                                 "or docker-compose) on this machine")]
+
+
 def test_docker_compose_config_is_valid() -> None:
-    cmd = compose_command()
-    if cmd is None:
-        pytest.skip("no compose client (docker compose / docker-compose) on this machine")
+    cmd = COMPOSE
+    assert cmd is not None
     check = subprocess.run([*cmd, "-f", str(REPO / "docker-compose.yml"), "config", "-q"], capture_output=True,
                            text=True, cwd=REPO)
     assert check.returncode == 0, check.stderr

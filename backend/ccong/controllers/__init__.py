@@ -24,7 +24,8 @@ from ccong.model.simulate import Trajectory
 from ccong.options import CONTROLLER_ALIASES, CONTROLLER_NAMES, PostingRules, controller_names
 from ccong.scenario import Scenario, ScenarioError
 
-#: every controller, by the name ``--controllers`` and the API take (``ccong.options.CONTROLLER_NAMES``, which the analysis options check names against)
+#: every controller, by the name ``--controllers`` and the API take (``ccong.options.CONTROLLER_NAMES``, which
+#: the analysis options check names against)
 CONTROLLERS: dict[str, Callable[[], Controller]] = {"mtfc": MTFC, "thresholds": SpeedThresholds}
 assert tuple(CONTROLLERS) == CONTROLLER_NAMES
 def run_controller(scenario: Scenario, name: str, rules: PostingRules | None = None) -> ControllerRun:

@@ -51,9 +51,18 @@ def test_a_long_series_is_refused_naming_the_field() -> None:
 
 
 def test_json_files_and_bodies_it_cannot_split_are_left_to_the_parser() -> None:
-    settings = Settings(max_segments=2)
+    settings = Settings(max_segments=2)  # 7 lines of a segments table
     ctype, body = encoded({"file": ("corridor.json", b"{\n" * 50, "application/json")})
-    limits.check_multipart_tables(settings, ctype, body, {"file": "segments"})
-    limits.check_multipart_tables(settings, "multipart/form-data", b"\n" * 50, {"file": "segments"})
-    limits.check_multipart_tables(settings, "multipart/form-data; boundary=zz", b"--zz\r\nbroken" + b"\n" * 50,
-                                  {"file": "segments"})
+    # the JSON part is found and counted, over the table limit, but only a CSV part is refused from its lines
+    assert [(f, name, lines) for f, name, _, lines in limits.multipart_files(ctype, body)] == [
+        ("file", "corridor.json", 50)]
+    assert limits.check_multipart_tables(settings, ctype, body, {"file": "segments"}) is None
+    csv_type, csv_body = encoded({"file": ("corridor.csv", b"{\n" * 50, "text/csv")})
+    with pytest.raises(ApiError) as e:
+        limits.check_multipart_tables(settings, csv_type, csv_body, {"file": "segments"})
+    assert e.value.field == "segments"
+    # no boundary in the content type, or a part whose head never ends: nothing is split, nothing refused
+    for ctype, body in (("multipart/form-data", b"\n" * 50),
+                        ("multipart/form-data; boundary=zz", b"--zz\r\nbroken" + b"\n" * 50)):
+        assert limits.multipart_files(ctype, body) == []
+        assert limits.check_multipart_tables(settings, ctype, body, {"file": "segments"}) is None
