@@ -1,4 +1,4 @@
-"""A study through the service: POST /api/v1/studies with 11/30 and synthetic days (tests/fixtures/study_days.py),
+"""A study through the service: POST /api/v1/studies with 11/30 and synthetic days (tests/ccong_testkit/study_days.py),
 run by 1, then 2, Celery workers on PostgreSQL + Redis; then, on the 2-worker service, the same study
 re-submitted with one day added (the other days are linked by their content key, one day is computed).
 
@@ -36,8 +36,8 @@ sys.path.insert(0, str(REPO / "tests"))
 sys.path.insert(0, str(REPO / "bench"))
 
 from bench_service_sweep import drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
-from fixtures.observed import truncated_i24  # noqa: E402
-from fixtures.study_days import STUDY_DAYS, make_day  # noqa: E402
+from ccong_testkit.observed import truncated_i24  # noqa: E402
+from ccong_testkit.study_days import STUDY_DAYS, make_day  # noqa: E402
 
 
 def day_parts(root: Path, steps: int, calibrate: bool) -> list[tuple[str, tuple[str, bytes, str]]]:

@@ -3,7 +3,7 @@
     python bench/bench_study.py                       # 11/30 + 4 synthetic days of 120 steps, default MPC
     python bench/bench_study.py --steps 360           # the whole hour (about 2 min a day on one core)
 
-The days are 11/30 (real, cut to --steps) and the four synthetic days of tests/fixtures/study_days.py (the
+The days are 11/30 (real, cut to --steps) and the four synthetic days of tests/ccong_testkit/study_days.py (the
 calibrated 11/30 model with scaled demand and noise: fixtures, not observations). Each study is one
 `ccong study` process timed from outside (wall seconds, and CPU seconds of it and its workers):
 
@@ -33,7 +33,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
-from fixtures.study_days import study_days  # noqa: E402
+from ccong_testkit.study_days import study_days  # noqa: E402
 
 
 def run_study(days: list[Path], out: Path, cache: Path, workers: int, mpc: list[str]) -> dict[str, Any]:

@@ -7,8 +7,8 @@ import uuid
 from collections.abc import Iterator
 
 import pytest
+from ccong_testkit.egress import Guard, numeric_only
 from fastapi.testclient import TestClient
-from fixtures.egress import Guard, numeric_only
 
 from ccong.api.app import create_app
 from ccong.db.repo import Agencies

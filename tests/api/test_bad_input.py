@@ -8,8 +8,8 @@ import json
 from typing import Any
 
 import pytest
+from ccong_testkit.observed import SMALL
 from fastapi.testclient import TestClient
-from fixtures.observed import SMALL
 from test_resources import corridor_body, series_body
 
 pytestmark = pytest.mark.service

@@ -194,7 +194,7 @@ def test_a_cancelled_analysis_answers_the_declared_409(client: TestClient, app: 
     document declares 409 for that operation."""
     import json
 
-    from fixtures.scenarios import jammed
+    from ccong_testkit.scenarios import jammed
 
     scenario = jammed(steps=30)
     sid = client.post("/api/v1/corridors", json=json.loads(scenario.model_dump_json())).json()["scenario_id"]

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ccong_testkit.observed import parts, truncated_i24
 from fastapi.testclient import TestClient
-from fixtures.observed import parts, truncated_i24
 
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings

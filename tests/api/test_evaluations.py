@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ccong_testkit.scenarios import jammed
 from fastapi.testclient import TestClient
-from fixtures.scenarios import jammed
 
 from ccong.controllers.plans import realizable_share
 from ccong.jobs.runner import run_job

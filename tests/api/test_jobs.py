@@ -13,8 +13,8 @@ from typing import Any
 
 import pytest
 import redis
+from ccong_testkit.service import wait_for
 from fastapi.testclient import TestClient
-from fixtures.service import wait_for
 from pydantic import ValidationError
 from sqlalchemy import func, select
 

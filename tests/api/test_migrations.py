@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from fixtures.service import alembic_upgrade, create_database, drop_database
+from ccong_testkit.service import alembic_upgrade, create_database, drop_database
 from sqlalchemy import create_engine, inspect
 
 from ccong.db.migrate import current_revision, head_revision

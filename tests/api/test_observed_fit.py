@@ -6,8 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from ccong_testkit.observed import parts, truncated_i24
 from fastapi.testclient import TestClient
-from fixtures.observed import parts, truncated_i24
 
 from ccong.calibrate import fit_report
 from ccong.io.observed import load_observed

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from ccong_testkit.observed import SMALL, parts, truncated_i24, zip_bytes
 from fastapi.testclient import TestClient
-from fixtures.observed import SMALL, parts, truncated_i24, zip_bytes
 from sqlalchemy import func, select
 
 from ccong.calibrate import scenario_from_observed
@@ -268,7 +268,7 @@ def test_migration_0003_matches_the_models_and_goes_down_and_up(pg_url: str) -> 
     from alembic.autogenerate import compare_metadata
     from alembic.config import Config
     from alembic.migration import MigrationContext
-    from fixtures.service import REPO, alembic_upgrade, create_database, drop_database
+    from ccong_testkit.service import REPO, alembic_upgrade, create_database, drop_database
     from sqlalchemy import create_engine, inspect
 
     from ccong.db.models import Base

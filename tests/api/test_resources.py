@@ -267,7 +267,7 @@ def test_constraint_sweep_sets_the_constraint(client: TestClient) -> None:
 
 
 def test_production_refuses_an_unmigrated_database(redis_url: str) -> None:
-    from fixtures.service import create_database, drop_database
+    from ccong_testkit.service import create_database, drop_database
 
     url = create_database("ccong_unmigrated")
     try:

@@ -16,8 +16,8 @@ from types import ModuleType
 import pytest
 from billiard.exceptions import SoftTimeLimitExceeded
 from billiard.pool import soft_timeout_sighandler
+from ccong_testkit.service import wait_for
 from fastapi.testclient import TestClient
-from fixtures.service import wait_for
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 

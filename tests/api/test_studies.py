@@ -1,5 +1,5 @@
 """/api/v1/studies on real PostgreSQL and Redis: a study of observed days (11/30, cut short, and synthetic days
-made by its calibrated model, tests/fixtures/study_days.py), each day's job run by the job function the
+made by its calibrated model, tests/ccong_testkit/study_days.py), each day's job run by the job function the
 workers run (``run_job``); its table, summary, report and figures; a re-submission that computes only the day
 added; a failed day kept and retried alone; cancel and delete; and the bad input refused with nothing stored."""
 
@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from ccong_testkit.observed import truncated_i24
+from ccong_testkit.study_days import STUDY_DAYS, make_day
 from fastapi.testclient import TestClient
-from fixtures.observed import truncated_i24
-from fixtures.study_days import STUDY_DAYS, make_day
 from sqlalchemy import func, select
 
 from ccong.api.schemas import CORRIDOR_FIELDS
@@ -302,7 +302,7 @@ def test_a_study_webhook_comes_once_every_day_ended(
     from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
     from threading import Thread
 
-    from fixtures.service import wait_for
+    from ccong_testkit.service import wait_for
 
     got: list[bytes] = []
 
@@ -360,7 +360,7 @@ def test_migration_0007_matches_the_models_and_goes_down_and_up(pg_url: str) -> 
     from alembic.autogenerate import compare_metadata
     from alembic.config import Config
     from alembic.migration import MigrationContext
-    from fixtures.service import REPO, alembic_upgrade, create_database, drop_database
+    from ccong_testkit.service import REPO, alembic_upgrade, create_database, drop_database
     from sqlalchemy import create_engine, inspect
 
     from ccong.db.models import Base

@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 import uvicorn
-from fixtures.service import free_port, wait_for
+from ccong_testkit.service import free_port, wait_for
 
 from ccong.api.app import create_app
 from ccong.db.repo import Agencies

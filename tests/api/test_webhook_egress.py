@@ -21,9 +21,9 @@ from typing import Any
 
 import httpx
 import pytest
+from ccong_testkit.egress import Guard, Server, StubResolver, numeric_only
+from ccong_testkit.service import wait_for
 from fastapi.testclient import TestClient
-from fixtures.egress import Guard, Server, StubResolver, numeric_only
-from fixtures.service import wait_for
 
 from ccong.api import egress
 from ccong.api.egress import AllowList, EgressPolicy, Refused

@@ -14,8 +14,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 import pytest
+from ccong_testkit.service import wait_for
 from fastapi.testclient import TestClient
-from fixtures.service import wait_for
 
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings

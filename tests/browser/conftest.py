@@ -15,7 +15,7 @@ from typing import Any
 
 import httpx
 import pytest
-from fixtures.browser import CHROMIUM, CHROMIUM_ARGS, REPO, VIEWPORT, Server, plotly_js
+from ccong_testkit.browser import CHROMIUM, CHROMIUM_ARGS, REPO, VIEWPORT, Server, plotly_js
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,7 @@ from typing import Any
 
 import httpx
 import pytest
-from fixtures.browser import Server, shot
+from ccong_testkit.browser import Server, shot
 
 from ccong.builtin import synthetic_bottleneck
 

@@ -10,8 +10,8 @@ from typing import Any
 
 import httpx
 import pytest
-from fixtures.browser import Server, shot
-from fixtures.observed import truncated_i24
+from ccong_testkit.browser import Server, shot
+from ccong_testkit.observed import truncated_i24
 
 pytestmark = pytest.mark.browser
 

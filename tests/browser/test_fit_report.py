@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fixtures.browser import Server, shot
-from fixtures.observed import truncated_i24
+from ccong_testkit.browser import Server, shot
+from ccong_testkit.observed import truncated_i24
 
 from ccong.calibrate import fit_report
 from ccong.io.observed import load_observed

@@ -11,8 +11,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fixtures.browser import Server, shot
-from fixtures.observed import truncated_i24
+from ccong_testkit.browser import Server, shot
+from ccong_testkit.observed import truncated_i24
 from test_dashboard import RUN_TIMEOUT_MS, fill_short_options, wait_plot
 
 pytestmark = pytest.mark.browser

@@ -13,8 +13,8 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from fixtures.browser import Server, shot
-from fixtures.scenarios import jammed
+from ccong_testkit.browser import Server, shot
+from ccong_testkit.scenarios import jammed
 
 pytestmark = pytest.mark.browser
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fixtures.browser import Server, shot
+from ccong_testkit.browser import Server, shot
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "corridor"))
 from test_stations import write_day  # noqa: E402  (the PeMS-layout writer of the corridor tests)

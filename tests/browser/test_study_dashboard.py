@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fixtures.browser import Server, shot
-from fixtures.observed import truncated_i24
-from fixtures.study_days import STUDY_DAYS, make_day
+from ccong_testkit.browser import Server, shot
+from ccong_testkit.observed import truncated_i24
+from ccong_testkit.study_days import STUDY_DAYS, make_day
 from test_dashboard import RUN_TIMEOUT_MS, wait_plot
 
 pytestmark = pytest.mark.browser

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fixtures.observed import truncated_i24
+from ccong_testkit.observed import truncated_i24
 
 from ccong.calibrate import CalibrationOptions, calibrate
 from ccong.calibration.ensemble import ERROR_GOALS, load_ensemble, meets_goals, member_specs, random_start

@@ -94,7 +94,7 @@ def test_a_perturbed_i24_fit_that_diverged_is_finite_under_the_speed_floor(tmp_p
     """rho_cr of segment 12 up 2 % (the shipped I-24 fit, ramp series held): without the speed floor a speed
     at the jam front went below zero and `ccong simulate --observed` stopped with "the model diverges"
     (segment 9 at step 88, -10.6 veh/km/lane). With the floor the first 100 steps run, speeds held at 0."""
-    from fixtures.observed import truncated_i24
+    from ccong_testkit.observed import truncated_i24
 
     from ccong.calibration.observed_model import fit_report
 

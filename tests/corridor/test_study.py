@@ -1,5 +1,5 @@
 """`ccong study` end to end on short days: 11/30 (real, cut to 40 steps) and four synthetic days made by its
-calibrated model (tests/fixtures/study_days.py), one of them without congestion; then the bad input a study
+calibrated model (tests/ccong_testkit/study_days.py), one of them without congestion; then the bad input a study
 refuses before computing anything."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fixtures.observed import truncated_i24
-from fixtures.study_days import STUDY_DAYS, make_day, real_day
+from ccong_testkit.observed import truncated_i24
+from ccong_testkit.study_days import STUDY_DAYS, make_day, real_day
 
 from ccong.cli import main
 from ccong.study.days import load_days

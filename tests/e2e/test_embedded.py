@@ -7,8 +7,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fixtures.egress import Server
-from fixtures.service import SHORT_OPTIONS, SHORT_STEPS, poll_analysis, start_server, wait_for
+from ccong_testkit.egress import Server
+from ccong_testkit.service import SHORT_OPTIONS, SHORT_STEPS, poll_analysis, start_server, wait_for
 
 from ccong.builtin import synthetic_bottleneck
 from ccong.options import AnalysisOptions
@@ -63,7 +63,7 @@ def test_embedded_default_on_sqlite(tmp_path: Path) -> None:
 def test_agency_keys_scope_the_embedded_service(tmp_path: Path) -> None:
     import subprocess
 
-    from fixtures.service import ccong_command
+    from ccong_testkit.service import ccong_command
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("CCONG_")}
     made = subprocess.run([*ccong_command(), "agency", "create", "county-dot"], env=env, cwd=tmp_path,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fixtures.service import REPO, SHORT_OPTIONS, SHORT_STEPS, Proc, free_port, poll_analysis, wait_for
+from ccong_testkit.service import REPO, SHORT_OPTIONS, SHORT_STEPS, Proc, free_port, poll_analysis, wait_for
 
 pytestmark = [pytest.mark.service, pytest.mark.timeout(900)]
 

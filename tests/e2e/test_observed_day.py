@@ -12,8 +12,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fixtures.observed import truncated_i24, zip_bytes
-from fixtures.service import poll_analysis, start_server
+from ccong_testkit.observed import truncated_i24, zip_bytes
+from ccong_testkit.service import poll_analysis, start_server
 
 pytestmark = pytest.mark.service
 OPTIONS = {"np": 20, "nc": 5}  # see tests/api/test_observed_uploads.py

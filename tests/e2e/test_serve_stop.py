@@ -11,7 +11,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fixtures.service import alive, children, service_env, start_server, wait_for
+from ccong_testkit.service import alive, children, service_env, start_server, wait_for
 from sqlalchemy import create_engine, text
 
 pytestmark = pytest.mark.service

@@ -10,7 +10,7 @@ from typing import Any
 
 import httpx
 import pytest
-from fixtures.service import (
+from ccong_testkit.service import (
     SHORT_OPTIONS,
     SHORT_STEPS,
     alive,
@@ -197,8 +197,8 @@ def test_a_study_runs_its_days_across_two_workers(stack: tuple[dict[str, str], h
     import shutil
     import zipfile
 
-    from fixtures.observed import truncated_i24
-    from fixtures.study_days import STUDY_DAYS, make_day
+    from ccong_testkit.observed import truncated_i24
+    from ccong_testkit.study_days import STUDY_DAYS, make_day
 
     env, http = stack
     fields, params = truncated_i24(tmp_path / "src", steps=SHORT_STEPS)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-from fixtures.faults import OwnPostgres, OwnRedis, assert_nothing_lost, final_states
-from fixtures.service import (
+from ccong_testkit.faults import OwnPostgres, OwnRedis, assert_nothing_lost, final_states
+from ccong_testkit.service import (
     SHORT_OPTIONS,
     alembic_upgrade,
     poll_analysis,

@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 import redis
-from fixtures.service import (
+from ccong_testkit.service import (
     SHORT_OPTIONS,
     poll_analysis,
     service_env,

@@ -1,7 +1,7 @@
 from __future__ import annotations
 
 import pytest
-from fixtures.scenarios import jammed
+from ccong_testkit.scenarios import jammed
 
 from ccong.scenario import Scenario
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fixtures.scenarios import jammed
+from ccong_testkit.scenarios import jammed
 from pydantic import ValidationError
 
 from ccong.controllers import (

@@ -9,7 +9,7 @@ from __future__ import annotations
 import ipaddress
 
 import pytest
-from fixtures.egress import StubResolver, numeric_only
+from ccong_testkit.egress import StubResolver, numeric_only
 from pydantic import ValidationError
 
 from ccong.api import egress

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fixtures.scenarios import jammed
+from ccong_testkit.scenarios import jammed
 
 from ccong.builtin import synthetic_bottleneck
 from ccong.engine import run_analysis
