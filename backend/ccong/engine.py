@@ -14,9 +14,8 @@ from typing import Any
 import numpy as np
 
 from ccong.candidate_plans import candidates_report, run_candidates
-from ccong.controls import interventions_of
+from ccong.controls import interventions_of, unavailable
 from ccong.measures import MEASURES
-from ccong.model.metanet import SPEED_LIMIT
 from ccong.model.ops import EXACT
 from ccong.model.simulate import Trajectory
 from ccong.optimize.constraints import violations
@@ -91,10 +90,11 @@ def run_analysis(
     if options.bound == "full-horizon":
         full = full_horizon_optimum(scenario.params, scenario.initial_model_state, scenario.exogenous, options,
                                     make_solver(options.backend, options.resolved_formulation), chosen.plan)
-    if SPEED_LIMIT in chosen.plan:
-        broken = violations(options.constraints, chosen.plan[SPEED_LIMIT])
-        if broken:
-            notes.append(f"applied limits break operational constraints: {broken}")
+    for kind in interventions_of(options.interventions):
+        if kind.caps_speed and kind.input in chosen.plan:
+            broken = violations(kind.options_of(options), chosen.plan[kind.input])
+            if broken:
+                notes.append(f"applied limits break operational constraints: {broken}")
     notes += _queue_notes(scenario, options, controlled)
     if chosen.run is None:
         mpcs = [c for c in candidates if c.run is not None]
@@ -187,14 +187,9 @@ def ramps_of(scenario: Scenario, options: AnalysisOptions) -> list[dict[str, Any
 
 def _check_interventions(scenario: Scenario, options: AnalysisOptions) -> None:
     """Refuse an intervention the corridor cannot carry, naming the field to set."""
-    p = scenario.params
-    if "rm" in options.interventions and p.n_metered == 0:
-        raise ScenarioError(
-            "interventions includes rm (ramp metering) but no on-ramp can be metered: give on_ramps[j]."
-            "capacity_veh_h (veh/h, e.g. 1800 per ramp lane) to the ramps to meter, or --ramp-capacity on the "
-            "command line")
-    if "vsl" in options.interventions and p.n_controlled <= 0:
-        raise ScenarioError("interventions includes vsl but the control zone is empty; set control_zone")
+    refused = unavailable(options.interventions, scenario.params)
+    if refused:
+        raise ScenarioError(refused[0][1])
 
 
 def _queue_notes(scenario: Scenario, options: AnalysisOptions, controlled: Trajectory) -> list[str]:

@@ -23,6 +23,13 @@ SPEED_COLORSCALE = "RdYlGn"
 DELAY_THRESHOLD_MIN_PER_VEH = 1.0
 CC_THRESHOLD = 0.3
 NAMES = ("time-space", "speed-limits", "control-fields", "ramp-queues")
+#: what each figure shows, for screen readers and ``GET /api/v1/meta``
+TITLES = {
+    "time-space": "Speed without and with control (time-space diagrams)",
+    "speed-limits": "Applied speed limits (control zone)",
+    "control-fields": "Applied controls side by side: speed limits and ramp metering rates",
+    "ramp-queues": "On-ramp queues without and with control, the maximum queue, and the metering rates",
+}
 
 
 def build(name: str, result: AnalysisResult, units: str = "metric") -> go.Figure:
@@ -116,7 +123,18 @@ def _controlled_title(result: AnalysisResult) -> str:
     names = result.summary.get("interventions") or ["vsl"]
     if list(names) == ["vsl"]:
         return "with speed-limit control"
-    return "with " + " + ".join({"vsl": "speed limits", "rm": "ramp metering"}.get(n, n) for n in names)
+    return "with " + " + ".join(_kind_text(n, "phrase") for n in names)
+
+
+def _kind_text(name: Any, attr: str) -> str:
+    """A control kind's ``phrase`` or ``short`` by its key (the name itself, upper-cased for ``short``,
+    for a kind this version does not know)."""
+    from ccong.controls import CONTROLS
+
+    kind = CONTROLS.get(str(name))
+    if kind is not None:
+        return str(getattr(kind, attr))
+    return str(name).upper() if attr == "short" else str(name)
 
 
 def speed_limits(result: AnalysisResult, units: str = "metric") -> go.Figure:
@@ -135,16 +153,14 @@ def speed_limits(result: AnalysisResult, units: str = "metric") -> go.Figure:
     return fig
 
 
-#: operational-constraint options: axis label (metric) and whether the value is a speed
-CONSTRAINT_AXES = {
-    "hold_steps": ("hold length H (steps)", False),
-    "min_speed_limit_kmh": ("minimum speed limit ({speed})", True),
-    "max_spatial_step_kmh": ("spatial smoothness bound ({speed} per segment)", True),
-    "max_temporal_step_kmh": ("temporal smoothness bound ({speed} per step)", True),
-    "ramp_metering.hold_steps": ("metering-rate hold (steps)", False),
-    "ramp_metering.min_rate_veh_h": ("minimum metering rate (veh/h)", False),
-    "ramp_metering.max_queue_veh": ("maximum ramp queue (veh)", False),
-}
+def _constraint_axes() -> dict[str, tuple[str, bool]]:
+    from ccong.controls import CONTROLS
+
+    return {kind.option_path(o): (o.axis, o.unit == "km/h") for kind in CONTROLS.values() for o in kind.settings}
+
+
+#: every control kind's settings (``ControlKind.settings``): axis label (metric) and whether the value is a speed
+CONSTRAINT_AXES = _constraint_axes()
 
 
 def constraint_axis(parameter: str, units: str = "metric") -> tuple[str, float]:
@@ -237,7 +253,7 @@ def decision_group(point: dict[str, Any]) -> str:
     if point.get("group"):
         return str(point["group"])
     names = point.get("interventions") or ["vsl"]
-    text = " + ".join({"vsl": "VSL", "rm": "RM"}.get(str(n), str(n).upper()) for n in names)
+    text = " + ".join(_kind_text(n, "short") for n in names)
     measure = point.get("measure") or "tts"
     return text if measure == "tts" else f"{text}, {str(measure).upper()}-optimal"
 
@@ -296,12 +312,15 @@ def plan_time_space(panels: list[tuple[str, np.ndarray]], geometry: Any, title: 
 
 def has_figure(name: str, result: AnalysisResult) -> bool:
     """Whether ``name`` has something to draw for this result (the CLI writes only those)."""
-    if name == "speed-limits":
-        return "speed_limits" in result.fields
+    from ccong.controls import CONTROLS
+
     if name == "control-fields":
         return any(kind.field in result.fields for kind in _kinds_of(result))
-    if name == "ramp-queues":
+    if name == "ramp-queues":  # queued ramps have queues with or without metering
         return "ramp_queue_uncontrolled" in result.fields
+    owners = [kind for kind in CONTROLS.values() if kind.figure == name]  # a kind's own figure: its field
+    if owners:
+        return any(kind.field in result.fields for kind in owners)
     return name in NAMES
 
 
@@ -364,10 +383,10 @@ def control_fields(result: AnalysisResult, units: str = "metric") -> go.Figure:
         values = values.reshape(len(values), -1)
         z, unit = _kind_display(kind, values, u)
         t = minutes[: values.shape[0]]
-        if kind.field == "speed_limits":
+        if kind.axis == "zone":
             y: Any = dist[g.control_first : g.control_last + 1][: values.shape[1]]
             y_title = f"distance ({u.distance_label})"
-            zmax: Any = u.speed(150.0)
+            zmax: Any = u.speed(150.0) if kind.unit == "km/h" else None
             hover_y = f"x %{{y:.2f}} {u.distance_label}"
         else:
             y = [f"ramp {j + 1}" for j in range(values.shape[1])]

@@ -2,55 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 from ccong.controllers.posting import PostingRules
-from ccong.controls import interventions_of
-from ccong.controls.speed_limits import SPEED_LIMIT_MAX_KMH
+from ccong.controls import CONTROLS, interventions_of
+from ccong.controls.ramp_metering import RampMeteringOptions
+from ccong.controls.speed_limits import ConstraintOptions
 from ccong.optimize.ipopt import MAX_CPU_S, MAX_ITER
 
 
-class ConstraintOptions(BaseModel):
-    """Operational constraints of the paper's section "Operational Constraints"; None = inactive."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    hold_steps: int | None = Field(default=None, ge=1, le=1000, description="H: a limit stays constant for H steps")
-    min_speed_limit_kmh: float = Field(default=0.0, ge=0, description="U_min, km/h")
-    max_spatial_step_kmh: float | None = Field(
-        default=None, ge=0, description="S_spat: |u(l) - u(l+1)| bound between adjacent segments, km/h"
-    )
-    max_temporal_step_kmh: float | None = Field(
-        default=None, ge=0, description="S_temp: |u_t - u_t+1| bound per step, km/h"
-    )
-
-    @model_validator(mode="after")
-    def _feasible(self) -> ConstraintOptions:
-        if self.min_speed_limit_kmh > SPEED_LIMIT_MAX_KMH:
-            raise ValueError(
-                f"min_speed_limit_kmh = {self.min_speed_limit_kmh:g} is above the upper bound of every limit "
-                f"({SPEED_LIMIT_MAX_KMH:g} km/h); choose a value in 0..{SPEED_LIMIT_MAX_KMH:g}"
-            )
-        return self
-
-
-class RampMeteringOptions(BaseModel):
-    """Operational constraints of ramp metering (the intervention ``rm``)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    min_rate_veh_h: float = Field(default=0.0, ge=0, le=6000, description="lowest metering rate, veh/h")
-    hold_steps: int | None = Field(default=None, ge=1, le=1000, description="a rate stays constant for H steps")
-    max_queue_veh: float | None = Field(
-        default=None, gt=0, le=10_000,
-        description="longest queue at every queued ramp, veh (a spill-back limit); overrides the scenario's max_queue_veh",
-    )
-
-
-class AnalysisOptions(BaseModel):
-    """How the receding-horizon MPC runs. Defaults are the paper's."""
+class _AnalysisOptions(BaseModel):
+    """How the receding-horizon MPC runs. Defaults are the paper's. Each control kind adds its options
+    under its ``options_key`` (``AnalysisOptions`` below): ``constraints`` (speed limits),
+    ``ramp_metering``, ..."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -72,12 +38,13 @@ class AnalysisOptions(BaseModel):
         "them (cap-inequality) made feasible; false = the paper's cascade only",
     )
     max_total_s: float | None = Field(default=None, gt=0, description="wall budget of the whole analysis, s")
-    constraints: ConstraintOptions = Field(default_factory=ConstraintOptions)
+    if TYPE_CHECKING:  # the fields of the kinds' options (added from the registry below), typed for mypy
+        constraints: ConstraintOptions = Field(default_factory=ConstraintOptions)
+        ramp_metering: RampMeteringOptions = Field(default_factory=RampMeteringOptions)
     interventions: list[str] = Field(
         default_factory=lambda: ["vsl"], min_length=1, max_length=4,
         description="what the optimizer may control: vsl (variable speed limits), rm (ramp metering), or both",
     )
-    ramp_metering: RampMeteringOptions = Field(default_factory=RampMeteringOptions)
     measure: str = Field(default="tts", description="the measure the optimizer minimises (tts, co2, fuel, ...)")
     controllers: list[str] = Field(
         default_factory=list, max_length=4,
@@ -142,8 +109,23 @@ class AnalysisOptions(BaseModel):
         return n_p, n_c
 
     @model_validator(mode="after")
-    def _horizons(self) -> AnalysisOptions:
+    def _horizons(self) -> _AnalysisOptions:
         n_p, n_c = self.horizons
         if n_c > n_p:
             raise ValueError(f"nc = {n_c} exceeds np = {n_p}; the control horizon must be <= the prediction horizon")
         return self
+
+
+def _control_fields() -> dict[str, Any]:
+    return {c.options_key: (c.options_model, Field(default_factory=c.options_model, description=f"options of {c.key} ({c.phrase})"))
+            for c in CONTROLS.values()}
+
+
+if TYPE_CHECKING:
+    AnalysisOptions = _AnalysisOptions
+else:
+    #: the analysis options: the common fields and one field per registered control kind
+    AnalysisOptions = create_model("AnalysisOptions", __base__=_AnalysisOptions, __module__=__name__,
+                                   __doc__=_AnalysisOptions.__doc__, **_control_fields())
+
+__all__ = ["AnalysisOptions", "ConstraintOptions", "RampMeteringOptions"]

@@ -13,6 +13,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
 
+from ccong.controls import CONTROLS
 from ccong.options import AnalysisOptions
 from ccong.scenario import Scenario
 
@@ -50,17 +51,10 @@ ROW_KEYS: tuple[str, ...] = tuple(c.key for c in SWEEP_COLUMNS)
 #: the summary keys of one row of the service's sweep table
 SERVICE_COLUMNS: tuple[str, ...] = tuple(c.key for c in SWEEP_COLUMNS if c.in_service_table)
 
-#: the four constraints of the paper's section "Operational Constraints" (speed limits, ``constraints``)
-#: and those of ramp metering (``ramp_metering``): CLI name -> option
-CONSTRAINTS = {
-    "hold": "hold_steps",
-    "min-speed": "min_speed_limit_kmh",
-    "spatial": "max_spatial_step_kmh",
-    "temporal": "max_temporal_step_kmh",
-    "ramp-hold": "ramp_metering.hold_steps",
-    "min-ramp-rate": "ramp_metering.min_rate_veh_h",
-    "max-ramp-queue": "ramp_metering.max_queue_veh",
-}
+#: every control kind's settings (``ControlKind.settings``): the four constraints of the paper's section
+#: "Operational Constraints" (speed limits, ``constraints``: bare names), then those of the other kinds
+#: (``<options_key>.<field>``, e.g. ``ramp_metering.hold_steps``): CLI name -> option
+CONSTRAINTS = {s.sweep: kind.option_path(s) for kind in CONTROLS.values() for s in kind.settings}
 
 
 def constraint_options(
@@ -77,8 +71,9 @@ def constraint_options(
     sweep without explicit horizons lets them follow H (Np = 2H, Nc = H). Raises ``ValidationError``
     for a contradictory setting, before any solve."""
     opts = base.model_dump()
-    if field.startswith("ramp_metering."):
-        opts["ramp_metering"][field.split(".", 1)[1]] = value
+    if "." in field:  # a setting of a kind other than speed limits: <options_key>.<field>
+        group, name = field.split(".", 1)
+        opts[group][name] = value
         return AnalysisOptions.model_validate(opts)
     c = opts["constraints"]
     c[field] = value  # a whole hold_steps (3.0) validates as the int 3; 2.5 is refused

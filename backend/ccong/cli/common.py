@@ -19,9 +19,10 @@ import numpy as np
 from pydantic import ValidationError
 
 from ccong.builtin import BUILTINS, DEFAULT_PEAK_VEH_H
+from ccong.controls import CONTROLS
 from ccong.measures import MEASURES
 from ccong.optimize.ipopt import MAX_CPU_S, MAX_ITER
-from ccong.options import AnalysisOptions, ConstraintOptions, RampMeteringOptions
+from ccong.options import AnalysisOptions
 from ccong.result import AnalysisResult, Progress
 from ccong.scenario import Scenario
 from ccong.units import UNIT_SYSTEMS
@@ -103,17 +104,14 @@ def analyses_progress(label: str) -> Callable[[int, int, float], None]:
 
 def options_from_args(args: argparse.Namespace) -> AnalysisOptions:
     """The analysis options of :func:`add_run_options`' arguments."""
+    kinds: dict[str, Any] = {c.options_key: c.options_model(**{
+        s.field: getattr(args, s.flag.replace("-", "_")) for s in c.settings
+        if getattr(args, s.flag.replace("-", "_"), None) is not None}) for c in CONTROLS.values()}
     return AnalysisOptions(
         backend=args.backend, formulation=args.formulation, np=args.np, nc=args.nc, starts=args.starts,
         max_iter=args.max_iter, max_cpu_s=args.max_cpu_s,
-        constraints=ConstraintOptions(
-            hold_steps=args.hold_steps, min_speed_limit_kmh=args.min_speed_limit,
-            max_spatial_step_kmh=args.max_spatial_step, max_temporal_step_kmh=args.max_temporal_step,
-        ),
         interventions=[x for x in args.interventions.split(",") if x.strip()], measure=args.measure,
-        ramp_metering=RampMeteringOptions(min_rate_veh_h=args.min_ramp_rate, hold_steps=args.ramp_hold_steps,
-                                          max_queue_veh=args.max_ramp_queue),
-        bound=args.bound, candidate_plans=args.candidate_plans,
+        bound=args.bound, candidate_plans=args.candidate_plans, **kinds,
     )
 
 
@@ -160,20 +158,16 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--starts", type=int, default=1, help="solve each window from N cascade starts, keep the best")
     g.add_argument("--max-iter", type=int, default=MAX_ITER, help="IPOPT iterations per window")
     g.add_argument("--max-cpu-s", type=float, default=MAX_CPU_S, help="IPOPT CPU seconds per window")
-    c = p.add_argument_group("operational constraints")
-    c.add_argument("--hold-steps", type=int, default=None, help="H: limits stay constant for H steps")
-    c.add_argument("--min-speed-limit", type=float, default=0.0, help="U_min, km/h")
-    c.add_argument("--max-spatial-step", type=float, default=None, help="S_spat, km/h between adjacent segments")
-    c.add_argument("--max-temporal-step", type=float, default=None, help="S_temp, km/h per step")
+    for kind in CONTROLS.values():  # each kind's operational rules (unset = its options' default)
+        c = p.add_argument_group(f"operational constraints of {kind.phrase} ({kind.key})")
+        for s in kind.settings:
+            c.add_argument(f"--{s.flag}", type=s.type, default=None, help=s.help)
     i = p.add_argument_group("interventions and measures")
-    i.add_argument("--interventions", default="vsl",
-                   help="what may be controlled: vsl (speed limits), rm (ramp metering) or vsl,rm")
+    kinds = ", ".join(f"{c.key} ({c.phrase})" for c in CONTROLS.values())
+    i.add_argument("--interventions", default="vsl", help=f"what may be controlled: {kinds}, or several: {','.join(CONTROLS)}")
     i.add_argument("--measure", default="tts", help=f"the measure to minimise: {', '.join(MEASURES)}")
     i.add_argument("--ramp-capacity", type=float, default=None,
                    help="veh/h: give on-ramps without a capacity this one, so they queue and can be metered")
-    i.add_argument("--min-ramp-rate", type=float, default=0.0, help="lowest metering rate, veh/h")
-    i.add_argument("--ramp-hold-steps", type=int, default=None, help="metering rates stay constant for H steps")
-    i.add_argument("--max-ramp-queue", type=float, default=None, help="longest queue at each metered ramp, veh")
     i.add_argument("--bound", choices=["none", "full-horizon"], default="none",
                    help="also solve the whole period as one NLP and report the gap (summary.bound)")
     i.add_argument("--candidate-plans", choices=["auto", "none"], default="auto",

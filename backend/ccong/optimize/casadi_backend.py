@@ -17,9 +17,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ccong.controls import interventions_of
+from ccong.controls import CONTROLS, interventions_of
 from ccong.measures import measure_of
-from ccong.model.metanet import SPEED_LIMIT, Params, State, StepExogenous, step
+from ccong.model.metanet import Params, State, StepExogenous, step
 from ccong.model.ops import SMOOTH_EPS, as_objects, casadi_ops
 from ccong.model.simulate import Trajectory
 from ccong.optimize.constraints import difference_bounds
@@ -116,7 +116,7 @@ def one_step_function(
     n_cap = 0
     for c in controls:
         mine = c.rows(ops)
-        if c.kind.input == SPEED_LIMIT:
+        if c.caps_speed:
             n_cap = len(mine)
         rows += mine
     f = ca.Function(
@@ -277,13 +277,13 @@ class CasadiWindowSolver:
                 lbg.append(db.spatial_lb.ravel())
                 ubg.append(db.spatial_ub.ravel())
         args: dict[str, Any] = dict(lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
-        binding = self.formulation == "binding-set" and any(c.kind.input == SPEED_LIMIT for c in bw.controls)
+        binding = self.formulation == "binding-set" and any(c.caps_speed for c in bw.controls)
         m = max(p.n_controlled, 0)
         pattern = np.zeros((kd, m))
         if start.traj is not None:
             tr = start.traj
             if binding:
-                pattern = next(c for c in bw.controls if c.kind.input == SPEED_LIMIT).start_pattern(tr, start.plan)
+                pattern = next(c for c in bw.controls if c.caps_speed).start_pattern(tr, start.plan)
             decided = [c.start_decision(tr, start.plan, pattern) for c in bw.controls]
             x0 = lay.pack((tr.rho[1:], tr.v[1:], tr.w[1:], tr.ramp_queue[1:]), decided)
             args["x0"] = np.clip(x0, lbx, ubx)
@@ -405,7 +405,9 @@ def _cached_window(p: Params, options: AnalysisOptions, k: int, eps: float, form
 
 
 def _options_key(options: AnalysisOptions) -> str:
-    """What of the options shapes the NLP (not the horizons, starts or solver limits)."""
-    return options.model_dump_json(include={"constraints", "interventions", "ramp_metering", "measure"})
+    """What of the options shapes the NLP (not the horizons, starts or solver limits): the interventions,
+    the measure and the options of every registered control kind, so a new kind cannot reuse a problem
+    built under other values of its options."""
+    return options.model_dump_json(include={"interventions", "measure", *(c.options_key for c in CONTROLS.values())})
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 from ccong.controls.speed_limits import SPEED_LIMIT_MAX_KMH
-from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize.constraints import limit_bounds, rule_violations, violations
 from ccong.optimize.window import WindowProblem
 from ccong.options import ConstraintOptions
@@ -99,8 +98,8 @@ def feasible_plan(problem: WindowProblem, plan: Plan) -> Plan:
     for kind in problem.controls:
         values = plan[kind.input]
         before = problem.previous_of(kind)
-        if kind.input == SPEED_LIMIT:
-            out[kind.input] = make_feasible(problem.constraints, values, problem.t_start, before)
+        if kind.caps_speed:
+            out[kind.input] = make_feasible(kind.options_of(problem.options), values, problem.t_start, before)
         else:
             lo, hi = kind.bounds(problem.params, problem.options)
             held = hold_blocks(values, problem.t_start, kind.rules(problem.options).hold_steps, before, hi)
@@ -113,9 +112,9 @@ def plan_violates(problem: WindowProblem, plan: Plan) -> bool:
     for kind in problem.controls:
         values = plan[kind.input]
         before = problem.previous_of(kind)
-        if kind.input == SPEED_LIMIT:
+        if kind.caps_speed:
             field_, offset = (values, problem.t_start) if before is None else (np.vstack([before, values]), problem.t_start - 1)
-            if violations(problem.constraints, field_, t_offset=offset):
+            if violations(kind.options_of(problem.options), field_, t_offset=offset):
                 return True
             continue
         lo, hi = kind.bounds(problem.params, problem.options)

@@ -19,7 +19,7 @@ import numpy as np
 import pyomo.environ as pyo
 from pyomo.repn.plugins.nl_writer import NLWriter
 
-from ccong.model.metanet import SPEED_LIMIT, State, step
+from ccong.model.metanet import State, step
 from ccong.model.ops import as_objects, pyomo_ops
 from ccong.model.simulate import Trajectory
 from ccong.optimize.casadi_backend import SPEED_UPPER_KMH, controls_meter_mode
@@ -82,7 +82,7 @@ def _pattern(problem: WindowProblem, controls: list[WindowControl], start: Windo
              pattern: np.ndarray | None, kd: int) -> np.ndarray:
     if pattern is not None:
         return pattern
-    vsl = next((c for c in controls if c.kind.input == SPEED_LIMIT), None)
+    vsl = next((c for c in controls if c.caps_speed), None)
     if vsl is not None and start is not None and start.traj is not None:
         return vsl.start_pattern(start.traj, start.plan)
     return np.zeros((kd, max(problem.params.n_controlled, 0)))
@@ -146,7 +146,7 @@ def _rows(m: pyo.ConcreteModel, problem: WindowProblem, controls: list[WindowCon
     n_metered = problem.params.n_metered
     ops.meter_triples = ops.meter_triples[: kd * n_metered]
     for c in controls:
-        target = m.cap_rows if c.kind.input == SPEED_LIMIT else m.control_rows
+        target = m.cap_rows if c.caps_speed else m.control_rows
         for expr, lo, _ in c.rows(ops):
             target.add(expr >= lo)
     m.limits_rows = pyo.ConstraintList()
@@ -226,7 +226,7 @@ class PyomoWindowSolver:
             model, out, stats, lam_cap = self._solve_once(problem, begin, limits, pattern)
             return Round(float(out["f"]), stats, model.pattern, lam_cap, model)
 
-        binding = self.formulation == "binding-set" and any(c.kind.input == SPEED_LIMIT for c in controls)
+        binding = self.formulation == "binding-set" and any(c.caps_speed for c in controls)
         best, total_iter = solve_in_rounds(solve_once, binding)
         stats = {**best.stats, "iter_count": total_iter}
         seconds = time.perf_counter() - t0

@@ -21,6 +21,7 @@ from ccong.api.schemas import (
     error_responses,
 )
 from ccong.api.stored_figures import FigureJson, analysis_figure
+from ccong.controls import unavailable
 from ccong.db.models import TERMINAL, Analysis, AnalysisStatus
 from ccong.scenario import Scenario
 
@@ -74,10 +75,11 @@ def create_analysis(body: AnalysisCreate, repo: RepoDep, settings: SettingsDep, 
 
 def _check_interventions(scenario: Scenario, interventions: list[str]) -> None:
     """A 422 at submission, not a failed job, for an intervention the scenario cannot carry."""
-    if "rm" in interventions and scenario.params.n_metered == 0:
-        raise ApiError(422, f"options.interventions includes rm (ramp metering) but scenario '{scenario.name}' has no "
-                       "on-ramp that can be metered; give an on-ramp capacity_veh_h (and metered: true), or use "
-                       'interventions ["vsl"]', "options.interventions")
+    refused = unavailable(interventions, scenario.params)
+    if refused:
+        kind, message = refused[0]
+        raise ApiError(422, f"options.{message} (scenario '{scenario.name}'); or leave {kind.key} out of interventions",
+                       "options.interventions")
 
 
 @router.get("/analyses", response_model=AnalysisList)
