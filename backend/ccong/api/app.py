@@ -27,6 +27,7 @@ from ccong.api.routes import (
     corridors,
     evaluations,
     health,
+    meta,
     stations,
     studies,
     sweeps,
@@ -125,6 +126,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     routers.append((API_PREFIX, studies.router))
     routers.append((API_PREFIX, admin.router))
     routers.append((API_PREFIX, webhook_routes.router))
+    routers.append((API_PREFIX, meta.router))
     routers.append(("", health.router))
     for prefix, r in routers:
         app.include_router(r, prefix=prefix)

@@ -5,53 +5,67 @@
 import { h } from '../dom.js';
 import { fmt } from '../units.js';
 import { field, valueOf } from './options-form.js';
+import { meta, controlOf, measureOf, figureTitle } from '../meta.js';
 
-/** the measures the optimizer may minimise (ccong.measures: key, label); every result reports them all */
-export const MEASURE_CHOICES = [
-  ['tts', 'Total time spent'], ['co2', 'CO₂'], ['nox', 'NOx'], ['hc', 'HC'], ['co', 'CO'], ['fuel', 'Fuel'],
-];
-const MEASURE_NAMES = { tts: 'controllable congestion', co2: 'controllable CO₂', nox: 'controllable NOx', hc: 'controllable HC', co: 'controllable CO', fuel: 'controllable fuel' };
-const RM_HINT_OFF = 'This scenario has no on-ramp with a capacity, so there is no queue to meter: give an on-ramp capacity_veh_h (the built-in synthetic merge has one).';
-const RM_HINT_ON = 'Meter the on-ramps that have a capacity; their queues count in the total time spent.';
+/** the measures the optimizer may minimise ([key, label], from GET /meta); every result reports them all */
+export const measureChoices = () => meta().measures.filter((m) => m.objective).map((m) => [m.key, m.label]);
+const measureLabel = (key) => (measureOf(key) || { label: key }).label;
+const controllableName = (key) => (key === 'tts' ? 'controllable congestion' : `controllable ${measureLabel(key)}`);
 
 /** does a scenario (its JSON) have a ramp that ramp metering can control? */
 export function hasMeterableRamp(scenario) {
   return Boolean(scenario && (scenario.on_ramps || []).some((r) => typeof r.capacity_veh_h === 'number' && r.metered !== false));
 }
 
+/** a control's setting as a form field (its options' path, label, unit, bounds and default) */
+function settingField(p, s) {
+  const speed = s.unit === 'km/h';
+  return field({
+    name: p(`${s.options_key}.${s.field}`), label: s.label, kind: speed ? 'speed' : null, unitText: speed ? '' : s.unit,
+    placeholder: s.default === null ? 'none' : String(s.default), min: s.minimum ?? undefined, max: s.maximum ?? undefined,
+    step: 1, hint: `${s.help}; default ${s.default === null ? 'none' : s.default}`,
+  });
+}
+
 /**
- * The fieldset "What to control and what to minimise". Returns {fieldset, setRampMeterable(bool)}: the
- * page says whether the chosen scenario has a meterable ramp; without one the RM checkbox is disabled
- * with a hint, and the ramp rules with it.
+ * The fieldset "What to control and what to minimise", from GET /meta's controls and measures. Returns
+ * {fieldset, setRampMeterable(bool)}: the page says whether the chosen scenario has a meterable ramp; a
+ * control posted on ramps is disabled without one, with its hint, and its rules with it. The settings of
+ * speed limits (``constraints``, the paper's operational constraints) live in the options fieldset,
+ * shared with sweeps; every other control's settings appear here, under its checkbox.
  */
 export function interventionsFieldset(prefix = 'options') {
   const p = (n) => `${prefix}.${n}`;
-  const vsl = h('input', { type: 'checkbox', name: p('interventions'), value: 'vsl', id: 'iv-vsl', checked: true });
-  const rm = h('input', { type: 'checkbox', name: p('interventions'), value: 'rm', id: 'iv-rm', 'aria-describedby': 'iv-rm-hint' });
-  const rmHint = h('div.hint', { id: 'iv-rm-hint' }, RM_HINT_OFF);
+  const kinds = meta().controls.map((c, i) => {
+    const box = h('input', { type: 'checkbox', name: p('interventions'), value: c.key, id: `iv-${c.key}`, checked: i === 0, 'aria-describedby': `iv-${c.key}-hint` });
+    const hint = h('div.hint', { id: `iv-${c.key}-hint` });
+    const own = c.settings.filter((s) => s.options_key !== 'constraints');
+    const rules = own.length ? h('div.fields', { dataset: { fieldset: `${c.key}-rules` } }, own.map((s) => settingField(p, s))) : null;
+    return { c, box, hint, rules };
+  });
   const bound = h('input', { type: 'checkbox', name: p('bound'), value: 'full-horizon', id: 'iv-bound' });
-  const rules = h('div.fields', { dataset: { fieldset: 'ramp-rules' } },
-    field({ name: p('ramp_metering.min_rate_veh_h'), label: 'Lowest metering rate', unitText: 'veh/h', placeholder: '0', min: 0, max: 6000, step: 10, hint: 'default 0 veh/h' }),
-    field({ name: p('ramp_metering.hold_steps'), label: 'Rate held for', unitText: 'steps', placeholder: 'none', min: 1, step: 1, hint: 'a rate stays constant for H steps; default none' }),
-    field({ name: p('ramp_metering.max_queue_veh'), label: 'Longest ramp queue', unitText: 'veh', placeholder: "the scenario's", min: 1, step: 1, hint: 'a spill-back limit at every metered ramp (~ storage length / 7 m per vehicle); default the scenario’s max_queue_veh, or none' }));
   let meterable = false;
   function sync() {
-    rm.disabled = !meterable;
-    if (!meterable) rm.checked = false;
-    rmHint.textContent = meterable ? RM_HINT_ON : RM_HINT_OFF;
-    for (const el of rules.querySelectorAll('input')) el.disabled = !rm.checked;
-    rules.hidden = !rm.checked;
+    for (const { c, box, hint, rules } of kinds) {
+      const available = c.axis !== 'ramps' || meterable;
+      box.disabled = !available;
+      if (!available) box.checked = false;
+      hint.textContent = available ? c.enters : `Not available (${c.phrase}): ${c.unavailable}.`;
+      if (rules) {
+        for (const el of rules.querySelectorAll('input')) el.disabled = !box.checked;
+        rules.hidden = !box.checked;
+      }
+    }
   }
-  rm.addEventListener('change', sync);
+  for (const { box } of kinds) box.addEventListener('change', sync);
   const fieldset = h('fieldset', { dataset: { fieldset: 'interventions' } }, h('legend', 'What to control and what to minimise'),
     h('div.fields',
       h('div.field', { role: 'group', 'aria-labelledby': 'iv-label' }, h('span#iv-label.label', 'Interventions'),
-        h('label.check', { for: 'iv-vsl' }, vsl, ' Variable speed limits (VSL)'),
-        h('label.check', { for: 'iv-rm' }, rm, ' Ramp metering'), rmHint),
-      field({ name: p('measure'), label: 'Measure to minimise', options: MEASURE_CHOICES, value: 'tts', hint: 'every result reports all measures of both runs; this one is optimised' }),
+        kinds.map(({ c, box, hint }) => [h('label.check', { for: `iv-${c.key}` }, box, ` ${c.choice}`), hint])),
+      field({ name: p('measure'), label: 'Measure to minimise', options: measureChoices(), value: 'tts', hint: 'every result reports all measures of both runs; this one is optimised' }),
       h('div.field', h('label.check', { for: 'iv-bound' }, bound, ' Also compute the full-horizon optimum (slower)'),
         h('div.hint', 'one NLP over the whole period, warm-started from the MPC: the result’s bound report gives the gap'))),
-    rules);
+    kinds.map(({ rules }) => rules));
   sync();
   return { fieldset, setRampMeterable(yes) { meterable = Boolean(yes); sync(); } };
 }
@@ -60,16 +74,19 @@ export function interventionsFieldset(prefix = 'options') {
 export function readInterventions(form, prefix = 'options') {
   const o = {};
   const chosen = [...form.querySelectorAll(`input[name="${prefix}.interventions"]:checked`)].map((el) => el.value);
-  if (!(chosen.length === 1 && chosen[0] === 'vsl')) o.interventions = chosen;
+  const first = (meta().controls[0] || {}).key;
+  if (!(chosen.length === 1 && chosen[0] === first)) o.interventions = chosen;
   const measure = valueOf(form, `${prefix}.measure`);
   if (measure && measure !== 'tts') o.measure = measure;
   if (form.querySelector(`input[name="${prefix}.bound"]:checked`)) o.bound = 'full-horizon';
-  const rm = {};
-  for (const k of ['min_rate_veh_h', 'hold_steps', 'max_queue_veh']) {
-    const v = valueOf(form, `${prefix}.ramp_metering.${k}`);
-    if (v !== undefined) rm[k] = v;
+  for (const c of meta().controls) {
+    const own = {};
+    for (const s of c.settings.filter((x) => x.options_key !== 'constraints')) {
+      const v = valueOf(form, `${prefix}.${s.options_key}.${s.field}`);
+      if (v !== undefined) own[s.field] = v;
+    }
+    if (Object.keys(own).length) o[c.options_key] = own;
   }
-  if (Object.keys(rm).length) o.ramp_metering = rm;
   return o;
 }
 
@@ -81,7 +98,7 @@ const digitsOf = (v) => (typeof v !== 'number' ? 2 : Math.abs(v) >= 1000 ? 0 : M
 
 /** "VSL + RM" */
 export function interventionsText(list) {
-  return (list && list.length ? list : ['vsl']).map((k) => ({ vsl: 'VSL', rm: 'ramp metering' }[k] || k)).join(' + ');
+  return (list && list.length ? list : ['vsl']).map((k) => (controlOf(k) || { short: k }).short).join(' + ');
 }
 
 /** The emissions table: each measure without and with control, its floor, its controllable share, its unit. */
@@ -93,7 +110,7 @@ export function emissionsPanel(summary) {
     h('h2#em-h', 'Emissions, fuel and time spent'),
     h('p.hint', `Every measure of the runs without and with ${interventionsText(summary.interventions)} (VT-macro emissions). `,
       'Floor = the value with every vehicle at free flow; controllable share = 1 − (controlled − floor) / (uncontrolled − floor). ',
-      `The optimizer minimised ${(MEASURE_CHOICES.find(([k]) => k === optimised) || [optimised, optimised])[1]}.`),
+      `The optimizer minimised ${measureLabel(optimised)}.`),
     h('div.table-wrap', h('table.compact', { dataset: { testid: 'emissions' } },
       h('caption', 'Measures without and with control'),
       h('thead', h('tr', h('th', { scope: 'col' }, 'measure'), h('th.num', { scope: 'col' }, 'no control'), h('th.num', { scope: 'col' }, 'with control'),
@@ -108,7 +125,7 @@ export function emissionsPanel(summary) {
 export function boundPanel(summary) {
   const b = summary && summary.bound;
   if (!b || typeof b !== 'object') return null;
-  const what = MEASURE_NAMES[b.measure || 'tts'] || `controllable ${b.measure}`;
+  const what = controllableName(b.measure || 'tts');
   const computed = typeof b.full_horizon === 'number';
   const rows = [
     ['mpc', `MPC (receding horizon${b.starts > 1 ? `, best of ${b.starts} starts` : ''})`, pct(b.mpc)],
@@ -140,7 +157,7 @@ export function candidatesPanel(summary) {
   const isNoControl = (c) => c.label === 'no-control';
   if (list.filter((c) => !isNoControl(c)).length < 2 && !(summary && summary.no_control_won)) return null;
   const optimised = summary.measure || 'tts';
-  const label = (k) => (MEASURE_CHOICES.find(([key]) => key === k) || [k, k])[1];
+  const label = measureLabel;
   const extra = optimised !== 'tts' ? [optimised] : [];
   return h('section.panel', { 'aria-labelledby': 'cand-h', dataset: { panel: 'candidates' } },
     h('h2#cand-h', 'Which controls, which objective'),
@@ -162,7 +179,7 @@ export function candidatesPanel(summary) {
 
 /** does the result have queued ramps (ramp fields and figures)? */
 export function hasRamps(summary) {
-  return Boolean(summary && ((Array.isArray(summary.ramps) && summary.ramps.length) || (summary.interventions || []).includes('rm')));
+  return Boolean(summary && ((Array.isArray(summary.ramps) && summary.ramps.length) || (summary.interventions || []).some((k) => (controlOf(k) || {}).axis === 'ramps')));
 }
 
 /** The ramp section: queue series with their limit (figure ramp-queues) and a table of the ramps. */
@@ -181,8 +198,5 @@ export function rampPanel(summary) {
     h('div.figure.tall', { dataset: { figure: 'ramp-queues' } }));
 }
 
-/** figure labels (for screen readers) of the panels above */
-export const FIGURE_LABELS = {
-  'ramp-queues': 'On-ramp queues without and with control, the maximum queue, and the metering rates',
-  'control-fields': 'Applied controls side by side: speed limits and ramp metering rates',
-};
+/** figure labels (for screen readers) of the panels above, from GET /meta */
+export const figureLabel = figureTitle;

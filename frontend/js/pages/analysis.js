@@ -11,7 +11,8 @@ import { sortableTable, kv } from '../components/table.js';
 import { schematic, describe } from '../components/schematic.js';
 import { HEADLINE, headlineValue } from '../components/headline.js';
 import { fitReportPanel } from '../components/fit-report.js';
-import { emissionsPanel, boundPanel, candidatesPanel, rampPanel, hasRamps, interventionsText, FIGURE_LABELS } from '../components/interventions.js';
+import { emissionsPanel, boundPanel, candidatesPanel, rampPanel, hasRamps, interventionsText, figureLabel } from '../components/interventions.js';
+import { loadMeta } from '../meta.js';
 
 // ---- the headline numbers ----
 
@@ -147,7 +148,7 @@ function progressView(a) {
 
 export async function detail(root, ctx) {
   const [id] = ctx.params;
-  let a = await get(`analyses/${id}`, { signal: ctx.signal });
+  let [a] = await Promise.all([get(`analyses/${id}`, { signal: ctx.signal }), loadMeta()]);
   ctx.setTitle(a.label);
   const head = h('div');
   const body = h('div');
@@ -287,7 +288,7 @@ export async function detail(root, ctx) {
         { label: ts.dataset.observed === 'true' ? 'Time-space diagrams of speed: observed, without and with control' : 'Time-space diagrams of speed without and with control' }),
       sl && loadFigure(sl, () => figure(`analyses/${id}/figures/speed-limits`, { signal: ctx.signal }), { label: 'Speed limits applied in the control zone' }),
       ...['control-fields', 'ramp-queues'].map((name) => body.querySelector(`[data-figure="${name}"]`)).filter(Boolean)
-        .map((el) => loadFigure(el, () => figure(`analyses/${id}/figures/${el.dataset.figure}`, { signal: ctx.signal }), { label: FIGURE_LABELS[el.dataset.figure] })),
+        .map((el) => loadFigure(el, () => figure(`analyses/${id}/figures/${el.dataset.figure}`, { signal: ctx.signal }), { label: figureLabel(el.dataset.figure) })),
     ]);
   }
 

@@ -8,11 +8,12 @@ import { items, markFields, errorBox } from '../components/errors.js';
 import { field, metricText, refreshUnits, valueOf, optionsFieldset, readOptions } from '../components/options-form.js';
 import { fitReportPanel } from '../components/fit-report.js';
 import { interventionsFieldset, readInterventions, hasMeterableRamp } from '../components/interventions.js';
+import { loadMeta } from '../meta.js';
 
 export async function render(root, ctx) {
   ctx.setTitle('New analysis');
   root.append(h('h1', 'New analysis'));
-  const { items: corridors } = await get('corridors', { signal: ctx.signal, query: { limit: 1000 } });
+  const [{ items: corridors }] = await Promise.all([get('corridors', { signal: ctx.signal, query: { limit: 1000 } }), loadMeta()]);
   const wantCorridor = ctx.query.corridor || '';
   const wantScenario = ctx.query.scenario || '';
   const useStored = Boolean(wantCorridor || wantScenario) && corridors.length > 0;
