@@ -87,3 +87,39 @@ def test_the_engine_imports_nothing_of_the_service() -> None:
     for module in engine:
         service = {d for d in graph[module] if part(d) in {"api", "db", "jobs"}}
         assert not service, (module, service)
+
+
+#: modules that loop over the control registry (issue 32): none names a kind's model input or key
+KIND_FREE = ("ccong/engine.py", "ccong/figures.py", "ccong/sweeps.py", "ccong/cli", "ccong/api/routes/analyses.py",
+             "ccong/optimize/window_controls.py", "ccong/optimize/feasibility.py", "ccong/optimize/casadi_backend.py",
+             "ccong/optimize/pyomo_backend.py")
+KIND_NAMES = {"SPEED_LIMIT", "RAMP_RATE", "SPEED_LIMITS", "RAMP_METERING"}
+KIND_KEYS = {"vsl", "rm"}
+
+
+def _kind_branches(source: str) -> list[str]:
+    """Names of a kind's input or registry entry, and comparisons with a kind's key (``"rm" in ...``,
+    ``key == "vsl"``), in a module's source."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Name) and node.id in KIND_NAMES:
+            found.append(f"line {node.lineno}: {node.id}")
+        elif isinstance(node, ast.ImportFrom):
+            found += [f"line {node.lineno}: import {a.name}" for a in node.names if a.name in KIND_NAMES]
+        elif isinstance(node, ast.Compare):
+            for side in (node.left, *node.comparators):
+                if isinstance(side, ast.Constant) and side.value in KIND_KEYS:
+                    found.append(f"line {node.lineno}: compares with {side.value!r}")
+    return found
+
+
+def test_the_kind_checker_finds_a_branch() -> None:
+    assert len(_kind_branches('from ccong.model.metanet import SPEED_LIMIT\nif kind.input == SPEED_LIMIT: pass\n'
+                              'if "rm" in options.interventions: pass\n')) == 3
+    assert _kind_branches('for kind in interventions_of(names):\n    if kind.caps_speed: pass\n') == []
+
+
+def test_registry_loops_name_no_kind() -> None:
+    files = [p for rel in KIND_FREE for p in ([BACKEND / rel] if rel.endswith(".py") else sorted((BACKEND / rel).rglob("*.py")))]
+    found = {str(p.relative_to(BACKEND)): hits for p in files if (hits := _kind_branches(p.read_text()))}
+    assert not found, f"these modules branch on a control kind instead of reading what it declares: {found}"
