@@ -22,7 +22,8 @@ def test_the_js_names_no_control_measure_or_figure_list() -> None:
     text = {p.name: p.read_text() for p in JS.rglob("*.js")}
     for name, src in text.items():
         for pattern in (r"'co2'", r"\bnox\b", r"'iv-rm'", r"'iv-vsl'", r"value: 'rm'", r"value: 'vsl'",
-                        r"ramp_metering\.", r"MEASURE_CHOICES", r"FIGURE_LABELS"):
+                        r"ramp_metering\.", r"MEASURE_CHOICES", r"FIGURE_LABELS", r"constraints\.hold_steps'\)",
+                        r"'min_speed_limit_kmh', 'max_spatial_step_kmh'"):
             assert not re.search(pattern, src), (name, pattern)
 
 
@@ -47,6 +48,9 @@ def test_the_form_is_built_from_meta(page: Any, server: Server) -> None:
     choices = page.eval_on_selector_all('select[name="options.measure"] option', "els => els.map(e => e.value)")
     assert choices == [m["key"] for m in extra["measures"] if m["objective"]]
     assert "Shoulder lane" in page.inner_text("[data-fieldset=interventions]")
+    # the paper's operational constraints (options.constraints) are /meta's settings too
+    named = page.eval_on_selector_all('input[name^="options.constraints."]', "els => els.map(e => e.name)")
+    assert named == [f"options.constraints.{s['field']}" for s in extra["constraints"] if s["options_key"] == "constraints"]
     page.check("#iv-sl")
     page.fill('[name="options.shoulder_lane.open_share"]', "3")
     page.select_option('select[name="options.measure"]', "noise")

@@ -4,7 +4,7 @@
 
 import { h } from '../dom.js';
 import { fmt } from '../units.js';
-import { field, valueOf } from './options-form.js';
+import { field, settingField, valueOf } from './options-form.js';
 import { meta, controlOf, measureOf, figureTitle } from '../meta.js';
 
 /** the measures the optimizer may minimise ([key, label], from GET /meta); every result reports them all */
@@ -15,16 +15,6 @@ const controllableName = (key) => (key === 'tts' ? 'controllable congestion' : `
 /** does a scenario (its JSON) have a ramp that ramp metering can control? */
 export function hasMeterableRamp(scenario) {
   return Boolean(scenario && (scenario.on_ramps || []).some((r) => typeof r.capacity_veh_h === 'number' && r.metered !== false));
-}
-
-/** a control's setting as a form field (its options' path, label, unit, bounds and default) */
-function settingField(p, s) {
-  const speed = s.unit === 'km/h';
-  return field({
-    name: p(`${s.options_key}.${s.field}`), label: s.label, kind: speed ? 'speed' : null, unitText: speed ? '' : s.unit,
-    placeholder: s.default === null ? 'none' : String(s.default), min: s.minimum ?? undefined, max: s.maximum ?? undefined,
-    step: 1, hint: `${s.help}; default ${s.default === null ? 'none' : s.default}`,
-  });
 }
 
 /**
@@ -40,7 +30,7 @@ export function interventionsFieldset(prefix = 'options') {
     const box = h('input', { type: 'checkbox', name: p('interventions'), value: c.key, id: `iv-${c.key}`, checked: i === 0, 'aria-describedby': `iv-${c.key}-hint` });
     const hint = h('div.hint', { id: `iv-${c.key}-hint` });
     const own = c.settings.filter((s) => s.options_key !== 'constraints');
-    const rules = own.length ? h('div.fields', { dataset: { fieldset: `${c.key}-rules` } }, own.map((s) => settingField(p, s))) : null;
+    const rules = own.length ? h('div.fields', { dataset: { fieldset: `${c.key}-rules` } }, own.map((st) => settingField(p, st))) : null;
     return { c, box, hint, rules };
   });
   const bound = h('input', { type: 'checkbox', name: p('bound'), value: 'full-horizon', id: 'iv-bound' });

@@ -3,6 +3,7 @@
 
 import { h, newId } from '../dom.js';
 import { conv, unconv, unit, fmt, units } from '../units.js';
+import { meta } from '../meta.js';
 
 /** an input bound to an API path; kind = a unit kind for values converted at the edge */
 export function field({ name, label, type = 'number', value = '', placeholder = '', hint = '', kind = null, min, max, step, required = false, options = null, unitText = '' }) {
@@ -59,9 +60,23 @@ export function valueOf(form, name) {
   return el.dataset.kind ? Number(el.dataset.metric) : n;
 }
 
+/** the paper's operational constraints (the settings under options.constraints, from GET /meta) */
+export const speedLimitSettings = () => meta().constraints.filter((st) => st.options_key === 'constraints');
+
+/** a control's setting (GET /meta) as a form field: its options' path, label, unit, bounds and default */
+export function settingField(p, st) {
+  const speed = st.unit === 'km/h';
+  const byDefault = st.default === null ? 'none' : String(st.default);
+  return field({
+    name: p(`${st.options_key}.${st.field}`), label: st.label, kind: speed ? 'speed' : null, unitText: speed ? '' : st.unit,
+    placeholder: byDefault, min: st.minimum ?? undefined, max: st.maximum ?? undefined, step: 1,
+    hint: `${st.help}; default ${byDefault}${st.default === null ? ' (blank = no bound)' : ''}`,
+  });
+}
+
+/** the MPC, constraint and controller fieldsets (call after loadMeta: the constraints come from GET /meta) */
 export function optionsFieldset(prefix = 'options') {
   const p = (n) => `${prefix}.${n}`;
-  const speedHint = (what) => `${what}; blank = no bound`;
   return [
     h('fieldset', h('legend', 'MPC horizons and solver'),
       h('div.fields',
@@ -73,11 +88,7 @@ export function optionsFieldset(prefix = 'options') {
         field({ name: p('max_cpu_s'), label: 'CPU time per window', unitText: 's', placeholder: '180', min: 1, step: 1, hint: 'default 180 s' }),
         field({ name: p('max_total_s'), label: 'Wall-time budget', unitText: 's', placeholder: 'none', min: 1, step: 1, hint: 'default none' }))),
     h('fieldset', h('legend', 'Operational constraints'),
-      h('div.fields',
-        field({ name: p('constraints.hold_steps'), label: 'Hold length H', unitText: 'steps', placeholder: 'none', min: 1, step: 1, hint: 'a limit stays constant for H steps; default none' }),
-        field({ name: p('constraints.min_speed_limit_kmh'), label: 'Lowest speed limit', kind: 'speed', placeholder: '0', min: 0, step: 1, hint: 'default 0' }),
-        field({ name: p('constraints.max_spatial_step_kmh'), label: 'Largest change between adjacent segments', kind: 'speed', placeholder: 'none', min: 0, step: 1, hint: speedHint('|u(l) − u(l+1)|') }),
-        field({ name: p('constraints.max_temporal_step_kmh'), label: 'Largest change per step', kind: 'speed', placeholder: 'none', min: 0, step: 1, hint: speedHint('|u(t) − u(t+1)|') }))),
+      h('div.fields', speedLimitSettings().map((st) => settingField(p, st)))),
     controllersFieldset(p),
   ];
 }
@@ -101,9 +112,9 @@ export function readOptions(form, prefix = 'options') {
     const v = valueOf(form, `${prefix}.${k}`);
     if (v !== undefined) o[k] = v;
   }
-  for (const k of ['hold_steps', 'min_speed_limit_kmh', 'max_spatial_step_kmh', 'max_temporal_step_kmh']) {
-    const v = valueOf(form, `${prefix}.constraints.${k}`);
-    if (v !== undefined) c[k] = typeof v === 'number' && k !== 'hold_steps' ? Math.round(v * 1000) / 1000 : v;
+  for (const st of speedLimitSettings()) {
+    const v = valueOf(form, `${prefix}.constraints.${st.field}`);
+    if (v !== undefined) c[st.field] = typeof v === 'number' && st.type === 'float' ? Math.round(v * 1000) / 1000 : v;
   }
   if (Object.keys(c).length) o.constraints = c;
   const chosen = [...form.querySelectorAll(`input[name="${prefix}.controllers"]:checked`)].map((el) => el.value);

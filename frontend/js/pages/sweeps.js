@@ -8,6 +8,7 @@ import { loadFigure, drawFigure } from '../components/plots.js';
 import { sortableTable } from '../components/table.js';
 import { items as errItems, markFields, errorBox } from '../components/errors.js';
 import { field, optionsFieldset, readOptions } from '../components/options-form.js';
+import { loadMeta } from '../meta.js';
 
 const PARAMS = {
   peak_demand_veh_h: { label: 'Peak demand', kind: null, unitText: 'veh/h', example: [4500, 5000, 5500, 6000] },
@@ -47,7 +48,7 @@ export async function list(root, ctx) {
   }));
 
   // the form
-  const { items: corridors } = await get('corridors', { signal: ctx.signal, query: { limit: 1000 } });
+  const [{ items: corridors }] = await Promise.all([get('corridors', { signal: ctx.signal, query: { limit: 1000 } }), loadMeta()]);
   const scenarioOptions = [['builtin', 'Built-in synthetic bottleneck']];
   for (const c of corridors) {
     const { items: sc } = await get(`corridors/${c.id}/scenarios`, { signal: ctx.signal, query: { limit: 1000 } });
