@@ -64,6 +64,13 @@ def test_the_form_is_built_from_meta(page: Any, server: Server) -> None:
     assert options["shoulder_lane"] == {"open_share": 3}
 
 
+def test_the_corridor_upload_accepts_the_formats_of_meta(page: Any, server: Server) -> None:
+    real = httpx.get(f"{server.base}/api/v1/meta", timeout=30).json()
+    page.goto("/#/corridors")
+    accept = page.get_attribute('input[type=file][name=file]', "accept")
+    assert accept == ",".join(f["extension"] for f in real["formats"]["corridor"]) == ".json,.csv"
+
+
 def test_the_real_meta_runs_an_analysis(page: Any, server: Server) -> None:
     """Without interception: the lists of the service, a short VSL analysis minimising CO2 from the form."""
     page.goto("/#/new")

@@ -9,6 +9,7 @@ import { schematic, describe } from '../components/schematic.js';
 import { items, locate, errorBox } from '../components/errors.js';
 import { observedForm } from '../components/observed-form.js';
 import { stationForm } from '../components/station-form.js';
+import { loadMeta, meta } from '../meta.js';
 
 // ---- segment table (preview and corridor page) ----
 
@@ -91,6 +92,7 @@ function schematicBlock(def, ramps) {
 
 export async function list(root, ctx) {
   ctx.setTitle('Corridors');
+  await loadMeta();  // the corridor formats the upload accepts
   root.append(h('h1', 'Corridors'));
   const grid = h('div.grid.wide-left');
   const listPanel = h('section.panel', { 'aria-labelledby': 'corr-list-h' }, h('h2#corr-list-h', 'Stored corridors'));
@@ -123,7 +125,7 @@ export async function list(root, ctx) {
 
   // upload form
   const fileId = newId('file');
-  const fileInput = h('input', { type: 'file', id: fileId, name: 'file', accept: '.json,.csv,application/json,text/csv', multiple: true, 'aria-describedby': `${fileId}-hint` });
+  const fileInput = h('input', { type: 'file', id: fileId, name: 'file', accept: meta().formats.corridor.map((f) => f.extension).join(','), multiple: true, 'aria-describedby': `${fileId}-hint` });
   const status = h('div', { 'aria-live': 'polite' });
   const submit = h('button', { type: 'submit', disabled: true }, 'Upload corridor');
   const form = h('form', { novalidate: true },
