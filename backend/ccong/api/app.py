@@ -26,6 +26,7 @@ from ccong.api.routes import (
     corridors,
     evaluations,
     health,
+    meta,
     stations,
     studies,
     sweeps,
@@ -44,7 +45,7 @@ log = logging.getLogger("ccong.api")
 API_PREFIX = "/api/v1"
 #: every resource's router, served under API_PREFIX in this order (the order of the OpenAPI document's paths)
 RESOURCE_ROUTERS = [corridors.router, analyses.router, sweeps.router, charts.router, evaluations.router,
-                    stations.router, studies.router, admin.router, webhooks.router]
+                    stations.router, studies.router, admin.router, webhooks.router, meta.router]
 
 
 @asynccontextmanager

@@ -10,6 +10,7 @@ import { loadFigure } from '../components/plots.js';
 import { sortableTable } from '../components/table.js';
 import { items as errItems, markFields, errorBox } from '../components/errors.js';
 import { optionsFieldset, readOptions } from '../components/options-form.js';
+import { loadMeta } from '../meta.js';
 
 const pct = (x, d = 0) => (x === null || x === undefined ? '–' : `${fmt(x * 100, d)} %`);
 // a study with an ensemble (options.ensemble >= 2): the day's CC with its band over the kept fits (issue 29)
@@ -27,7 +28,7 @@ export async function list(root, ctx) {
   const formPanel = h('section.panel', { 'aria-labelledby': 'stn-h', dataset: { testid: 'study-upload' } }, h('h2#stn-h', 'New study'));
   grid.append(listPanel, formPanel);
   root.append(grid);
-  const { items } = await get('studies', { signal: ctx.signal, query: { limit: 1000 } });
+  const [{ items }] = await Promise.all([get('studies', { signal: ctx.signal, query: { limit: 1000 } }), loadMeta()]);
   listPanel.append(sortableTable({
     rows: items,
     sort: { key: 'created_at', dir: 'descending' },
