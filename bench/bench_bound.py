@@ -38,12 +38,12 @@ def parse_peaks(text: str) -> list[float]:
 
 
 def run(job: dict[str, Any]) -> dict[str, Any]:
+    from ccong.analysis.engine import run_analysis
+    from ccong.analysis.options import AnalysisOptions
     from ccong.builtin import synthetic_bottleneck
-    from ccong.engine import run_analysis
-    from ccong.options import AnalysisOptions
 
     if job["scenario"] == "i24":
-        from ccong.calibrate import scenario_from_observed
+        from ccong.calibration.fit import scenario_from_observed
 
         scenario, _ = scenario_from_observed(I24, I24_PARAMS)
     else:

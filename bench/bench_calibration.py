@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ccong.calibrate import (
+from ccong.calibration.fit import (
     PARAM_NAMES,
     CalibrationOptions,
     calibrate,

@@ -14,9 +14,9 @@ from __future__ import annotations
 import argparse
 import time
 
+from ccong.analysis.engine import run_analysis
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import run_analysis
-from ccong.options import AnalysisOptions, ConstraintOptions
 
 
 def main() -> None:

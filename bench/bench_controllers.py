@@ -16,10 +16,10 @@ import argparse
 import itertools
 import time
 
+from ccong.analysis.engine import run_analysis, simulate_plan
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions
 from ccong.builtin import synthetic_bottleneck
 from ccong.controllers import MTFC, PostingRules, controllers_report, evaluate_plan, run_closed_loop
-from ccong.engine import run_analysis, simulate_plan
-from ccong.options import AnalysisOptions, ConstraintOptions
 from ccong.scenario import Scenario
 
 I24_DIR = "/work/shared/data/i24-westbound-2022-11-30"
@@ -98,7 +98,7 @@ def main() -> None:
     for peak in [float(x) for x in args.peaks.split(",") if x.strip()]:
         table(f"synthetic bottleneck, peak {peak:g} veh/h", synthetic_bottleneck(peak), args.constrained_mpc)
     if args.i24:
-        from ccong.calibrate import scenario_from_observed
+        from ccong.calibration.fit import scenario_from_observed
 
         scenario, _ = scenario_from_observed(I24_DIR, I24_PARAMS)
         table("I-24 westbound 2022-11-30", scenario, args.constrained_mpc)

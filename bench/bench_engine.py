@@ -28,9 +28,9 @@ from typing import Any
 
 def child(args: argparse.Namespace) -> None:
     os.environ["CCONG_SOLVER_PROFILE"] = args.profile
+    from ccong.analysis.engine import run_analysis
+    from ccong.analysis.options import AnalysisOptions, ConstraintOptions
     from ccong.builtin import synthetic_bottleneck
-    from ccong.engine import run_analysis
-    from ccong.options import AnalysisOptions, ConstraintOptions
 
     constraints = ConstraintOptions(
         max_spatial_step_kmh=args.spatial if args.spatial >= 0 else None,

@@ -29,10 +29,10 @@ def _cpu() -> float:
 
 
 def bench(obs: Any, k: int, workers: int, holdout: float, mpc_on: str) -> dict[str, Any]:
+    from ccong.analysis.ensemble_run import run_members
+    from ccong.analysis.options import AnalysisOptions
     from ccong.calibration.ensemble import calibrate_ensemble
-    from ccong.ensemble_run import run_members
     from ccong.io.params import CalibratedParams
-    from ccong.options import AnalysisOptions
 
     c0, t0 = _cpu(), time.perf_counter()
     doc = calibrate_ensemble(obs, k, holdout=holdout, workers=workers)

@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from ccong.analysis.engine import make_solver
+from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import make_solver
 from ccong.optimize import casadi_backend, mpc
 from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.window import WindowProblem
-from ccong.options import AnalysisOptions, SolverLimits
 
 TIMING_LINES = {
     "StdAugSystemSolverMultiSolve": "augmented system (linear solver and its assembly)",

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 I24 = ROOT.parent / "shared" / "data" / "i24-westbound-2022-11-30"
 I24_PARAMS = ROOT / "examples" / "i24-2022-11-30-params.json"
 
-#: sweep -> (ccong.sweeps.CONSTRAINTS key, values, unit); holds in steps of 10 s
+#: sweep -> (ccong.analysis.sweeps.CONSTRAINTS key, values, unit); holds in steps of 10 s
 SWEEPS: dict[str, tuple[str, list[float], str]] = {
     "hold": ("hold", [1, 6, 12, 30], "steps of 10 s"),
     "min-speed": ("min-speed", [0, 30, 50, 70, 90], "km/h"),
@@ -47,9 +47,9 @@ PAPER = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ccong import sweeps
-    from ccong.calibrate import scenario_from_observed
-    from ccong.options import AnalysisOptions
+    from ccong.analysis import sweeps
+    from ccong.analysis.options import AnalysisOptions
+    from ccong.calibration.fit import scenario_from_observed
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--workers", type=int, default=2)

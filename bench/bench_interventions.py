@@ -37,7 +37,7 @@ def scenarios(names: list[str], steps: int | None) -> dict[str, tuple[Any, float
     if "merge" in names:
         out["synthetic-merge"] = (synthetic_merge(1200.0, steps or 720), MERGE_RAMP_STORAGE_VEH)
     if "i24" in names:
-        from ccong.calibrate import scenario_from_observed
+        from ccong.calibration.fit import scenario_from_observed
 
         s, _ = scenario_from_observed(I24, I24_PARAMS)
         out["I-24 11/30"] = (s.with_ramp_capacity(I24_RAMP_CAPACITY_VEH_H), I24_MAX_QUEUE_VEH)
@@ -45,8 +45,8 @@ def scenarios(names: list[str], steps: int | None) -> dict[str, tuple[Any, float
 
 
 def jobs(names: list[str], steps: int | None) -> list[dict[str, Any]]:
-    from ccong import sweeps
-    from ccong.options import AnalysisOptions, RampMeteringOptions
+    from ccong.analysis import sweeps
+    from ccong.analysis.options import AnalysisOptions, RampMeteringOptions
 
     out = []
     for label, (scenario, queue) in scenarios(names, steps).items():
@@ -61,8 +61,8 @@ def jobs(names: list[str], steps: int | None) -> list[dict[str, Any]]:
 
 
 def run(job: dict[str, Any]) -> dict[str, Any]:
-    from ccong.engine import run_analysis
-    from ccong.options import AnalysisOptions
+    from ccong.analysis.engine import run_analysis
+    from ccong.analysis.options import AnalysisOptions
     from ccong.scenario import Scenario
 
     t0, cpu0 = time.perf_counter(), time.process_time()
@@ -82,8 +82,8 @@ def reported(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Each run's row as ``ccong run`` reports it with ``candidate_plans = "auto"``: the best plan by the
     objective among the runs ``candidate_specs`` names for its options (a run without rm ignores the queue
     limit). Adds ``own_cc``/``own_objective_share`` (the run's own MPC) and ``plan_from``."""
-    from ccong.candidate_plans import candidate_specs
-    from ccong.options import AnalysisOptions, RampMeteringOptions
+    from ccong.analysis.candidate_plans import candidate_specs
+    from ccong.analysis.options import AnalysisOptions, RampMeteringOptions
 
     def find(scenario: str, interventions: tuple[str, ...], measure: str, queue: Any) -> dict[str, Any]:
         q = queue if "rm" in interventions else None

@@ -25,13 +25,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.builtin import synthetic_bottleneck
-from ccong.controls import interventions_of
+from ccong.interventions import interventions_of
 from ccong.model.simulate import simulate
 from ccong.optimize.casadi_backend import one_step_function, set_blas_threads
 from ccong.optimize.ipopt import ipopt_options, objective_scale
 from ccong.optimize.window_controls import window_controls
-from ccong.options import AnalysisOptions, SolverLimits
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_floor import state_at  # noqa: E402

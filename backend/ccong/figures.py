@@ -14,7 +14,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from ccong.result import AnalysisResult
+from ccong.analysis.result import AnalysisResult
 from ccong.units import units as units_of
 
 #: red = slow, green = free flow
@@ -129,7 +129,7 @@ def _controlled_title(result: AnalysisResult) -> str:
 def _kind_text(name: Any, attr: str) -> str:
     """A control kind's ``phrase`` or ``short`` by its key (the name itself, upper-cased for ``short``,
     for a kind this version does not know)."""
-    from ccong.controls import CONTROLS
+    from ccong.interventions import CONTROLS
 
     kind = CONTROLS.get(str(name))
     if kind is not None:
@@ -154,7 +154,7 @@ def speed_limits(result: AnalysisResult, units: str = "metric") -> go.Figure:
 
 
 def _constraint_axes() -> dict[str, tuple[str, bool]]:
-    from ccong.controls import CONTROLS
+    from ccong.interventions import CONTROLS
 
     return {kind.option_path(o): (o.axis, o.unit == "km/h") for kind in CONTROLS.values() for o in kind.settings}
 
@@ -321,7 +321,7 @@ def _realized_traces(fig: go.Figure, points: list[dict[str, Any]]) -> list[float
 
 def plan_time_space(panels: list[tuple[str, np.ndarray]], geometry: Any, title: str, units: str = "metric") -> go.Figure:
     """Speed fields side by side on one colour scale (without control | an agency's plan | the MPC's):
-    ``panels`` = (title, (T+1, n) km/h) pairs, ``geometry`` a :class:`ccong.result.Geometry`."""
+    ``panels`` = (title, (T+1, n) km/h) pairs, ``geometry`` a :class:`ccong.analysis.result.Geometry`."""
     shell = AnalysisResult(summary={}, windows=[], fields={"speed_uncontrolled": panels[0][1]}, geometry=geometry)
     fig = _speed_panels(panels, shell, units)
     fig.update_layout(title=title, height=480)
@@ -333,7 +333,7 @@ def plan_time_space(panels: list[tuple[str, np.ndarray]], geometry: Any, title: 
 
 def has_figure(name: str, result: AnalysisResult) -> bool:
     """Whether ``name`` has something to draw for this result (the CLI writes only those)."""
-    from ccong.controls import CONTROLS
+    from ccong.interventions import CONTROLS
 
     if name == "control-fields":
         return any(kind.field in result.fields for kind in _kinds_of(result))
@@ -347,7 +347,7 @@ def has_figure(name: str, result: AnalysisResult) -> bool:
 
 def _kinds_of(result: AnalysisResult) -> list[Any]:
     """The control kinds of the analysis (its ``interventions``; speed limits for an older result)."""
-    from ccong.controls import CONTROLS, interventions_of
+    from ccong.interventions import CONTROLS, interventions_of
 
     names = result.summary.get("interventions") or ["vsl"]
     try:

@@ -7,11 +7,11 @@ import pytest
 from fastapi.testclient import TestClient
 
 from ccong import figures
-from ccong.controls import CONTROLS
+from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.sweeps import CONSTRAINTS
+from ccong.interventions import CONTROLS
 from ccong.io.formats import ARRAY_FORMATS, CORRIDOR_FORMATS, SOURCE_FORMATS
 from ccong.measures import MEASURES
-from ccong.options import AnalysisOptions
-from ccong.sweeps import CONSTRAINTS
 
 pytestmark = pytest.mark.service
 

@@ -9,7 +9,7 @@ import pytest
 from ccong_testkit.observed import parts, truncated_i24
 from fastapi.testclient import TestClient
 
-from ccong.calibrate import fit_report
+from ccong.calibration.fit import fit_report
 from ccong.io.observed import load_observed
 from ccong.io.params import load_params
 

@@ -18,11 +18,11 @@ from ccong_testkit.observed import SMALL, parts, truncated_i24, zip_bytes
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
-from ccong.calibrate import scenario_from_observed
+from ccong.analysis.result import arrays_from_npz
+from ccong.calibration.fit import scenario_from_observed
 from ccong.db.models import Corridor, ScenarioObserved, ScenarioRow
 from ccong.db.session import session_scope
 from ccong.jobs.runner import run_job
-from ccong.result import arrays_from_npz
 from ccong.settings import Settings
 
 pytestmark = pytest.mark.service
@@ -229,9 +229,9 @@ def test_an_archive_that_unpacks_past_the_upload_limit_is_refused(
 def test_an_analysis_of_an_observed_scenario_has_the_observed_fields_and_panel(
     client: TestClient, api_settings: Settings, day: tuple[Path, Path]
 ) -> None:
-    from ccong.engine import run_analysis
-    from ccong.options import AnalysisOptions
-    from ccong.planner_metrics import planner_metrics
+    from ccong.analysis.engine import run_analysis
+    from ccong.analysis.options import AnalysisOptions
+    from ccong.analysis.planner_metrics import planner_metrics
 
     fields, params = day
     corridor = client.post("/api/v1/corridors", files=[*parts(fields), params_part(params)]).json()

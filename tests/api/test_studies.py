@@ -19,12 +19,12 @@ from ccong_testkit.study_days import STUDY_DAYS, make_day
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.api.schemas.corridors import CORRIDOR_FIELDS
 from ccong.builtin import synthetic_bottleneck
 from ccong.db.models import Analysis, ScenarioRow, Study, StudyDayInput
 from ccong.db.session import session_scope
 from ccong.jobs.runner import run_job
-from ccong.options import AnalysisOptions
 from ccong.settings import Settings
 from ccong.study.days import day_from_folder
 from ccong.study.run import StudyOptions, run_study

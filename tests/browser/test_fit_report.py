@@ -11,7 +11,7 @@ import pytest
 from ccong_testkit.browser import Server, shot
 from ccong_testkit.observed import truncated_i24
 
-from ccong.calibrate import fit_report
+from ccong.calibration.fit import fit_report
 from ccong.io.observed import load_observed
 from ccong.io.params import load_params
 

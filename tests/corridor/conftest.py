@@ -83,7 +83,7 @@ def edge_fit(obs: ObservedFields, truth: dict[str, np.ndarray]) -> CalibratedPar
     on the exact model: near half the 10 s step the explicit speed update barely damps, so the fit runs but
     small changes of many parameters make it oscillate until a cell empties (found by bisection, so it holds
     whatever floor or detail of the model moves the edge: 6.25 s without a speed floor, 6.15 s with 7 km/h)."""
-    from ccong.calibrate import simulate_observed
+    from ccong.calibration.fit import simulate_observed
     from ccong.io.errors import DataFormatError
 
     def runs(tau: float) -> bool:

@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ccong.calibrate import CalibrationOptions, calibrate
+from ccong.calibration.fit import CalibrationOptions, calibrate
 from ccong.calibration.nlp import build_nlp
 from ccong.io.observed import ObservedFields
 

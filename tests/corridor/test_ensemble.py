@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from ccong_testkit.observed import truncated_i24
 
-from ccong.calibrate import CalibrationOptions, calibrate
+from ccong.analysis.ensemble_run import critical_r, spread_drivers
 from ccong.calibration.ensemble import ERROR_GOALS, load_ensemble, meets_goals, member_specs, random_start
+from ccong.calibration.fit import CalibrationOptions, calibrate
 from ccong.calibration.options import PARAM_NAMES, CalibrationBounds
 from ccong.cli import main
-from ccong.ensemble_run import critical_r, spread_drivers
 from ccong.io.observed import ObservedFields, save_observed
 from ccong.io.params import CalibratedParams, load_params
 

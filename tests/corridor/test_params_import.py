@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ccong.calibrate import fit_report, scenario_from_fields, simulate_observed
+from ccong.calibration.fit import fit_report, scenario_from_fields, simulate_observed
 from ccong.io.errors import DataFormatError
 from ccong.io.metanet_calibration import clip_to_cfl, load_results_folder
 from ccong.io.observed import ObservedFields
@@ -142,7 +142,7 @@ def test_a_diverging_parameter_set_names_the_segment_and_step(
 def test_first_step_starts_the_model_after_the_warm_up_with_series_counted_from_row_0(
     synthetic: tuple[ObservedFields, dict[str, np.ndarray]]
 ) -> None:
-    from ccong.calibrate import observed_rows, warmup_rows
+    from ccong.calibration.fit import observed_rows, warmup_rows
 
     obs, truth = synthetic
     T, first = obs.steps, 5

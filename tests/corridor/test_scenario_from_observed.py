@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ccong.calibrate import scenario_from_observed
+from ccong.analysis.planner_metrics import phed_threshold_kmh, planner_metrics
+from ccong.calibration.fit import scenario_from_observed
 from ccong.io.errors import DataFormatError
 from ccong.model.simulate import simulate
-from ccong.planner_metrics import phed_threshold_kmh, planner_metrics
 from ccong.units import KM_PER_MI
 
 from .conftest import EXAMPLES, I24
@@ -99,8 +99,8 @@ def test_phed_threshold_floor() -> None:
 
 def test_hand_written_params_run_the_engine() -> None:
     """The hand-written parameter file through the MPC engine (skipped until the engine exists)."""
-    engine = pytest.importorskip("ccong.engine")
-    from ccong.options import AnalysisOptions
+    engine = pytest.importorskip("ccong.analysis.engine")
+    from ccong.analysis.options import AnalysisOptions
 
     scenario, observed = scenario_from_observed(EXAMPLES / "observed-small", EXAMPLES / "observed-small" / "params.json")
     result = engine.run_analysis(scenario, AnalysisOptions(np=10, nc=5), progress=lambda _p: None,

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ccong.calibrate import CalibrationOptions, calibrate, fit_report, simulate_observed
+from ccong.calibration.fit import CalibrationOptions, calibrate, fit_report, simulate_observed
 from ccong.calibration.options import PARAM_NAMES
 from ccong.calibration.stability import OFF_RAMP, ON_RAMP, stability
 from ccong.io.errors import DataFormatError

@@ -10,8 +10,8 @@ import pytest
 from ccong_testkit.egress import Server
 from ccong_testkit.service import SHORT_OPTIONS, SHORT_STEPS, poll_analysis, start_server, wait_for
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.builtin import synthetic_bottleneck
-from ccong.options import AnalysisOptions
 
 pytestmark = pytest.mark.service
 
@@ -39,7 +39,7 @@ def test_embedded_default_on_sqlite(tmp_path: Path) -> None:
         server.stop()
     assert "no API keys" in server.log()
 
-    from ccong.engine import run_analysis
+    from ccong.analysis.engine import run_analysis
 
     direct = run_analysis(synthetic_bottleneck(5500, steps=SHORT_STEPS), AnalysisOptions(**SHORT_OPTIONS))
     assert a["result"]["controllable_congestion"] == direct.summary["controllable_congestion"]

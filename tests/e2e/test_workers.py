@@ -26,10 +26,10 @@ from ccong_testkit.service import (
 )
 from sqlalchemy import func, select
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.builtin import synthetic_bottleneck
 from ccong.db.models import Analysis, AnalysisFigureRow, AnalysisResultRow
 from ccong.db.session import session_scope
-from ccong.options import AnalysisOptions
 
 pytestmark = pytest.mark.service
 
@@ -88,7 +88,7 @@ def test_builtin_analysis_through_http_and_a_celery_worker(
         assert all(body == on_request[name] for name, _, body in stored)
         assert fig.content == on_request["time-space"]
         # the service's answer is the engine's answer
-        from ccong.engine import run_analysis
+        from ccong.analysis.engine import run_analysis
 
         direct = run_analysis(synthetic_bottleneck(5500, steps=SHORT_STEPS), AnalysisOptions(**SHORT_OPTIONS))
         assert a["result"]["controllable_congestion"] == direct.summary["controllable_congestion"]

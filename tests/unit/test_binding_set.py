@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ccong.analysis.engine import run_analysis
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import run_analysis
 from ccong.model import simulate
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize.casadi_backend import CasadiWindowSolver
@@ -16,7 +17,6 @@ from ccong.optimize.formulation import next_pattern
 from ccong.optimize.pyomo_backend import PyomoWindowSolver
 from ccong.optimize.relaxed_start import relaxed_start
 from ccong.optimize.window import WindowProblem, make_start, window_objective_exact
-from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.scenario import Scenario
 
 CONSTRAINED = ConstraintOptions(max_spatial_step_kmh=10.0, max_temporal_step_kmh=5.0)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ccong.sweeps import ROW_KEYS
+from ccong.analysis.sweeps import ROW_KEYS
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 RUN_KEYS = {
@@ -70,7 +70,7 @@ def test_sweep_and_sensitivity_write_tables_and_figures(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     rows = json.loads((tmp_path / "sweep" / "sweep.json").read_text())
     assert [r["peak_demand_veh_h"] for r in rows] == [5500.0, 5600.0]
-    assert list(rows[0]) == ["peak_demand_veh_h", *ROW_KEYS]  # the columns of ccong.sweeps.SWEEP_COLUMNS
+    assert list(rows[0]) == ["peak_demand_veh_h", *ROW_KEYS]  # the columns of ccong.analysis.sweeps.SWEEP_COLUMNS
     assert (tmp_path / "sweep" / "delay-bars.html").exists() and (tmp_path / "sweep" / "sweep.csv").exists()
     proc = ccong("sensitivity", "synthetic-bottleneck", "--steps", "30", "--np", "10", "--constraint", "min-speed",
                  "--values", "0,60", "--workers", "2", "--units", "us", "--out", str(tmp_path / "sens"))
@@ -143,7 +143,7 @@ def test_the_parser_lists_every_command_and_the_sweep_and_study_pools_need_no_cl
 
     commands = build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
     assert {"run", "simulate", "sweep", "sensitivity", "study", "serve", "agency", "fields", "calibrate"} <= set(commands)
-    probe = ("import sys, ccong.sweeps, ccong.study.run, ccong.study.report; "
+    probe = ("import sys, ccong.analysis.sweeps, ccong.study.run, ccong.study.report; "
              "print(sorted(m for m in sys.modules if m == 'ccong.cli' or m.startswith('ccong.cli.')))")
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr

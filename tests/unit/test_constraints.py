@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from ccong.engine import run_analysis
-from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.analysis.engine import run_analysis
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions
 from ccong.scenario import Scenario
 
 SHORT = {"np": 20, "nc": 5}

@@ -13,6 +13,8 @@ import pytest
 from ccong_testkit.scenarios import jammed
 from pydantic import ValidationError
 
+from ccong.analysis.engine import run_analysis, simulate_plan
+from ccong.analysis.options import BLANK_KMH, AnalysisOptions, ConstraintOptions
 from ccong.controllers import (
     CONTROLLERS,
     PostingRules,
@@ -23,9 +25,7 @@ from ccong.controllers import (
     run_controller,
 )
 from ccong.controllers.bottleneck import bottleneck_segment
-from ccong.engine import run_analysis, simulate_plan
 from ccong.optimize.constraints import violations
-from ccong.options import BLANK_KMH, AnalysisOptions, ConstraintOptions
 from ccong.scenario import Scenario
 from ccong.units import KM_PER_MI
 

@@ -182,8 +182,8 @@ def test_the_floors_use_the_vehicles_of_the_free_flow_tts() -> None:
 
 
 def test_the_floor_is_below_the_uncontrolled_bottleneck_at_peak_5500() -> None:
+    from ccong.analysis.engine import simulate_plan
     from ccong.builtin import synthetic_bottleneck
-    from ccong.engine import simulate_plan
 
     scenario = synthetic_bottleneck(5500)
     p, exo = scenario.params, scenario.exogenous
@@ -208,8 +208,8 @@ def test_holding_vehicles_back_does_not_lower_the_measure_for_free() -> None:
     rest of their trips is charged, so the measure does not reward it as the road-only sum does."""
     import numpy as np
 
+    from ccong.analysis.engine import simulate_plan
     from ccong.builtin import synthetic_merge
-    from ccong.engine import simulate_plan
     from ccong.model.metanet import RAMP_RATE
 
     s = synthetic_merge(steps=120)

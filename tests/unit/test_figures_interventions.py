@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from ccong import figures
+from ccong.analysis.engine import run_analysis
+from ccong.analysis.options import AnalysisOptions, RampMeteringOptions
+from ccong.analysis.result import AnalysisResult
 from ccong.builtin import synthetic_merge
-from ccong.controls import CONTROLS
-from ccong.engine import run_analysis
-from ccong.options import AnalysisOptions, RampMeteringOptions
-from ccong.result import AnalysisResult
+from ccong.interventions import CONTROLS
 from ccong.units import KM_PER_MI
 
 MAX_QUEUE_VEH = 15.0

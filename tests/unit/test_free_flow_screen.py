@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ccong.analysis.engine import run_analysis
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import run_analysis
 from ccong.model import simulate
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize import casadi_backend
@@ -16,7 +17,6 @@ from ccong.optimize.feasibility import feasible_plan
 from ccong.optimize.ipopt import PROFILE_ENV
 from ccong.optimize.mpc import _solve_window, free_flow_window, rules_shape_least_control, screens_free_flow
 from ccong.optimize.window import WindowProblem
-from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 
 
 def _window(t0: int, options: AnalysisOptions | None = None, steps: int = 40) -> WindowProblem:

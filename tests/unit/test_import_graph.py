@@ -82,7 +82,7 @@ def test_the_checker_finds_a_cycle() -> None:
 
 def test_no_import_cycle() -> None:
     graph = _imports()
-    assert "ccong.engine" in graph and "ccong.optimize.mpc" in graph
+    assert "ccong.analysis.engine" in graph and "ccong.optimize.mpc" in graph
     assert _cycles(graph) == []
 
 
@@ -93,7 +93,7 @@ def test_the_engine_imports_nothing_of_the_service() -> None:
         return (module.split(".") + [""])[1]
 
     engine = [m for m in graph
-              if part(m) in {"model", "optimize", "controls", "measures", "engine", "plant", "study"}]
+              if part(m) in {"model", "optimize", "interventions", "measures", "analysis", "calibration", "study"}]
     assert len(engine) > 10
     for module in engine:
         service = {d for d in graph[module] if part(d) in {"api", "db", "jobs"}}
@@ -192,30 +192,30 @@ def test_schemas_import_no_services_or_routes() -> None:
 
 
 # ---- layers: "package X imports nothing of package Y" (issue 32, section 2) --------------------------------
-# A package is the name after ``ccong.``: ``io`` holds ccong.io.*, ``options`` the root module ccong.options.
+# A layer is a dotted name below ``ccong.``: ``io`` holds ccong.io.*, ``analysis.options`` the module ccong.analysis.options.
 # A rule holds through other modules too: X may not reach Y by any chain of imports. One rule a line.
 
 LAYERS = [
     ("io", "calibration"),  # the calibration reads observed data through io, never the other way round
-    ("options", "optimize"),  # the options (solver limits included) sit below the optimizer ...
-    ("options", "controllers"),  # ... and below the controllers (posting rules, controller names)
+    ("analysis.options", "optimize"),  # the options (solver limits included) sit below the optimizer ...
+    ("analysis.options", "controllers"),  # ... and below the controllers (posting rules, controller names)
 ]
 
 
-def _package(module: str) -> str:
-    return (module.split(".") + [""])[1]
+def _in(module: str, layer: str) -> bool:
+    return module == f"ccong.{layer}" or module.startswith(f"ccong.{layer}.")
 
 
 def _reaches(graph: dict[str, set[str]], package: str, forbidden: str) -> list[list[str]]:
     """One import chain from a module of ``package`` to each module of ``forbidden`` it reaches (breadth
     first, so each chain is a shortest one); [] when it reaches none."""
-    start = sorted(m for m in graph if _package(m) == package)
+    start = sorted(m for m in graph if _in(m, package))
     parent: dict[str, str | None] = {m: None for m in start}
     queue = list(start)
     chains = []
     while queue:
         module = queue.pop(0)
-        if _package(module) == forbidden:
+        if _in(module, forbidden):
             chain = [module]
             while (up := parent[chain[-1]]) is not None:
                 chain.append(up)
@@ -230,21 +230,21 @@ def _reaches(graph: dict[str, set[str]], package: str, forbidden: str) -> list[l
 
 def test_the_layer_check_finds_a_violation() -> None:
     graph = {"ccong.io.a": {"ccong.scenario"}, "ccong.scenario": {"ccong.calibration.fit"},
-             "ccong.calibration.fit": {"ccong.io.a"}, "ccong.options": set()}
+             "ccong.calibration.fit": {"ccong.io.a"}, "ccong.analysis.options": set()}
     assert _reaches(graph, "io", "calibration") == [["ccong.io.a", "ccong.scenario", "ccong.calibration.fit"]]
-    assert _reaches(graph, "options", "calibration") == []
+    assert _reaches(graph, "analysis.options", "calibration") == []
 
 
 @pytest.mark.parametrize(("package", "forbidden"), LAYERS, ids=[f"{a}-not-{b}" for a, b in LAYERS])
 def test_layers(package: str, forbidden: str) -> None:
     graph = _imports()
-    assert any(_package(m) == package for m in graph), f"no module of {package!r}: a rule of a renamed package?"
-    assert any(_package(m) == forbidden for m in graph), f"no module of {forbidden!r}: a rule of a renamed package?"
+    assert any(_in(m, package) for m in graph), f"no module of {package!r}: a rule of a renamed package?"
+    assert any(_in(m, forbidden) for m in graph), f"no module of {forbidden!r}: a rule of a renamed package?"
     assert _reaches(graph, package, forbidden) == [], f"{package} imports {forbidden}"
 
 
 #: modules that loop over the control registry (issue 32): none names a kind's model input or key
-KIND_FREE = ("ccong/engine.py", "ccong/figures.py", "ccong/sweeps.py", "ccong/cli", "ccong/api/routes/analyses.py",
+KIND_FREE = ("ccong/analysis/engine.py", "ccong/figures.py", "ccong/analysis/sweeps.py", "ccong/cli", "ccong/api/routes/analyses.py",
              "ccong/optimize/window_controls.py", "ccong/optimize/feasibility.py", "ccong/optimize/casadi_backend.py",
              "ccong/optimize/pyomo_backend.py")
 KIND_NAMES = {"SPEED_LIMIT", "RAMP_RATE", "SPEED_LIMITS", "RAMP_METERING"}

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+from ccong.analysis.engine import metrics_of, simulate_plan
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import metrics_of, simulate_plan
 from ccong.model import EXACT, SMOOTH, simulate, smooth_min, vehicle_balance
 from ccong.model.metanet import SPEED_LIMIT, V_MIN_KMH
 from ccong.model.ops import SMOOTH_EPS, smooth_max
@@ -113,7 +113,7 @@ def test_unstable_parameters_warn_and_diverging_runs_are_refused() -> None:
 
 
 def test_freeflow_time_counts_the_segments_each_vehicle_drives() -> None:
-    from ccong.metrics import freeflow_tts_veh_h, vehicles_served
+    from ccong.analysis.metrics import freeflow_tts_veh_h, vehicles_served
 
     plain = synthetic_bottleneck(5500)
     p, exo = plain.params, plain.exogenous

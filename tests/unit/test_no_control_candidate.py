@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ccong.analysis.candidate_plans import NO_CONTROL, no_control_candidate
+from ccong.analysis.engine import simulate_plan
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions, RampMeteringOptions
 from ccong.builtin import synthetic_merge
-from ccong.candidate_plans import NO_CONTROL, no_control_candidate
-from ccong.controls import interventions_of
-from ccong.engine import simulate_plan
+from ccong.interventions import interventions_of
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize.constraints import violations
-from ccong.options import AnalysisOptions, ConstraintOptions, RampMeteringOptions
 
 
 def test_the_no_control_plan_obeys_every_rule_and_is_the_uncontrolled_run() -> None:

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ccong.analysis.engine import run_analysis, simulate_plan
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import run_analysis, simulate_plan
 from ccong.model import simulate
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize.casadi_backend import CasadiWindowSolver
@@ -14,7 +15,6 @@ from ccong.optimize.constraints import violations
 from ccong.optimize.mpc import FREE_FLOW_STATUS, run_mpc
 from ccong.optimize.pyomo_backend import PyomoWindowSolver
 from ccong.optimize.window import WindowProblem, WindowStart, make_start, window_objective_exact
-from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.scenario import Scenario
 
 
@@ -104,7 +104,7 @@ def test_applied_limits_stay_in_bounds() -> None:
 
 
 def test_the_time_budget_stops_the_run_between_windows() -> None:
-    from ccong.result import BudgetExceeded
+    from ccong.analysis.result import BudgetExceeded
 
     s = synthetic_bottleneck(5500, steps=200)
     with pytest.raises(BudgetExceeded, match="max_total_s"):

@@ -7,14 +7,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ccong.analysis.engine import run_analysis, simulate_plan
+from ccong.analysis.options import AnalysisOptions, RampMeteringOptions, SolverLimits
 from ccong.builtin import synthetic_merge
-from ccong.engine import run_analysis, simulate_plan
 from ccong.model import EXACT, SMOOTH, simulate, vehicle_balance
 from ccong.model.metanet import RAMP_RATE, SPEED_LIMIT
 from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.pyomo_backend import PyomoWindowSolver
 from ccong.optimize.window import WindowProblem, make_start, window_objective_exact
-from ccong.options import AnalysisOptions, RampMeteringOptions, SolverLimits
 from ccong.scenario import Scenario, ScenarioError
 
 
@@ -147,8 +147,8 @@ def test_a_time_budget_spent_after_the_own_mpc_skips_the_other_candidates(monkey
     import types
 
     import ccong.optimize.mpc as mpc
-    from ccong.candidate_plans import run_candidates
-    from ccong.engine import make_solver
+    from ccong.analysis.candidate_plans import run_candidates
+    from ccong.analysis.engine import make_solver
 
     s = synthetic_merge(steps=40)
     options = AnalysisOptions(np=10, nc=5, interventions=["vsl", "rm"])

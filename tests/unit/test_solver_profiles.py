@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 from ccong_testkit.scenarios import jammed
 
+from ccong.analysis.engine import run_analysis
+from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import run_analysis
 from ccong.model import simulate
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize import casadi_backend
 from ccong.optimize.casadi_backend import CasadiWindowSolver, set_blas_threads
 from ccong.optimize.ipopt import DEFAULT_SOLVER_PROFILE, PROFILE_ENV, SOLVER_PROFILES, solver_profile
 from ccong.optimize.window import WindowProblem, make_start, window_objective_exact
-from ccong.options import AnalysisOptions, SolverLimits
 
 
 def _congested_window(steps: int = 12, t0: int = 120) -> WindowProblem:

@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.io.observed import ObservedFields
-from ccong.options import AnalysisOptions
 from ccong.study.days import StudyDay
 from ccong.study.run import DayOutcome, StudyOptions, content_key
 from ccong.study.summary import ReportingPeriod, day_row, study_summary, the_pair, weighted_mean_cc
@@ -98,8 +98,8 @@ def test_the_content_key_follows_the_data_and_the_options_not_the_date() -> None
 def test_study_options_come_back_from_what_a_day_job_stores() -> None:
     import json
 
+    from ccong.analysis.options import AnalysisOptions
     from ccong.calibration.options import CalibrationBounds, CalibrationOptions
-    from ccong.options import AnalysisOptions
     from ccong.study.run import StudyOptions
 
     for options in (StudyOptions(), StudyOptions(analysis=AnalysisOptions(np=12, nc=4), ramp_capacity_veh_h=1500.0,

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import pytest
 
+from ccong.analysis.engine import run_analysis
+from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.builtin import synthetic_bottleneck
-from ccong.engine import run_analysis
 from ccong.optimize import mpc
 from ccong.optimize.casadi_backend import CasadiWindowSolver
 from ccong.optimize.window import WindowProblem
-from ccong.options import AnalysisOptions, SolverLimits
 
 OPTIONS = AnalysisOptions(np=10, nc=5)
 

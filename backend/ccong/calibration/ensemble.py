@@ -4,7 +4,7 @@ with its in-sample and hold-out errors and its stability (:mod:`ccong.calibratio
 One fit of I-24 11/30 lands in one local optimum; equally good fits (every error goal met) of the same
 day gave controllable congestion from 61.0 to 69.9 %. The ensemble makes that spread a result: the
 members *kept* are those that meet the error goals in sample (:data:`ERROR_GOALS`) and pass the
-stability check; an analysis runs its MPC on each of them (:mod:`ccong.ensemble_run`).
+stability check; an analysis runs its MPC on each of them (:mod:`ccong.analysis.ensemble_run`).
 
 Members (:func:`member_specs`): member 0 is the default calibration (``ccong calibrate`` as it ships);
 then the bound sets of the issue (tau >= 15 / 12 / 10 s, kappa >= 10 / 20 veh/km/lane) from the data
@@ -99,7 +99,7 @@ def meets_goals(errors: dict[str, Any], goals: dict[str, float] = ERROR_GOALS) -
 def fit_member(obs: ObservedFields, spec: MemberSpec, base: CalibrationOptions, holdout: float) -> dict[str, Any]:
     """One member's fit (in a worker process): its row (errors in sample and out of sample, stability,
     goals met, kept) and its parameters as ccong-params/1 JSON (None when the fit failed)."""
-    from ccong.calibrate import calibrate, calibrate_with_holdout
+    from ccong.calibration.fit import calibrate, calibrate_with_holdout
 
     started = time.perf_counter()
     opt = spec.options(base, obs.n_segments)

@@ -98,7 +98,7 @@ def fit_report(obs: ObservedFields, cp: CalibratedParams,
                params_source: str = "parameter file") -> tuple[dict[str, Any], Trajectory]:
     """The uncontrolled model of an observed day against the day: the three errors, per-segment speed and
     density MAPE, observed vs model TTS, and the exact-plant trajectory (T rows, from the observed first row).
-    Errors in the parameters name ``params_source``. (``ccong.calibrate.fit_report`` adds the fit's
+    Errors in the parameters name ``params_source``. (``ccong.calibration.fit.fit_report`` adds the fit's
     stability: :func:`ccong.calibration.report.fit_report`.)"""
     try:
         traj = simulate_observed(obs, cp)

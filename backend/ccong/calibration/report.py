@@ -1,5 +1,5 @@
 """The fit report of an observed day and its parameters, with the fit's stability: what ``ccong simulate
---observed`` prints and the service shows for an uploaded day (``ccong.calibrate.fit_report``)."""
+--observed`` prints and the service shows for an uploaded day (``ccong.calibration.fit.fit_report``)."""
 
 from __future__ import annotations
 

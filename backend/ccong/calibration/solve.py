@@ -98,9 +98,9 @@ def _ipopt(problem: CalibrationNLP, opt: CalibrationOptions, barrier: dict[str, 
     lam_g as arrays) and the stats with the objective."""
     import casadi as ca
 
+    from ccong.analysis.options import SolverLimits
     from ccong.optimize.casadi_backend import set_blas_threads
     from ccong.optimize.ipopt import BLAS_THREADS, ipopt_options, solver_profile
-    from ccong.options import SolverLimits
 
     ipopt = ipopt_options(SolverLimits(max_iter=max_iter, max_cpu_s=10 * max_wall_s))
     ipopt.update({"tol": opt.tol, "acceptable_tol": opt.acceptable_tol, "acceptable_iter": opt.acceptable_iter,

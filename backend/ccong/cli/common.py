@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from ccong.analysis.options import MAX_CPU_S, MAX_ITER, AnalysisOptions
+from ccong.analysis.result import AnalysisResult, Progress
 from ccong.builtin import BUILTINS, builtin_scenario
-from ccong.controls import CONTROLS
+from ccong.interventions import CONTROLS
 from ccong.measures import MEASURES
-from ccong.options import MAX_CPU_S, MAX_ITER, AnalysisOptions
-from ccong.result import AnalysisResult, Progress
 from ccong.scenario import Scenario
 from ccong.units import UNIT_SYSTEMS
 
@@ -90,7 +90,7 @@ class ProgressBar:
 
 
 def analyses_progress(label: str) -> Callable[[int, int, float], None]:
-    """'label: i/N analyses, T s' on stderr, for ``ccong.sweeps.run_jobs``."""
+    """'label: i/N analyses, T s' on stderr, for ``ccong.analysis.sweeps.run_jobs``."""
 
     def report(done: int, total: int, elapsed_s: float) -> None:
         sys.stderr.write(f"\r{label}: {done}/{total} analyses, {elapsed_s:.0f} s")

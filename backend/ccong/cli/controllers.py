@@ -6,8 +6,8 @@ import argparse
 
 from pydantic import ValidationError
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.cli.common import UsageError
-from ccong.options import AnalysisOptions
 
 #: the flag of each posting rule, for error messages
 FLAGS = {"display_step": "--post-step", "min_speed_limit_kmh": "--post-min-limit", "hold_steps": "--post-hold"}

@@ -54,7 +54,7 @@ def register(subparsers: Subparsers) -> None:
     fields.add_argument("--off-ramp-cells", type=_ints, default=None, help="cells with an off-ramp")
     fields.add_argument("--json", action="store_true", help="print a JSON summary")
     fields.set_defaults(func=cmd_fields)
-    from ccong.cli.agency import add_station_args, register_import
+    from ccong.cli.data_imports import add_station_args, register_import
 
     add_station_args(fields)
     register_import(subparsers)
@@ -105,7 +105,7 @@ def cmd_fields(args: argparse.Namespace) -> int:
     from ccong.io.trajectories import trajectories_to_fields, write_fields
 
     if args.stations or args.meta:
-        from ccong.cli.agency import cmd_fields_from_stations
+        from ccong.cli.data_imports import cmd_fields_from_stations
 
         return cmd_fields_from_stations(args)
     if not (args.trajectories and args.start and args.end) or args.direction not in ("west", "east"):
@@ -134,7 +134,7 @@ def cmd_fields(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from ccong.calibrate import CalibrationOptions, calibrate, calibrate_with_holdout
+    from ccong.calibration.fit import CalibrationOptions, calibrate, calibrate_with_holdout
     from ccong.calibration.options import CalibrationBounds, with_bounds
     from ccong.calibration.stability import stability_line
     from ccong.io.observed import load_observed

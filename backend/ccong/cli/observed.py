@@ -13,12 +13,12 @@ from ccong.cli.common import UsageError, write_outputs
 
 
 def simulate_observed_day(args: argparse.Namespace) -> int:
-    from ccong.calibrate import fit_report, scenario_from_fields
+    from ccong.analysis.engine import geometry_of, state_fields
+    from ccong.analysis.result import AnalysisResult
+    from ccong.calibration.fit import fit_report, scenario_from_fields
     from ccong.calibration.stability import stability_line
-    from ccong.engine import geometry_of, state_fields
     from ccong.io.observed import load_observed
     from ccong.io.params import load_params
-    from ccong.result import AnalysisResult
 
     if not args.params:
         raise UsageError("--observed needs --params PARAMS.json (from `ccong calibrate`, or a metanet-calibration "

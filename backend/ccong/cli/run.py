@@ -46,7 +46,7 @@ def summary_line(s: dict[str, Any]) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from ccong.engine import run_analysis
+    from ccong.analysis.engine import run_analysis
 
     if args.ensemble is not None or args.params_ensemble:
         return _run_ensemble(args)
@@ -54,7 +54,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.observed:
         if not args.params:
             raise UsageError("--observed needs --params PARAMS.json (from `ccong calibrate`)")
-        from ccong.calibrate import scenario_from_observed
+        from ccong.calibration.fit import scenario_from_observed
 
         scenario, observed = scenario_from_observed(Path(args.observed), Path(args.params))
         if args.ramp_capacity is not None:
@@ -82,9 +82,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _run_ensemble(args: argparse.Namespace) -> int:
     """``ccong run --observed DAY --ensemble K`` or ``--params-ensemble DIR``: the MPC on every kept member."""
+    from ccong.analysis.ensemble_run import range_line, run_members
     from ccong.calibration.ensemble import calibrate_ensemble, load_ensemble, member_params, save_ensemble
     from ccong.cli.common import analyses_progress
-    from ccong.ensemble_run import range_line, run_members
     from ccong.io.observed import load_observed
 
     if not args.observed:

@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from ccong.analysis.sweeps import CONSTRAINTS
 from ccong.cli.common import (
     Subparsers,
     add_run_options,
@@ -19,7 +20,6 @@ from ccong.cli.common import (
     scenario_from_args,
     write_table,
 )
-from ccong.sweeps import CONSTRAINTS
 
 
 def register(subparsers: Subparsers) -> None:
@@ -38,7 +38,7 @@ def register(subparsers: Subparsers) -> None:
 
 def sensitivity_jobs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """One job per value of the constraint, and the unconstrained baseline (value None)."""
-    from ccong import sweeps
+    from ccong.analysis import sweeps
 
     scenario = scenario_from_args(args)
     base = options_from_args(args)
@@ -50,7 +50,8 @@ def sensitivity_jobs(args: argparse.Namespace) -> tuple[list[dict[str, Any]], di
 
 
 def cmd_sensitivity(args: argparse.Namespace) -> int:
-    from ccong import figures, sweeps
+    from ccong import figures
+    from ccong.analysis import sweeps
 
     jobs, baseline = sensitivity_jobs(args)
     rows = sweeps.run_jobs([*jobs, baseline], args.workers, analyses_progress(f"ccong sensitivity {args.constraint}"))

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ccong.analysis.result import AnalysisResult
 from ccong.cli.common import (
     Subparsers,
     UsageError,
@@ -18,7 +19,6 @@ from ccong.cli.common import (
     scenario_from_args,
     write_outputs,
 )
-from ccong.result import AnalysisResult
 from ccong.scenario import Scenario
 
 
@@ -51,7 +51,7 @@ def read_limits_csv(path: Path, scenario: Scenario) -> np.ndarray:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from ccong.engine import geometry_of, metrics_of, simulate_plan, state_fields
+    from ccong.analysis.engine import geometry_of, metrics_of, simulate_plan, state_fields
 
     if args.observed:
         from ccong.cli.observed import simulate_observed_day

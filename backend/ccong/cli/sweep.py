@@ -32,7 +32,8 @@ def register(subparsers: Subparsers) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from ccong import figures, sweeps
+    from ccong import figures
+    from ccong.analysis import sweeps
 
     peaks = parse_range(args.peak_demand, "--peak-demand")
     options = options_from_args(args)

@@ -1,7 +1,7 @@
 """Deployable speed-limit controllers and agencies' own plans, run on the exact model.
 
 Controllers (each a feedback law run closed-loop by :func:`~ccong.controllers.closed_loop.run_closed_loop`
-under :class:`~ccong.options.PostingRules`):
+under :class:`~ccong.analysis.options.PostingRules`):
 
 - ``mtfc``: mainstream traffic flow control, the PI regulator of the bottleneck density (Carlson et al.
   2010, 2011), :mod:`ccong.controllers.mtfc`;
@@ -16,15 +16,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from ccong.analysis.options import CONTROLLER_ALIASES, CONTROLLER_NAMES, PostingRules, controller_names
 from ccong.controllers.closed_loop import Controller, ControllerRun, run_closed_loop
 from ccong.controllers.mtfc import MTFC
 from ccong.controllers.plans import PlanEvaluation, evaluate_plan, parse_speed_limits_csv, realizable_share
 from ccong.controllers.thresholds import SpeedThresholds
 from ccong.model.simulate import Trajectory
-from ccong.options import CONTROLLER_ALIASES, CONTROLLER_NAMES, PostingRules, controller_names
 from ccong.scenario import Scenario, ScenarioError
 
-#: every controller, by the name ``--controllers`` and the API take (``ccong.options.CONTROLLER_NAMES``, which
+#: every controller, by the name ``--controllers`` and the API take (``ccong.analysis.options.CONTROLLER_NAMES``, which
 #: the analysis options check names against)
 CONTROLLERS: dict[str, Callable[[], Controller]] = {"mtfc": MTFC, "thresholds": SpeedThresholds}
 assert tuple(CONTROLLERS) == CONTROLLER_NAMES

@@ -1,6 +1,6 @@
 """Run a deployable controller closed-loop on the exact plant.
 
-Every H steps (the hold of :class:`~ccong.options.PostingRules`) the controller reads what
+Every H steps (the hold of :class:`~ccong.analysis.options.PostingRules`) the controller reads what
 loop detectors would report over the last control period (the period's mean density, speed and flow of
 every segment, and the state now), decides a wish per controlled segment, the wish is posted on the
 display grid, and the plant (``model.simulate.simulate``, the exact ``min`` model) runs the next H steps
@@ -14,9 +14,9 @@ from typing import Protocol
 
 import numpy as np
 
+from ccong.analysis.options import BLANK_KMH, PostingRules
 from ccong.model.metanet import SPEED_LIMIT, Params, State
 from ccong.model.simulate import Trajectory, simulate
-from ccong.options import BLANK_KMH, PostingRules
 from ccong.scenario import Scenario
 
 

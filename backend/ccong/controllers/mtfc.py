@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ccong.analysis.options import BLANK_KMH, PostingRules
 from ccong.controllers.bottleneck import bottleneck_segment
 from ccong.controllers.closed_loop import Measurement
-from ccong.options import BLANK_KMH, PostingRules
 from ccong.scenario import Scenario
 
 #: the tuned gains (see the module doc): ratio per (veh/km/lane) per control period

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from ccong.analysis.metrics import CongestionMetrics
+from ccong.analysis.options import PostingRules
 from ccong.io.csv_columns import nul_at
-from ccong.metrics import CongestionMetrics
 from ccong.model.simulate import Trajectory
-from ccong.options import PostingRules
 from ccong.scenario import Scenario
 
 #: a plan CSV longer than this is refused before parsing (a 720-step day is ~50 kB)
@@ -64,7 +64,7 @@ class PlanEvaluation:
 
 def evaluate_plan(scenario: Scenario, limits: np.ndarray, uncontrolled: Trajectory | None = None) -> PlanEvaluation:
     """Speed limits (T x n_controlled, km/h; >= 150 = none) applied to the exact plant over the scenario."""
-    from ccong.plant import metrics_of, simulate_plan
+    from ccong.analysis.plant import metrics_of, simulate_plan
 
     uncontrolled = uncontrolled if uncontrolled is not None else simulate_plan(scenario, None)
     traj = simulate_plan(scenario, np.asarray(limits, dtype=float))

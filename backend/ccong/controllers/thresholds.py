@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ccong.analysis.options import BLANK_KMH, PostingRules
 from ccong.controllers.closed_loop import Measurement
-from ccong.options import BLANK_KMH, PostingRules
 from ccong.scenario import Scenario
 
 #: (on threshold of the measured speed, posted limit), km/h, lowest limit first

@@ -128,7 +128,7 @@ class ScenarioRow(Base):
 class ScenarioObserved(Base):
     """The observed fields an observed scenario was built from (``source = "observed"``): speed km/h,
     density veh/km/lane and flow veh/h over the modelled segments, each (steps, n_segments), as a
-    compressed npz (``ccong.result.arrays_npz``); at most one row per scenario. A table of its own, not a
+    compressed npz (``ccong.analysis.result.arrays_npz``); at most one row per scenario. A table of its own, not a
     column of ``scenarios``: the fields are (steps x segments x 3) numbers, which listing or claiming a
     scenario need not read."""
 

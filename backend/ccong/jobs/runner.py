@@ -21,17 +21,17 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
+from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.result import BudgetExceeded, Cancelled, Progress, arrays_from_npz
 from ccong.checks import demand_warnings
 from ccong.db.models import AnalysisStatus
 from ccong.jobs import store
-from ccong.options import AnalysisOptions
-from ccong.result import BudgetExceeded, Cancelled, Progress, arrays_from_npz
 from ccong.scenario import Scenario
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from ccong.result import AnalysisResult
+    from ccong.analysis.result import AnalysisResult
 
 log = logging.getLogger("ccong.jobs")
 
@@ -167,7 +167,7 @@ class _Attempt:
         from pathlib import Path
 
         try:
-            from ccong.result import arrays_npz
+            from ccong.analysis.result import arrays_npz
             from ccong.study.run import StudyOptions, compute_day, observed_from_bytes
         except ImportError as e:
             return self.end(AnalysisStatus.FAILED, f"the engine could not be loaded on worker {worker_name()}: {e}")
@@ -214,7 +214,7 @@ class _Attempt:
     @staticmethod
     def load_engine() -> Callable[..., AnalysisResult]:
         try:
-            from ccong.engine import run_analysis  # the engine is imported only where it runs
+            from ccong.analysis.engine import run_analysis  # the engine is imported only where it runs
         except ImportError as e:
             raise _Refused(f"the engine could not be loaded on worker {worker_name()}: {e}") from e
         return run_analysis
@@ -255,8 +255,8 @@ def stored_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], by
     built is left out (the API builds it on request and reports its error there); the result is kept."""
     import json
 
+    from ccong.analysis.result import AnalysisResult
     from ccong.figures import figure_texts
-    from ccong.result import AnalysisResult
 
     try:
         stored = AnalysisResult.from_stored(json.loads(json.dumps(store.finite_json(data))), npz)
@@ -271,8 +271,8 @@ def study_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], byt
     to draw (its time-space diagram and the rest are stored)."""
     import json
 
+    from ccong.analysis.result import AnalysisResult
     from ccong.figures import NAMES, figure_text
-    from ccong.result import AnalysisResult
 
     stored = AnalysisResult.from_stored(json.loads(json.dumps(store.finite_json(data))), npz)
     out = {}

@@ -84,7 +84,7 @@ class Claim:
     attempt: int
     scenario: dict[str, Any]
     options: dict[str, Any]
-    #: the observed fields of an observed scenario (``ccong.result.arrays_npz``), else None
+    #: the observed fields of an observed scenario (``ccong.analysis.result.arrays_npz``), else None
     observed_npz: bytes | None = None
     #: a study's day: what its job reads (``StudyDayInput``), else None
     study: StudyJob | None = None

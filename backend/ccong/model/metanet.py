@@ -7,7 +7,7 @@ the calibration NLP. Units: km, h, veh/h, veh/km/lane, km/h; ``step_h`` is delta
     step(ops, params, state, controls, exogenous) -> (next state, this step's flows)
 
 ``controls`` maps a control's *input* name to its values this step; each control kind
-(``ccong.controls``) declares the input it feeds. The equations read two:
+(``ccong.interventions``) declares the input it feeds. The equations read two:
 
 - ``"speed_limit"`` (km/h, one per controlled segment) caps the desired speed of the speed equation;
 - ``"ramp_rate"`` (veh/h, one per metered on-ramp) caps the served flow of those ramps, which enters

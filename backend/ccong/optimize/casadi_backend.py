@@ -17,7 +17,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ccong.controls import CONTROLS, interventions_of
+from ccong.analysis.options import AnalysisOptions, SolverLimits
+from ccong.interventions import CONTROLS, interventions_of
 from ccong.measures import measure_of
 from ccong.model.metanet import Params, State, StepExogenous, step
 from ccong.model.ops import SMOOTH_EPS, as_objects, casadi_ops
@@ -46,7 +47,6 @@ from ccong.optimize.window import (
     outcome_of,
 )
 from ccong.optimize.window_controls import WindowControl, max_ramp_queue, window_controls
-from ccong.options import AnalysisOptions, SolverLimits
 
 #: states stay inside these bounds (speeds in km/h); never active at a sensible optimum
 SPEED_UPPER_KMH = 250.0

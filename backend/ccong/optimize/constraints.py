@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ccong.controls.base import DifferenceRules, may_change, rule_violations
-from ccong.controls.speed_limits import SPEED_LIMIT_MAX_KMH
-from ccong.options import ConstraintOptions
+from ccong.analysis.options import ConstraintOptions
+from ccong.interventions.base import DifferenceRules, may_change, rule_violations
+from ccong.interventions.speed_limits import SPEED_LIMIT_MAX_KMH
 
 INF = float("inf")
 

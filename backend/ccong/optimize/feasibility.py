@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ccong.controls.speed_limits import SPEED_LIMIT_MAX_KMH
+from ccong.analysis.options import ConstraintOptions
+from ccong.interventions.speed_limits import SPEED_LIMIT_MAX_KMH
 from ccong.optimize.constraints import limit_bounds, rule_violations, violations
 from ccong.optimize.window import WindowProblem
-from ccong.options import ConstraintOptions
 
 #: a plan: control input -> (K, size) values
 Plan = dict[str, np.ndarray]

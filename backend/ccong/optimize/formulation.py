@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from ccong.controls.base import DifferenceRules
+from ccong.analysis.options import ConstraintOptions
+from ccong.interventions.base import DifferenceRules
 from ccong.model.metanet import Params, equilibrium_speed
 from ccong.model.ops import EXACT, SymbolicOps, smooth_min
 from ccong.optimize.constraints import limit_bounds
-from ccong.options import ConstraintOptions
 
 FORMULATIONS: tuple[str, ...] = ("cap-inequality", "smooth", "binding-set")
 INF = float("inf")

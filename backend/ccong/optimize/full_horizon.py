@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.model.metanet import State
 from ccong.model.simulate import Exogenous
 from ccong.optimize.feasibility import Plan, feasible_plan, plan_violates
@@ -29,7 +30,6 @@ from ccong.optimize.window import (
     make_start,
     window_objective_exact,
 )
-from ccong.options import AnalysisOptions, SolverLimits
 
 
 @dataclass

@@ -1,5 +1,5 @@
 """IPOPT options shared by both backends and the calibration, from the limits of one solve
-(:class:`ccong.options.SolverLimits`, whose defaults ``AnalysisOptions`` and the CLI take too), and the
+(:class:`ccong.analysis.options.SolverLimits`, whose defaults ``AnalysisOptions`` and the CLI take too), and the
 solver profiles."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
+    from ccong.analysis.options import SolverLimits
     from ccong.model.metanet import Params
-    from ccong.options import SolverLimits
 
 def objective_scale(p: Params) -> float:
     """Scale the TTS objective so a density's gradient is O(1): delta * L * lambda is ~1e-3 veh-h per

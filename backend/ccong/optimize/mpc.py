@@ -16,7 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from ccong.controls import interventions_of
+from ccong.analysis.options import AnalysisOptions, SolverLimits
+from ccong.analysis.result import BudgetExceeded, Cancelled, Progress
+from ccong.interventions import interventions_of
 from ccong.model.metanet import SPEED_LIMIT, Params, State
 from ccong.model.ops import EXACT
 from ccong.model.simulate import Exogenous, simulate
@@ -33,8 +35,6 @@ from ccong.optimize.window import (
     objective_of,
     window_objective_exact,
 )
-from ccong.options import AnalysisOptions, SolverLimits
-from ccong.result import BudgetExceeded, Cancelled, Progress
 
 #: a solved plan counts as a success when its exact window objective is within this share of the best
 #: start plan's: the NLP optimizes the smoothed model, so a plan optimal there can re-simulate a hair worse

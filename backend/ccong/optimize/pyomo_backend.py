@@ -19,6 +19,7 @@ import numpy as np
 import pyomo.environ as pyo
 from pyomo.repn.plugins.nl_writer import NLWriter
 
+from ccong.analysis.options import SolverLimits
 from ccong.model.metanet import State, step
 from ccong.model.ops import as_objects, pyomo_ops
 from ccong.model.simulate import Trajectory
@@ -34,7 +35,6 @@ from ccong.optimize.window import (
     objective_of,
 )
 from ccong.optimize.window_controls import WindowControl, max_ramp_queue, window_controls
-from ccong.options import SolverLimits
 
 
 def build_window_model(

@@ -15,12 +15,12 @@ import dataclasses
 
 import numpy as np
 
+from ccong.analysis.options import ConstraintOptions, SolverLimits
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.optimize.constraints import has_spatial_rows, has_temporal_rows
 from ccong.optimize.feasibility import feasible_plan, make_feasible
 from ccong.optimize.formulation import BINDING_TOL_KMH, free_speed
 from ccong.optimize.window import WindowProblem, WindowSolver, WindowStart, make_start
-from ccong.options import ConstraintOptions, SolverLimits
 
 
 def needs_relaxed_start(c: ConstraintOptions) -> bool:

@@ -7,8 +7,8 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from ccong.controls import ControlKind
-from ccong.controls.speed_limits import SPEED_LIMIT_MAX_KMH
+from ccong.interventions import ControlKind
+from ccong.interventions.speed_limits import SPEED_LIMIT_MAX_KMH
 from ccong.optimize.feasibility import Plan, feasible_plan
 from ccong.optimize.window import WindowProblem, WindowStart, make_start
 

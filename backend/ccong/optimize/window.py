@@ -7,12 +7,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ccong.controls import ControlKind, interventions_of
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions, SolverLimits
+from ccong.interventions import ControlKind, interventions_of
 from ccong.measures import Measure, measure_of
 from ccong.model.metanet import SPEED_LIMIT, Params, State
 from ccong.model.ops import EXACT, SMOOTH
 from ccong.model.simulate import Exogenous, Trajectory, simulate
-from ccong.options import AnalysisOptions, ConstraintOptions, SolverLimits
 
 #: a mapping of IPOPT's return statuses onto the few outcomes the driver acts on
 OUTCOMES = ("optimal", "acceptable", "infeasible", "limit", "error")

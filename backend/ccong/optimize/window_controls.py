@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from ccong.controls import ControlKind, interventions_of
-from ccong.controls.base import DifferenceRules
+from ccong.analysis.options import AnalysisOptions
+from ccong.interventions import ControlKind, interventions_of
+from ccong.interventions.base import DifferenceRules
 from ccong.model.metanet import Params
 from ccong.model.ops import SymbolicOps
 from ccong.model.simulate import Trajectory
@@ -31,7 +32,6 @@ from ccong.optimize.formulation import (
     start_decision,
     start_pattern,
 )
-from ccong.options import AnalysisOptions
 
 
 class Entry:

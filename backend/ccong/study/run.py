@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 
 import ccong
+from ccong.analysis.metrics import UNCONGESTED_DELAY_MIN_PER_VEH
+from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.result import AnalysisResult
 from ccong.calibration.options import CalibrationBounds, CalibrationOptions
 from ccong.io.observed import ObservedFields, save_observed
 from ccong.io.params import CalibratedParams
-from ccong.metrics import UNCONGESTED_DELAY_MIN_PER_VEH
-from ccong.options import AnalysisOptions
-from ccong.result import AnalysisResult
 from ccong.scenario import Scenario
 from ccong.study.days import StudyDay
 
@@ -42,7 +42,7 @@ from ccong.study.days import StudyDay
 #: 10-15 % of the delay on a day where delay is a third to a half of TTS (11/30: 2.3 % TTS error)
 FIT_TTS_ERROR_BAR = 0.05
 #: below this delay per vehicle (min, uncontrolled model) a day is uncongested: CC 0, "no delay to remove",
-#: and no MPC is run (the threshold of ``ccong.metrics``; the paper's holidays are below 0.1 min)
+#: and no MPC is run (the threshold of ``ccong.analysis.metrics``; the paper's holidays are below 0.1 min)
 NO_CONGESTION_DELAY_MIN_PER_VEH = UNCONGESTED_DELAY_MIN_PER_VEH
 #: what a cached day's folder holds; a change of it is a change of the key
 CACHE_FORMAT = "ccong-study-day/1"
@@ -196,8 +196,8 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
     congestion). ``work`` receives ``params.json``; ``progress`` and ``should_cancel`` go to the MPC (the
     service's job reports each window and stops at a cancel). The one engine call of a study's day, for
     ``ccong study`` and the service's jobs alike."""
-    from ccong.calibrate import calibrate, fit_report, scenario_from_fields
-    from ccong.engine import geometry_of, metrics_of, run_analysis, simulate_plan, state_fields
+    from ccong.analysis.engine import geometry_of, metrics_of, run_analysis, simulate_plan, state_fields
+    from ccong.calibration.fit import calibrate, fit_report, scenario_from_fields
     from ccong.io.params import load_params, save_params
 
     started = time.perf_counter()
@@ -265,8 +265,8 @@ def _member_range(obs: ObservedFields, members: dict[int, CalibratedParams], row
                   first_summary: dict[str, Any], options: StudyOptions) -> dict[str, Any]:
     """The range of the day's CC over its kept members: the first member's from the day's own analysis, the
     others' from an MPC on each (CC 0 where a member's model of the day is uncongested)."""
-    from ccong.engine import metrics_of, run_analysis, simulate_plan
-    from ccong.ensemble_run import cc_range
+    from ccong.analysis.engine import metrics_of, run_analysis, simulate_plan
+    from ccong.analysis.ensemble_run import cc_range
     from ccong.io.observed_scenario import scenario_from_fields
 
     fit_of = {int(r["member"]): r for r in rows}

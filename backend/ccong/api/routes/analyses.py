@@ -31,8 +31,8 @@ from ccong.api.services.limits import check_options, check_scenario
 from ccong.api.services.quota import check_active
 from ccong.api.services.webhooks import check_callback_url
 from ccong.builtin import builtin_scenario
-from ccong.controls import unavailable
 from ccong.db.models import TERMINAL, Analysis, AnalysisStatus
+from ccong.interventions import unavailable
 from ccong.scenario import Scenario
 from ccong.webhooks.delivery import PENDING
 

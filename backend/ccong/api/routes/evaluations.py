@@ -78,9 +78,9 @@ def _analysis_for(repo: Repo, scenario_id: str, analysis_id: str | None) -> Anal
 def _evaluate(repo: Repo, scenario: Scenario, scenario_id: str, plan: Plan,
               analysis: Analysis | None, units: str) -> EvaluationOut:
     from ccong import figures
+    from ccong.analysis.engine import geometry_of, simulate_plan
+    from ccong.analysis.result import arrays_from_npz
     from ccong.controllers.plans import evaluate_plan, parse_speed_limits_csv, speed_limits_matrix
-    from ccong.engine import geometry_of, simulate_plan
-    from ccong.result import arrays_from_npz
 
     try:
         if isinstance(plan, tuple):

@@ -8,6 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.api.schemas.common import (
     CALLBACK_DESCRIPTION,
     ONE_SOURCE,
@@ -22,7 +23,6 @@ from ccong.api.schemas.common import (
 from ccong.api.schemas.results import ResultSummary
 from ccong.builtin import SYNTHETIC, SYNTHETIC_MERGE
 from ccong.db.models import AnalysisStatus
-from ccong.options import AnalysisOptions
 
 AnalysisFigure = Literal["time-space", "speed-limits", "control-fields", "ramp-queues", "delay-bars"]
 

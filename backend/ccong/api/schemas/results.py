@@ -85,7 +85,7 @@ class BoundReport(_Open):
 
 
 class CandidateReport(_Open):
-    """One MPC the analysis ran and chose among (``ccong.candidate_plans``), or the no-control plan (the
+    """One MPC the analysis ran and chose among (``ccong.analysis.candidate_plans``), or the no-control plan (the
     last row: no interventions, label "no-control", every share 0)."""
 
     interventions: list[str] | None = Field(default=None, description="what this MPC controlled (none: the "

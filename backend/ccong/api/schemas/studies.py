@@ -8,8 +8,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.api.schemas.common import Out, Page, ProgressOut
-from ccong.options import AnalysisOptions
 
 #: a study's status: its days' one status, running while any day is queued or running, else partial
 StudyStatus = Literal["queued", "running", "succeeded", "failed", "cancelled", "partial"]

@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
+from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.sweeps import SWEEP_COLUMNS
 from ccong.api.schemas.common import (
     CALLBACK_DESCRIPTION,
     ONE_SOURCE,
@@ -18,8 +20,6 @@ from ccong.api.schemas.common import (
     check_one_source,
 )
 from ccong.db.models import AnalysisStatus
-from ccong.options import AnalysisOptions
-from ccong.sweeps import SWEEP_COLUMNS
 
 SweepParameter = Literal[
     "peak_demand_veh_h", "hold_steps", "min_speed_limit_kmh", "max_spatial_step_kmh", "max_temporal_step_kmh",
@@ -103,7 +103,7 @@ class _SweepRowBase(BaseModel):
 
 if TYPE_CHECKING:
     SweepRow = _SweepRowBase
-else:  # one analysis of a sweep and, once it succeeded, the service's columns of ccong.sweeps.SWEEP_COLUMNS
+else:  # one analysis of a sweep and, once it succeeded, the service's columns of ccong.analysis.sweeps.SWEEP_COLUMNS
     SweepRow = create_model(
         "SweepRow", __base__=_SweepRowBase,
         **{c.key: (float | None, Field(default=None, description=f"{c.key} ({c.unit or 'count'})"))

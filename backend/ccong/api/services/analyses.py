@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.api.http.errors import ApiError, not_found
 from ccong.api.schemas.analyses import AnalysisOut
 from ccong.api.schemas.common import ProgressOut
@@ -14,7 +15,6 @@ from ccong.db.models import Analysis, AnalysisStatus, ScenarioRow, Sweep
 from ccong.db.repo import Repo
 from ccong.jobs import store
 from ccong.jobs.queue import JobQueue
-from ccong.options import AnalysisOptions
 from ccong.settings import Settings
 
 log = logging.getLogger("ccong.api")

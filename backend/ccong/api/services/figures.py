@@ -15,11 +15,11 @@ from typing import Any
 
 from starlette.responses import Response
 
+from ccong.analysis.result import AnalysisResult
 from ccong.api.http.caching import BytesCache
 from ccong.api.http.errors import ApiError, not_found
 from ccong.db.models import Analysis, AnalysisStatus, Sweep
 from ccong.db.repo import Repo
-from ccong.result import AnalysisResult
 
 ANALYSIS_FIGURES = ("time-space", "speed-limits", "control-fields", "ramp-queues")
 SWEEP_FIGURES = ("delay-bars",)

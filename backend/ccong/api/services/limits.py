@@ -7,10 +7,10 @@ an agency's active analyses (:mod:`ccong.api.services.quota`, 429).
 
 from __future__ import annotations
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.api.http.errors import ApiError
 from ccong.checks import implausible_demand
 from ccong.io.finite import first_non_finite
-from ccong.options import AnalysisOptions
 from ccong.scenario import Scenario
 from ccong.settings import Settings
 

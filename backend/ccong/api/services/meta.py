@@ -18,7 +18,7 @@ from ccong.api.schemas.meta import (
     SettingOut,
     SourceFormatOut,
 )
-from ccong.controls import CONTROLS, ControlKind, ControlOption
+from ccong.interventions import CONTROLS, ControlKind, ControlOption
 from ccong.io.formats import ARRAY_FORMATS, CORRIDOR_FORMATS, SOURCE_FORMATS
 from ccong.measures import MEASURES
 

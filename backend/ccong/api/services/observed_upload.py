@@ -1,7 +1,7 @@
 """An observed day uploaded to the service: the field files of ``ccong.io.observed`` (as multipart parts
 ``observed``, or one .zip holding them) and the calibrated parameters (part ``params``, the
 ``ccong-params/1`` JSON of ``ccong calibrate``) become a scenario and its observed fields through
-``ccong.calibrate.scenario_from_fields``, exactly as ``ccong run --observed DIR --params P.json`` builds it.
+``ccong.calibration.fit.scenario_from_fields``, exactly as ``ccong run --observed DIR --params P.json`` builds it.
 
 The parts are written to a temporary directory (only the known file names, so no part or zip member can
 write elsewhere; zip members with absolute paths, '..', or links are refused), read by the importers of
@@ -214,7 +214,7 @@ def build(upload: ObservedUpload, settings: Settings) -> ObservedDay:
 def _fit_report(obs: ObservedFields, cp: CalibratedParams, params_name: str) -> dict[str, Any] | None:
     """The uncontrolled model against the uploaded day, as ``ccong simulate --observed`` reports it (TTS
     error, MAPE speed and density, per-segment errors, observed vs model TTS); None if it cannot run."""
-    from ccong.calibrate import fit_report
+    from ccong.calibration.fit import fit_report
     from ccong.io.errors import DataFormatError
 
     try:
@@ -301,7 +301,7 @@ def _read_params(params_path: Path, clean: _Clean) -> CalibratedParams:
 def _scenario(obs: ObservedFields, cp: CalibratedParams, params_name: str,
               clean: _Clean) -> tuple[Scenario, dict[str, np.ndarray]]:
     """The scenario and fields of ``ccong run --observed``; an invalid scenario names its fields."""
-    from ccong.calibrate import scenario_from_fields
+    from ccong.calibration.fit import scenario_from_fields
     from ccong.io.errors import DataFormatError
 
     try:
@@ -378,6 +378,6 @@ def check_corridor(definition: dict[str, Any], corridor_name: str, day: Observed
 
 
 def fields_npz(day: ObservedDay) -> bytes:
-    from ccong.result import arrays_npz
+    from ccong.analysis.result import arrays_npz
 
     return arrays_npz({k: day.fields[k] for k in FIELDS})

@@ -294,7 +294,7 @@ def _ended_view(repo: Repo, study_id: str) -> StudyView:
 def pair_figures(repo: Repo, v: StudyView, summary: dict[str, Any], units: str) -> list[Any]:
     """The pair's time-space diagrams (observed, without control, with control), as ``ccong study``'s."""
     from ccong import figures
-    from ccong.result import AnalysisResult
+    from ccong.analysis.result import AnalysisResult
 
     pair = summary.get("pair")
     if not pair:

@@ -7,13 +7,13 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.sweeps import SERVICE_COLUMNS
 from ccong.api.http.errors import ApiError
 from ccong.api.schemas.sweeps import CONSTRAINT_PARAMETERS, SweepOut, SweepRow, SweepStatus
 from ccong.db.models import TERMINAL, AnalysisStatus, Sweep
 from ccong.db.repo import Repo
-from ccong.options import AnalysisOptions
 from ccong.scenario import Scenario
-from ccong.sweeps import SERVICE_COLUMNS
 
 
 def scaled_peak(scenario: Scenario, peak: float) -> Scenario:
@@ -85,7 +85,7 @@ def sweep_out(repo: Repo, sweep: Sweep) -> SweepOut:
 
 def _member_range(rows: list[SweepRow]) -> dict[str, Any] | None:
     """The range of an ensemble sweep's CC over its members' analyses that succeeded (None before any did)."""
-    from ccong.ensemble_run import cc_range
+    from ccong.analysis.ensemble_run import cc_range
 
     done = [{"member": int(r.value), "analysis_id": r.analysis_id, "controllable_congestion": cc}
             for r in rows if r.status == AnalysisStatus.SUCCEEDED

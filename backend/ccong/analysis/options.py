@@ -18,10 +18,10 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
-from ccong.controls import CONTROLS, interventions_of
-from ccong.controls.base import DifferenceRules, rule_violations
-from ccong.controls.ramp_metering import RampMeteringOptions
-from ccong.controls.speed_limits import SPEED_LIMIT_MAX_KMH, ConstraintOptions
+from ccong.interventions import CONTROLS, interventions_of
+from ccong.interventions.base import DifferenceRules, rule_violations
+from ccong.interventions.ramp_metering import RampMeteringOptions
+from ccong.interventions.speed_limits import SPEED_LIMIT_MAX_KMH, ConstraintOptions
 from ccong.units import KM_PER_MI
 
 #: IPOPT iterations per window (the paper's limit)

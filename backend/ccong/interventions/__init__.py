@@ -1,6 +1,6 @@
 """Controls as declared data: what an intervention acts on, its variables, bounds and how it is drawn.
 
-A control kind (:class:`ccong.controls.base.ControlKind`) says which model input it feeds
+A control kind (:class:`ccong.interventions.base.ControlKind`) says which model input it feeds
 (``model.metanet.SPEED_LIMIT`` enters the speed equation's desired speed, ``RAMP_RATE`` a metered ramp's
 served flow in the density equation), how many variables it has per step, their bounds under the
 analysis options, its no-control value, the constant plans of the warm-start cascade, and the result
@@ -17,9 +17,9 @@ through ``GET /api/v1/meta``. ``docs/engine.md`` has the recipe.
 
 from __future__ import annotations
 
-from ccong.controls.base import ControlKind, ControlOption
-from ccong.controls.ramp_metering import RAMP_METERING
-from ccong.controls.speed_limits import SPEED_LIMITS
+from ccong.interventions.base import ControlKind, ControlOption
+from ccong.interventions.ramp_metering import RAMP_METERING
+from ccong.interventions.speed_limits import SPEED_LIMITS
 from ccong.model.metanet import Params
 
 #: every control kind, by its key (the ``interventions`` names)

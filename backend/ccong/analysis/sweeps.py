@@ -13,8 +13,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
 
-from ccong.controls import CONTROLS
-from ccong.options import AnalysisOptions
+from ccong.analysis.options import AnalysisOptions
+from ccong.interventions import CONTROLS
 from ccong.scenario import Scenario
 
 
@@ -94,7 +94,7 @@ def job(scenario: Scenario, options: AnalysisOptions, **labels: float | None) ->
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
     """Run one job of :func:`job` (in a worker process): its labels and the summary's sweep columns."""
-    from ccong.engine import run_analysis
+    from ccong.analysis.engine import run_analysis
 
     scenario = Scenario.model_validate(job["scenario"])
     options = AnalysisOptions.model_validate(job["options"])

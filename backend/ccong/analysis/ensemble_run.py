@@ -2,7 +2,7 @@
 calibration ensemble (:mod:`ccong.calibration.ensemble`), the range of the members' CC, and which fitted
 parameters move it most across the members (what a measurement would have to pin down to narrow it).
 
-The members' analyses are independent and run in a process pool (``ccong.sweeps.run_jobs``).
+The members' analyses are independent and run in a process pool (``ccong.analysis.sweeps.run_jobs``).
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from ccong.analysis.options import AnalysisOptions
 from ccong.calibration.options import PARAM_NAMES
 from ccong.io.observed import ObservedFields
 from ccong.io.params import CalibratedParams
-from ccong.options import AnalysisOptions
 
 #: the member row's keys copied from its fit (the ensemble's row) beside the MPC's
 FIT_KEYS = ("label", "tts_error", "mape_speed", "mape_density", "holdout_tts_error", "holdout_mape_speed",
@@ -32,8 +32,8 @@ def run_members(obs: ObservedFields, doc: dict[str, Any], params: dict[int, Cali
     """The MPC on each member of ``params`` (the kept ones of the ensemble ``doc``), in ``workers``
     processes: ``controllable_congestion_range`` {min, median, max, width, members}, ``spread_drivers``
     and every member's row of the ensemble (``members``, with the MPC's columns for those run)."""
+    from ccong.analysis.sweeps import job, run_jobs
     from ccong.io.observed_scenario import scenario_from_fields
-    from ccong.sweeps import job, run_jobs
 
     if not params:
         raise ValueError(f"the ensemble kept no member (of {doc.get('members_tried', '?')} fitted: none met the error "

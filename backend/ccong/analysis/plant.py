@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ccong.analysis.metrics import CongestionMetrics, freeflow_tts_veh_h, vehicles_served
+from ccong.analysis.result import Geometry
 from ccong.measures import MEASURES
-from ccong.metrics import CongestionMetrics, freeflow_tts_veh_h, vehicles_served
 from ccong.model.metanet import SPEED_LIMIT
 from ccong.model.ops import EXACT
 from ccong.model.simulate import Plan, Trajectory, simulate
-from ccong.result import Geometry
 from ccong.scenario import Scenario, ScenarioError
 
 

@@ -13,8 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from ccong.candidate_plans import candidates_report, run_candidates
-from ccong.controls import interventions_of, unavailable
+from ccong.analysis.candidate_plans import candidates_report, run_candidates
+from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.planner_metrics import planner_metrics
+from ccong.analysis.plant import geometry_of, measures_of, metrics_of, simulate_plan, state_fields
+from ccong.analysis.result import AnalysisResult, Progress
+from ccong.interventions import interventions_of, unavailable
 from ccong.measures import MEASURES
 from ccong.model.ops import EXACT
 from ccong.model.simulate import Trajectory
@@ -23,10 +27,6 @@ from ccong.optimize.full_horizon import FullHorizonResult, full_horizon_optimum
 from ccong.optimize.mpc import FREE_FLOW_STATUS, MpcRun
 from ccong.optimize.window import WindowSolver
 from ccong.optimize.window_controls import max_ramp_queue
-from ccong.options import AnalysisOptions
-from ccong.planner_metrics import planner_metrics
-from ccong.plant import geometry_of, measures_of, metrics_of, simulate_plan, state_fields
-from ccong.result import AnalysisResult, Progress
 from ccong.scenario import Scenario, ScenarioError
 
 #: the plant's functions, also reached through the engine by the CLI and the service

@@ -82,7 +82,7 @@ def register_import(subparsers: Subparsers) -> None:
 
 
 def cmd_import_params(args: argparse.Namespace) -> int:
-    from ccong.calibrate import fit_report
+    from ccong.calibration.fit import fit_report
     from ccong.io.metanet_calibration import cfl_violations, clip_to_cfl, load_results_folder
     from ccong.io.observed import DEFAULT_CELL_KM, DEFAULT_STEP_S, load_observed
     from ccong.io.params import save_params

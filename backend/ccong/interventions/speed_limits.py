@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ccong.controls.base import ControlKind, ControlOption, DifferenceRules
+from ccong.interventions.base import ControlKind, ControlOption, DifferenceRules
 from ccong.model.metanet import SPEED_LIMIT, Params
 
 #: speed limits at or above this value are "no limit" (above every free-flow speed), km/h

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from ccong.controls.base import ControlKind, ControlOption, DifferenceRules
+from ccong.interventions.base import ControlKind, ControlOption, DifferenceRules
 from ccong.model.metanet import RAMP_RATE, Params
 
 

@@ -30,16 +30,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from ccong.controls import interventions_of
+from ccong.analysis.options import AnalysisOptions, SolverLimits
+from ccong.analysis.plant import simulate_plan
+from ccong.analysis.result import BudgetExceeded, Progress
+from ccong.interventions import interventions_of
 from ccong.measures import MEASURES
 from ccong.model.ops import EXACT
 from ccong.model.simulate import Trajectory
 from ccong.optimize.feasibility import Plan
 from ccong.optimize.mpc import MpcRun, run_mpc
 from ccong.optimize.window import WindowSolver
-from ccong.options import AnalysisOptions, SolverLimits
-from ccong.plant import simulate_plan
-from ccong.result import BudgetExceeded, Progress
 from ccong.scenario import Scenario
 
 #: the label (``plan_from``) of the no-control candidate
