@@ -65,8 +65,9 @@ def test_a_fit_with_them_reaches_casadis_optimum(synthetic: tuple[ObservedFields
     assert new.solver_status == ref.solver_status
     # the noise-free day is fitted to ~3.5e-8 (errors of a few 1e-6): both solves stop within IPOPT's
     # tolerance of that optimum, and since the speed floor's smooth maximum entered the step they stop at
-    # points 6e-11 apart in objective and ~1e-6 in speed MAPE. Wrong derivatives stop orders of magnitude away.
-    assert new.extra["objective"] == pytest.approx(ref.extra["objective"], rel=1e-6, abs=1e-10)
+    # points 6e-11 apart in objective on one machine and 1.1e-10 (0.3 % of it) on another, ~1e-6 in speed MAPE.
+    # Wrong derivatives stop orders of magnitude away (the derivatives themselves are compared to 1e-12 above)
+    assert new.extra["objective"] == pytest.approx(ref.extra["objective"], rel=0.01)
     assert new.mape_speed == pytest.approx(ref.mape_speed, abs=1e-5)
     assert new.tts_error == pytest.approx(ref.tts_error, abs=1e-5)
 
