@@ -29,6 +29,7 @@ from ccong.planner_metrics import planner_metrics
 from ccong.plant import geometry_of, measures_of, metrics_of, simulate_plan, state_fields
 from ccong.result import AnalysisResult, Progress
 from ccong.scenario import Scenario, ScenarioError
+from ccong.screen import screen_options, screen_summary
 
 #: the plant's functions, also reached through the engine by the CLI and the service
 __all__ = ["geometry_of", "make_solver", "measures_of", "metrics_of", "run_analysis", "simulate_plan", "state_fields"]
@@ -70,6 +71,8 @@ def run_analysis(
 ) -> AnalysisResult:
     """Controllable congestion of one scenario: uncontrolled plant, MPC, controlled plant re-simulated."""
     options = options or AnalysisOptions()
+    if options.fidelity == "screen":  # issue 30: the same analysis with the screen's horizons (ccong.screen)
+        options = screen_options(options)
     started = time.perf_counter()
     notes = scenario.stability_warnings()
     for msg in notes:
@@ -150,6 +153,7 @@ def run_analysis(
         "formulation": options.resolved_formulation,
         "np": n_p,
         "nc": n_c,
+        **screen_summary(options),
         "starts": options.starts,
         "relaxed_start": options.relaxed_start,
         "constraints": options.constraints.model_dump(),

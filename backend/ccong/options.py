@@ -93,6 +93,12 @@ class AnalysisOptions(BaseModel):
         "is a plan of this problem; none: this analysis's MPC only. Every run is listed in the result's "
         "candidates",
     )
+    fidelity: Literal["full", "screen"] = Field(
+        default="full",
+        description="full: the MPC as set; screen: a faster estimate (issue 30, ccong.screen: a control horizon of "
+        "half the prediction horizon, so a quarter to an eighth of the windows), its plan re-simulated on the exact "
+        "model like every plan; the summary carries fidelity and screen_error_points (the stated error)",
+    )
     bound: Literal["none", "full-horizon"] = Field(
         default="none",
         description="also solve the whole period as one NLP (perfect foresight), warm-started from the MPC's "

@@ -114,6 +114,7 @@ def options_from_args(args: argparse.Namespace) -> AnalysisOptions:
         ramp_metering=RampMeteringOptions(min_rate_veh_h=args.min_ramp_rate, hold_steps=args.ramp_hold_steps,
                                           max_queue_veh=args.max_ramp_queue),
         bound=args.bound, candidate_plans=args.candidate_plans,
+        fidelity="screen" if getattr(args, "screen", False) else "full",
     )
 
 
@@ -176,6 +177,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     i.add_argument("--max-ramp-queue", type=float, default=None, help="longest queue at each metered ramp, veh")
     i.add_argument("--bound", choices=["none", "full-horizon"], default="none",
                    help="also solve the whole period as one NLP and report the gap (summary.bound)")
+    i.add_argument("--screen", action="store_true",
+                   help="a screening estimate (options.fidelity = screen): the MPC with Nc = Np/2, a quarter of the "
+                        "windows, its plan re-simulated on the exact model; the summary carries its stated error "
+                        "(screen_error_points)")
     i.add_argument("--candidate-plans", choices=["auto", "none"], default="auto",
                    help="auto (default): also run each single intervention's MPC (with several) and the "
                         "delay-optimal MPCs of those (for a measure other than tts), and keep the best plan by the "

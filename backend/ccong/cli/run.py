@@ -42,7 +42,8 @@ def register(subparsers: Subparsers) -> None:
 def summary_line(s: dict[str, Any]) -> str:
     return (f"{s.get('scenario')}: TTS {s['uncontrolled_tts_veh_h']:.1f} -> {s['controlled_tts_veh_h']:.1f} veh-h, "
             f"delay {s['uncontrolled_delay_veh_h']:.1f} -> {s['controlled_delay_veh_h']:.1f} veh-h, "
-            f"controllable congestion {100 * s['controllable_congestion']:.1f} %")
+            f"controllable congestion {100 * s['controllable_congestion']:.1f} %"
+            + (f" (screen, stated error <= {s['screen_error_points']:g} points)" if s.get("fidelity") == "screen" else ""))
 
 
 def cmd_run(args: argparse.Namespace) -> int:

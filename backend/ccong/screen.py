@@ -1,0 +1,181 @@
+"""The screening estimate of controllable congestion (issue 30): ``options.fidelity = "screen"``.
+
+The screen is the same MPC on the same exact model with a longer control horizon: Nc = Np / 2 (Np = 40,
+Nc = 20 by default: 36 windows where the full MPC solves 144), so a quarter of the window NLPs, each the
+same size (:func:`screen_options`). Its plan is applied and re-simulated on the exact model by the engine as
+every plan is, so a screened controllable congestion is achievable, only possibly lower than the full
+MPC's; the summary says ``fidelity`` and carries the screen's stated error (``screen_error_points``, the
+largest absolute error of the 29-peak table in ``docs/results/screen.md``).
+
+The other levers of issue 30 were measured against the full MPC (``bench/bench_screen.py``,
+``docs/results/screen.md``). One is kept here because the benchmark measures it: a coarse grid
+(:func:`coarse_grid`), an ordinary :class:`~ccong.scenario.Scenario` whose cells merge consecutive segments
+with the same parameters and lanes (never across a change of lanes or parameters, nor across the control
+zone's ends) and whose step merges ``time_factor`` steps (series averaged over them). No new equations: the
+same METANET (``model/metanet.py``) runs on it, and the scenario's validator checks the CFL condition of every
+cell against the coarse step; :func:`coarse_grid` only builds grids that pass it (a time factor every cell
+can carry, down to 1). A coarse plan goes back to the fine grid as a cell's limit on each of its segments and
+a coarse step's limit (or metering rate) held over its fine steps (:meth:`CoarseGrid.fine_plan`). Measured on
+the synthetic bottleneck it is not a screen: with cells of 0.8 km the uncontrolled delay at peak 5500 is
+171 veh-h against 615 on the 0.4 km grid (the jam at the lane drop depends on the cell length), and its MPC's
+plans re-simulated on the fine grid were worse than no control.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ccong.model.metanet import RAMP_RATE, SPEED_LIMIT
+from ccong.model.simulate import Plan
+from ccong.options import AnalysisOptions
+from ccong.scenario import Scenario
+
+#: the screen's largest absolute error of controllable congestion against the full MPC, percentage points,
+#: over the 29 synthetic peaks 5100..6500 (``docs/results/screen.md``, measured by ``bench/bench_screen.py``)
+SCREEN_ERROR_POINTS = 3.0
+#: where that figure comes from (the summary carries it beside the number)
+SCREEN_ERROR_BASIS = "largest |screen - full| CC over the 29 synthetic peaks 5100..6500 veh/h, docs/results/screen.md"
+
+
+def screen_horizons(options: AnalysisOptions) -> tuple[int, int]:
+    """(Np, Nc) of the screen: the analysis's Np and Nc = max(Nc, Np // 2); with a hold length H a multiple
+    of H (a hold block never straddles two windows' plans differently than in the full MPC)."""
+    n_p, n_c = options.horizons
+    nc = max(n_c, n_p // 2)
+    hold = options.constraints.hold_steps
+    if hold:
+        nc = max(hold, nc // hold * hold)
+    return n_p, min(nc, n_p)
+
+
+def screen_options(options: AnalysisOptions) -> AnalysisOptions:
+    """The options the screen runs: the same analysis with the screen's horizons (fidelity stays "screen")."""
+    n_p, n_c = screen_horizons(options)
+    return options.model_copy(update={"np": n_p, "nc": n_c, "fidelity": "screen"})
+
+
+def screen_summary(options: AnalysisOptions) -> dict[str, Any]:
+    """The result summary's fidelity keys: every result says which it is, a screen its stated error."""
+    screen = options.fidelity == "screen"
+    return {"fidelity": options.fidelity,
+            "screen_error_points": SCREEN_ERROR_POINTS if screen else None,
+            "screen_error_basis": SCREEN_ERROR_BASIS if screen else None}
+
+#: the segment parameters a cell must share (a change of any of them starts a new cell)
+_CELL_KEYS = ("lanes", "v_free_kmh", "rho_cr_veh_km_lane", "alpha", "tau_s", "nu_km2_h", "kappa_veh_km_lane")
+
+
+@dataclass(frozen=True)
+class CoarseGrid:
+    """A coarse scenario and how it maps onto the fine one."""
+
+    fine: Scenario
+    coarse: Scenario
+    cells: list[list[int]]  # the fine segments of each cell, in order
+    time_factor: int  # fine steps per coarse step
+
+    @property
+    def space_factor(self) -> float:
+        return self.fine.n_segments / self.coarse.n_segments
+
+    def fine_plan(self, plan: Plan) -> dict[str, np.ndarray]:
+        """A plan of the coarse scenario as a plan of the fine one: each coarse step's values held over its
+        fine steps, each controlled cell's limit on each of its segments."""
+        steps = self.fine.steps
+        rows = np.arange(steps) // self.time_factor
+        out: dict[str, np.ndarray] = {}
+        for name, values in plan.items():
+            values = np.asarray(values, dtype=float)
+            held = values[rows]
+            if name == SPEED_LIMIT:
+                cz, czc = self.fine.control_zone, self.coarse.control_zone
+                cell_of = {seg: c for c, segs in enumerate(self.cells) for seg in segs}
+                cols = [cell_of[seg] - czc.first_segment for seg in range(cz.first_segment, cz.last_segment + 1)]
+                held = held[:, cols]
+            elif name != RAMP_RATE:
+                raise ValueError(f"no mapping of the control input {name!r} to the fine grid")
+            out[name] = held
+        return out
+
+
+def _cells(scenario: Scenario, space_factor: int) -> list[list[int]]:
+    """Runs of ``space_factor`` segments, broken where the parameters change and at the control zone's ends;
+    a run's remainder shorter than ``space_factor`` joins the cell before it in the same run."""
+    cz = scenario.control_zone
+    runs: list[list[int]] = []
+    for i, seg in enumerate(scenario.segments):
+        key = tuple(getattr(seg, k) for k in _CELL_KEYS)
+        prev = scenario.segments[i - 1] if i else None
+        if (prev is None or key != tuple(getattr(prev, k) for k in _CELL_KEYS)
+                or i in (cz.first_segment, cz.last_segment + 1)):
+            runs.append([])
+        runs[-1].append(i)
+    cells: list[list[int]] = []
+    for run in runs:
+        chunks = [run[j:j + space_factor] for j in range(0, len(run), space_factor)]
+        if len(chunks) > 1 and len(chunks[-1]) < space_factor:
+            last = chunks.pop()
+            chunks[-1] = chunks[-1] + last
+        cells += chunks
+    return cells
+
+
+def _blocks(series: Any, factor: int, steps_c: int) -> list[float]:
+    """Means over blocks of ``factor`` steps (the last block padded with the last value)."""
+    arr = np.asarray(series, dtype=float)
+    pad = steps_c * factor - len(arr)
+    if pad:
+        arr = np.concatenate([arr, np.repeat(arr[-1:], pad)])
+    return arr.reshape(steps_c, factor).mean(axis=1).tolist()
+
+
+def _cfl_ok(scenario: Scenario, cells: list[list[int]], step_s: float) -> bool:
+    step_h = step_s / 3600.0
+    return all(sum(scenario.segments[i].length_km for i in cell) / step_h >= scenario.segments[cell[0]].v_free_kmh - 1e-9
+               for cell in cells)
+
+
+def coarse_grid(scenario: Scenario, space_factor: int = 2, time_factor: int = 2) -> CoarseGrid:
+    """The scenario on cells of about ``space_factor`` segments and steps of ``time_factor`` steps. The time
+    factor is lowered until every cell meets the CFL condition (1 always does, as the fine grid does)."""
+    cells = _cells(scenario, max(1, space_factor))
+    f = max(1, time_factor)
+    while f > 1 and not _cfl_ok(scenario, cells, f * scenario.step_s):
+        f -= 1
+    steps_c = -(-scenario.steps // f)
+    a = scenario.arrays
+    cell_of = {seg: c for c, segs in enumerate(cells) for seg in segs}
+    segments = []
+    rho0, v0 = [], []
+    for cell in cells:
+        seg = scenario.segments[cell[0]].model_dump()
+        seg["length_km"] = float(sum(scenario.segments[i].length_km for i in cell))
+        segments.append(seg)
+        length = a.length_km[cell]
+        veh = a.rho0[cell] * length
+        rho0.append(float(veh.sum() / length.sum()))
+        v0.append(float((veh * a.v0[cell]).sum() / veh.sum()) if veh.sum() > 0 else float(a.v0[cell].mean()))
+    on_ramps = [{**r.model_dump(), "segment": cell_of[r.segment],
+                 "inflow_veh_h": _blocks(r.inflow_veh_h, f, steps_c)} for r in scenario.on_ramps]
+    off: dict[int, np.ndarray] = {}
+    for r in scenario.off_ramps:  # two exits in one cell: the cell's outflow leaves by either
+        stay = 1.0 - np.asarray(_blocks(r.split_ratio, f, steps_c))
+        off[cell_of[r.segment]] = 1.0 - (1.0 - off.get(cell_of[r.segment], np.zeros(steps_c))) * stay
+    cz = scenario.control_zone
+    data = {
+        **scenario.model_dump(),
+        "name": f"{scenario.name} (screen grid {len(cells)} cells x {f * scenario.step_s:g} s)",
+        "segments": segments,
+        "step_s": f * scenario.step_s,
+        "steps": steps_c,
+        "demand_veh_h": _blocks(scenario.demand_veh_h, f, steps_c),
+        "downstream": scenario.downstream if scenario.downstream == "free" else _blocks(scenario.downstream, f, steps_c),
+        "on_ramps": on_ramps,
+        "off_ramps": [{"segment": c, "split_ratio": s.tolist()} for c, s in sorted(off.items())],
+        "control_zone": {"first_segment": cell_of[cz.first_segment], "last_segment": cell_of[cz.last_segment]},
+        "initial_state": {"density_veh_km_lane": rho0, "speed_kmh": v0, "queue_veh": float(a.w0)},
+    }
+    return CoarseGrid(fine=scenario, coarse=Scenario.model_validate(data), cells=cells, time_factor=f)

@@ -1,0 +1,112 @@
+"""The screening estimate (issue 30): options.fidelity = "screen" returns the full result's shape with its
+plan re-simulated on the exact model and its stated error; the coarse grid the benchmark measures keeps the
+CFL condition and maps its plans back to the fine grid."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ccong.builtin import synthetic_bottleneck, synthetic_merge
+from ccong.cli import main as cli_main
+from ccong.engine import run_analysis
+from ccong.model.metanet import RAMP_RATE, SPEED_LIMIT
+from ccong.options import AnalysisOptions, ConstraintOptions
+from ccong.plant import metrics_of, simulate_plan
+from ccong.screen import SCREEN_ERROR_POINTS, coarse_grid, screen_horizons
+
+#: a short case: the first 240 steps at peak 5500 (the jam forms and the MPC removes part of it)
+STEPS = 240
+
+
+@pytest.fixture(scope="module")
+def pair() -> tuple[dict, dict, object]:
+    scenario = synthetic_bottleneck(5500, STEPS)
+    full = run_analysis(scenario, AnalysisOptions())
+    screen = run_analysis(scenario, AnalysisOptions(fidelity="screen"))
+    return full, screen, scenario
+
+
+def test_a_screen_has_the_full_shape_and_says_it_is_a_screen(pair: tuple) -> None:
+    full, screen, _ = pair
+    assert set(screen.summary) == set(full.summary)
+    assert set(screen.fields) == set(full.fields)
+    assert screen.summary["fidelity"] == "screen" and full.summary["fidelity"] == "full"
+    assert screen.summary["screen_error_points"] == SCREEN_ERROR_POINTS and full.summary["screen_error_points"] is None
+    assert screen.summary["screen_error_basis"]
+    # fewer windows: Nc = Np / 2
+    assert (screen.summary["np"], screen.summary["nc"]) == (40, 20) and screen.summary["windows"] == STEPS // 20
+    assert full.summary["windows"] == STEPS // 5
+
+
+def test_a_screened_cc_is_its_plan_re_simulated_on_the_exact_model(pair: tuple) -> None:
+    _, screen, scenario = pair
+    plan = {SPEED_LIMIT: screen.fields["speed_limits"]}
+    m = metrics_of(scenario, simulate_plan(scenario, None), simulate_plan(scenario, plan))
+    assert screen.summary["controllable_congestion"] == pytest.approx(m.controllable_congestion, abs=1e-12)
+    assert screen.summary["controllable_congestion"] > 0.05  # it controls: the case is not trivially zero
+
+
+def test_a_screened_cc_is_within_its_stated_error_of_the_full_mpc(pair: tuple) -> None:
+    full, screen, _ = pair
+    gap = 100 * abs(screen.summary["controllable_congestion"] - full.summary["controllable_congestion"])
+    assert gap <= SCREEN_ERROR_POINTS
+
+
+def test_screen_horizons_keep_a_hold_block_whole() -> None:
+    assert screen_horizons(AnalysisOptions()) == (40, 20)
+    assert screen_horizons(AnalysisOptions(np=30, nc=3)) == (30, 15)
+    held = AnalysisOptions(constraints=ConstraintOptions(hold_steps=10))  # Np = 20, Nc = 10
+    assert screen_horizons(held) == (20, 10)
+    held = AnalysisOptions(np=40, constraints=ConstraintOptions(hold_steps=6))
+    assert screen_horizons(held) == (40, 18)
+
+
+def test_the_cli_screen_flag_runs_a_screen(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = cli_main(["run", "synthetic-bottleneck", "--steps", "60", "--screen", "--json", "--quiet"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["fidelity"] == "screen" and summary["nc"] == 20
+
+
+@pytest.mark.parametrize("sf, tf", [(2, 2), (3, 2), (2, 3), (4, 4)])
+def test_the_coarse_grid_respects_cfl_and_the_corridor(sf: int, tf: int) -> None:
+    fine = synthetic_bottleneck(5500, 120)
+    grid = coarse_grid(fine, sf, tf)
+    c = grid.coarse
+    for cell, seg in zip(grid.cells, c.segments, strict=True):
+        assert seg.v_free_kmh <= seg.length_km / c.step_h + 1e-9  # CFL on the coarse step
+        assert len({fine.segments[i].lanes for i in cell}) == 1  # no cell across the lane drop
+    assert sorted(i for cell in grid.cells for i in cell) == list(range(fine.n_segments))
+    assert c.step_s == grid.time_factor * fine.step_s and c.steps == -(-fine.steps // grid.time_factor)
+    assert sum(s.length_km for s in c.segments) == pytest.approx(sum(s.length_km for s in fine.segments))
+    zone = [i for cell in grid.cells[c.control_zone.first_segment:c.control_zone.last_segment + 1] for i in cell]
+    assert zone == list(range(fine.control_zone.first_segment, fine.control_zone.last_segment + 1))
+    # the same vehicles in the corridor at the start and the same demand in total
+    a, ac = fine.arrays, c.arrays
+    assert (ac.rho0 * ac.length_km * ac.lanes).sum() == pytest.approx((a.rho0 * a.length_km * a.lanes).sum())
+    assert sum(c.demand_veh_h) * c.step_s == pytest.approx(sum(fine.demand_veh_h) * fine.step_s)
+
+
+def test_a_coarse_plan_maps_to_the_fine_grid_cell_by_cell_and_step_by_step() -> None:
+    fine = synthetic_merge(1200, 100)
+    grid = coarse_grid(fine, 2, 2)
+    c = grid.coarse
+    rng = np.random.default_rng(0)
+    coarse_plan = {SPEED_LIMIT: rng.uniform(20, 120, (c.steps, c.params.n_controlled)),
+                   RAMP_RATE: rng.uniform(200, 1800, (c.steps, c.params.n_metered))}
+    plan = grid.fine_plan(coarse_plan)
+    assert plan[SPEED_LIMIT].shape == (fine.steps, fine.params.n_controlled)
+    assert plan[RAMP_RATE].shape == (fine.steps, fine.params.n_metered)
+    first = fine.control_zone.first_segment
+    for t in (0, 1, 57, fine.steps - 1):
+        for cell_index, cell in enumerate(grid.cells):
+            for seg in cell:
+                if fine.control_zone.first_segment <= seg <= fine.control_zone.last_segment:
+                    j = cell_index - c.control_zone.first_segment
+                    assert plan[SPEED_LIMIT][t, seg - first] == coarse_plan[SPEED_LIMIT][t // 2, j]
+        assert plan[RAMP_RATE][t, 0] == coarse_plan[RAMP_RATE][t // 2, 0]
+    assert c.on_ramps[0].segment == next(k for k, cell in enumerate(grid.cells) if 18 in cell)
+    assert simulate_plan(fine, plan).finite  # a plan the exact model runs
