@@ -95,8 +95,8 @@ class AnalysisOptions(BaseModel):
     )
     fidelity: Literal["full", "screen"] = Field(
         default="full",
-        description="full: the MPC as set; screen: a faster estimate (issue 30, ccong.screen: a control horizon of "
-        "half the prediction horizon, so a quarter to an eighth of the windows), its plan re-simulated on the exact "
+        description="full: the MPC as set; screen: a faster estimate (issue 30, ccong.screen: the MPC with Np x 1.5 and "
+        "Nc = Np / 2: Np 60, Nc 30, a sixth of the windows), its plan re-simulated on the exact "
         "model like every plan; the summary carries fidelity and screen_error_points (the stated error)",
     )
     bound: Literal["none", "full-horizon"] = Field(

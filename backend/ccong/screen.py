@@ -1,8 +1,8 @@
 """The screening estimate of controllable congestion (issue 30): ``options.fidelity = "screen"``.
 
-The screen is the same MPC on the same exact model with a longer control horizon: Nc = Np / 2 (Np = 40,
-Nc = 20 by default: 36 windows where the full MPC solves 144), so a quarter of the window NLPs, each the
-same size (:func:`screen_options`). Its plan is applied and re-simulated on the exact model by the engine as
+The screen is the same MPC on the same exact model with longer horizons: Np x 1.5 and Nc = Np / 2 (Np 60,
+Nc 30 by default: 24 windows where the full MPC solves 144), so a sixth of the window NLPs, each 1.5 times
+as long (:func:`screen_options`). Its plan is applied and re-simulated on the exact model by the engine as
 every plan is, so a screened controllable congestion is achievable, only possibly lower than the full
 MPC's; the summary says ``fidelity`` and carries the screen's stated error (``screen_error_points``, the
 largest absolute error of the 29-peak table in ``docs/results/screen.md``).
@@ -17,7 +17,7 @@ cell against the coarse step; :func:`coarse_grid` only builds grids that pass it
 can carry, down to 1). A coarse plan goes back to the fine grid as a cell's limit on each of its segments and
 a coarse step's limit (or metering rate) held over its fine steps (:meth:`CoarseGrid.fine_plan`). Measured on
 the synthetic bottleneck it is not a screen: with cells of 0.8 km the uncontrolled delay at peak 5500 is
-171 veh-h against 615 on the 0.4 km grid (the jam at the lane drop depends on the cell length), and its MPC's
+171-188 veh-h against 615 on the 0.4 km grid (the jam at the lane drop depends on the cell length), and its MPC's
 plans re-simulated on the fine grid were worse than no control.
 """
 
@@ -40,11 +40,18 @@ SCREEN_ERROR_POINTS = 3.0
 SCREEN_ERROR_BASIS = "largest |screen - full| CC over the 29 synthetic peaks 5100..6500 veh/h, docs/results/screen.md"
 
 
+#: the screen's prediction horizon over the analysis's (Np 40 -> 60), and its control horizon over its own
+#: prediction horizon (60 -> 30): measured on the 29 peaks against Np 40 / Nc 20 (docs/results/screen.md)
+SCREEN_NP_FACTOR = 1.5
+SCREEN_NC_SHARE = 0.5
+
+
 def screen_horizons(options: AnalysisOptions) -> tuple[int, int]:
-    """(Np, Nc) of the screen: the analysis's Np and Nc = max(Nc, Np // 2); with a hold length H a multiple
-    of H (a hold block never straddles two windows' plans differently than in the full MPC)."""
+    """(Np, Nc) of the screen: Np x 1.5 and Nc = max(Nc, that Np / 2); with a hold length H, Nc a multiple of
+    H (a window applies whole hold blocks, as in the full MPC)."""
     n_p, n_c = options.horizons
-    nc = max(n_c, n_p // 2)
+    n_p = min(400, int(round(SCREEN_NP_FACTOR * n_p)))
+    nc = max(n_c, int(SCREEN_NC_SHARE * n_p))
     hold = options.constraints.hold_steps
     if hold:
         nc = max(hold, nc // hold * hold)

@@ -36,8 +36,8 @@ def test_a_screen_has_the_full_shape_and_says_it_is_a_screen(pair: tuple) -> Non
     assert screen.summary["fidelity"] == "screen" and full.summary["fidelity"] == "full"
     assert screen.summary["screen_error_points"] == SCREEN_ERROR_POINTS and full.summary["screen_error_points"] is None
     assert screen.summary["screen_error_basis"]
-    # fewer windows: Nc = Np / 2
-    assert (screen.summary["np"], screen.summary["nc"]) == (40, 20) and screen.summary["windows"] == STEPS // 20
+    # fewer windows: Np 60, Nc 30
+    assert (screen.summary["np"], screen.summary["nc"]) == (60, 30) and screen.summary["windows"] == STEPS // 30
     assert full.summary["windows"] == STEPS // 5
 
 
@@ -56,19 +56,20 @@ def test_a_screened_cc_is_within_its_stated_error_of_the_full_mpc(pair: tuple) -
 
 
 def test_screen_horizons_keep_a_hold_block_whole() -> None:
-    assert screen_horizons(AnalysisOptions()) == (40, 20)
-    assert screen_horizons(AnalysisOptions(np=30, nc=3)) == (30, 15)
+    assert screen_horizons(AnalysisOptions()) == (60, 30)
+    assert screen_horizons(AnalysisOptions(np=30, nc=3)) == (45, 22)
     held = AnalysisOptions(constraints=ConstraintOptions(hold_steps=10))  # Np = 20, Nc = 10
-    assert screen_horizons(held) == (20, 10)
-    held = AnalysisOptions(np=40, constraints=ConstraintOptions(hold_steps=6))
-    assert screen_horizons(held) == (40, 18)
+    assert screen_horizons(held) == (30, 10)
+    held = AnalysisOptions(np=40, constraints=ConstraintOptions(hold_steps=7))
+    assert screen_horizons(held) == (60, 28)
+    assert screen_horizons(AnalysisOptions(np=300, nc=5)) == (400, 200)
 
 
 def test_the_cli_screen_flag_runs_a_screen(capsys: pytest.CaptureFixture[str]) -> None:
     rc = cli_main(["run", "synthetic-bottleneck", "--steps", "60", "--screen", "--json", "--quiet"])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["fidelity"] == "screen" and summary["nc"] == 20
+    assert summary["fidelity"] == "screen" and summary["nc"] == 30
 
 
 @pytest.mark.parametrize("sf, tf", [(2, 2), (3, 2), (2, 3), (4, 4)])
