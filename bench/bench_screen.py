@@ -147,6 +147,7 @@ def main() -> None:
             print(f"| {t['case']} | {t['full']:.2f} | {t['screen']:.2f} | {t['error']:+.2f} | {t['full_wall']:.1f} "
                   f"| {t['screen_wall']:.1f} | {t['full_wall'] / t['screen_wall']:.1f}x | {t['full_cpu']:.1f} "
                   f"| {t['screen_cpu']:.1f} | {t['full_cpu'] / t['screen_cpu']:.1f}x |")
+        print()
     print(f"{len(table)} cases, lever {args.lever} against {args.baseline}, {args.workers} worker(s), "
           f"{os.cpu_count()} CPUs, {total_wall:.0f} s in all:")
     print(f"  |error| largest {max(errors):.2f} points, mean {statistics.mean(errors):.2f} points")

@@ -35,9 +35,11 @@ from ccong.scenario import Scenario
 
 #: the screen's largest absolute error of controllable congestion against the full MPC, percentage points,
 #: over the 29 synthetic peaks 5100..6500 (``docs/results/screen.md``, measured by ``bench/bench_screen.py``)
-SCREEN_ERROR_POINTS = 3.0
+SCREEN_ERROR_POINTS = 0.22
 #: where that figure comes from (the summary carries it beside the number)
-SCREEN_ERROR_BASIS = "largest |screen - full| CC over the 29 synthetic peaks 5100..6500 veh/h, docs/results/screen.md"
+SCREEN_ERROR_BASIS = ("largest |screen - full| CC over the 29 synthetic-bottleneck peaks 5100..6500 veh/h (the screen was "
+                      "0.18-0.22 points above the full MPC on each; mean 0.19), docs/results/screen.md; other corridors "
+                      "and constrained runs not yet measured")
 
 
 #: the screen's prediction horizon over the analysis's (Np 40 -> 60), and its control horizon over its own
