@@ -18,6 +18,7 @@ from ccong.analysis.options import AnalysisOptions
 from ccong.analysis.planner_metrics import planner_metrics
 from ccong.analysis.plant import geometry_of, measures_of, metrics_of, simulate_plan, state_fields
 from ccong.analysis.result import AnalysisResult, Progress
+from ccong.analysis.screen import screen_options, screen_summary
 from ccong.interventions import interventions_of, unavailable
 from ccong.measures import MEASURES
 from ccong.model.ops import EXACT
@@ -69,6 +70,8 @@ def run_analysis(
 ) -> AnalysisResult:
     """Controllable congestion of one scenario: uncontrolled plant, MPC, controlled plant re-simulated."""
     options = options or AnalysisOptions()
+    if options.fidelity == "screen":  # issue 30: the same analysis with the screen's horizons (ccong.analysis.screen)
+        options = screen_options(options)
     started = time.perf_counter()
     notes = scenario.stability_warnings()
     for msg in notes:
@@ -150,6 +153,7 @@ def run_analysis(
         "formulation": options.resolved_formulation,
         "np": n_p,
         "nc": n_c,
+        **screen_summary(options),
         "starts": options.starts,
         "relaxed_start": options.relaxed_start,
         "constraints": options.constraints.model_dump(),

@@ -111,6 +111,7 @@ def options_from_args(args: argparse.Namespace) -> AnalysisOptions:
         max_iter=args.max_iter, max_cpu_s=args.max_cpu_s,
         interventions=[x for x in args.interventions.split(",") if x.strip()], measure=args.measure,
         bound=args.bound, candidate_plans=args.candidate_plans, **kinds,
+        fidelity="screen" if getattr(args, "screen", False) else "full",
     )
 
 
@@ -169,6 +170,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="veh/h: give on-ramps without a capacity this one, so they queue and can be metered")
     i.add_argument("--bound", choices=["none", "full-horizon"], default="none",
                    help="also solve the whole period as one NLP and report the gap (summary.bound)")
+    i.add_argument("--screen", action="store_true",
+                   help="a screening estimate (options.fidelity = screen): the MPC with Np x 1.5, Nc = Np / 2 (60 / 30, "
+                        "a sixth of the windows), its plan re-simulated on the exact model; the summary carries its stated error "
+                        "(screen_error_points)")
     i.add_argument("--candidate-plans", choices=["auto", "none"], default="auto",
                    help="auto (default): also run each single intervention's MPC (with several) and the "
                         "delay-optimal MPCs of those (for a measure other than tts), and keep the best plan by the "
