@@ -46,7 +46,16 @@ import numpy as np
 import psycopg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_service_sweep import _libpq, drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
+from bench_service_sweep import (  # noqa: E402
+    _libpq,
+    drop_database,
+    free_port,
+    fresh_database,
+    spawn,
+    spawn_worker,
+    stop,
+    wait_healthy,
+)
 
 
 def read_kind(path: str) -> str:
@@ -315,19 +324,8 @@ def main() -> int:
                             "--require-keys", "--log-level", "warning", "--workers", str(args.api_workers)], env,
                            logs / "serve.log"))
         for i in range(args.workers):
-            procs.append(spawn([sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "--concurrency",
-                                "1", "-Q", queue, "-n", f"load{i}@%h", "--without-gossip", "--without-mingle",
-                                "-l", "warning"], env, logs / f"worker{i}.log"))
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(base + "/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise SystemExit(f"the service did not start; see {logs}")
-            time.sleep(0.3)
+            procs.append(spawn_worker(queue, f"load{i}", env, logs / f"worker{i}.log"))
+        wait_healthy(base, procs[0], str(logs))
 
         stats = Stats()
         ids: list[str] = []

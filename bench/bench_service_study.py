@@ -35,7 +35,15 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 sys.path.insert(0, str(REPO / "bench"))
 
-from bench_service_sweep import drop_database, free_port, fresh_database, spawn, stop  # noqa: E402
+from bench_service_sweep import (  # noqa: E402
+    drop_database,
+    free_port,
+    fresh_database,
+    spawn,
+    spawn_worker,
+    stop,
+    wait_healthy,
+)
 from ccong_testkit.observed import truncated_i24  # noqa: E402
 from ccong_testkit.study_days import STUDY_DAYS, make_day  # noqa: E402
 
@@ -79,20 +87,9 @@ def service(n_workers: int, args: argparse.Namespace, logs: Path) -> tuple[str, 
     procs = [spawn([sys.executable, "-m", "ccong.cli.service", "serve", "--port", str(port), "--log-level", "warning"],
                    env, logs / f"api-{n_workers}.log")]
     base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while True:
-        try:
-            if httpx.get(base + "/healthz", timeout=2).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        if time.monotonic() > deadline or procs[0].poll() is not None:
-            raise SystemExit(f"the API did not start; see {logs}/api-{n_workers}.log")
-        time.sleep(0.3)
+    wait_healthy(base, procs[0], f"{logs}/api-{n_workers}.log")
     for i in range(n_workers):
-        procs.append(spawn([sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "--concurrency", "1",
-                            "-Q", queue, "-n", f"bench{i}@%h", "--without-gossip", "--without-mingle", "-l", "warning"],
-                           env, logs / f"worker-{n_workers}-{i}.log"))
+        procs.append(spawn_worker(queue, f"bench{i}", env, logs / f"worker-{n_workers}-{i}.log"))
     ready = time.monotonic() + 120
     while time.monotonic() < ready:
         out = subprocess.run([sys.executable, "-m", "celery", "-A", "worker.celery_app", "inspect", "ping",

@@ -78,6 +78,27 @@ def stop(p: subprocess.Popen[bytes]) -> None:
             p.wait()
 
 
+def wait_healthy(base: str, api: subprocess.Popen[bytes], what: str, timeout_s: float = 120.0) -> None:
+    """Until ``base``/healthz answers 200; SystemExit naming ``what`` (its log) when the API process ends or
+    ``timeout_s`` passes first."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if httpx.get(base + "/healthz", timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline or api.poll() is not None:
+            raise SystemExit(f"the API did not start; see {what}")
+        time.sleep(0.3)
+
+
+def spawn_worker(queue: str, name: str, env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
+    """One Celery worker (concurrency 1) on ``queue``, as the production topology runs it."""
+    return spawn([sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "--concurrency", "1", "-Q",
+                  queue, "-n", f"{name}@%h", "--without-gossip", "--without-mingle", "-l", "warning"], env, log)
+
+
 def run_once(n_workers: int, peaks: list[float], args: argparse.Namespace, logs: Path) -> dict[str, Any]:
     url = fresh_database(args.pg_admin)
     queue = f"ccong-bench-{uuid.uuid4().hex[:6]}"
@@ -88,20 +109,9 @@ def run_once(n_workers: int, peaks: list[float], args: argparse.Namespace, logs:
                    env, logs / f"api-{n_workers}.log")]
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(base + "/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline or procs[0].poll() is not None:
-                raise SystemExit(f"the API did not start; see {logs}/api-{n_workers}.log")
-            time.sleep(0.3)
+        wait_healthy(base, procs[0], f"{logs}/api-{n_workers}.log")
         for i in range(n_workers):
-            procs.append(spawn([sys.executable, "-m", "celery", "-A", "worker.celery_app", "worker", "--concurrency",
-                                "1", "-Q", queue, "-n", f"bench{i}@%h", "--without-gossip", "--without-mingle",
-                                "-l", "warning"], env, logs / f"worker-{n_workers}-{i}.log"))
+            procs.append(spawn_worker(queue, f"bench{i}", env, logs / f"worker-{n_workers}-{i}.log"))
         # wait for the workers to be ready, so the clock measures the analyses and not the start-up
         ready = time.monotonic() + 120
         while time.monotonic() < ready:
