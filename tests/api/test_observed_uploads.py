@@ -265,27 +265,11 @@ def test_an_analysis_of_an_observed_scenario_has_the_observed_fields_and_panel(
 
 def test_migration_0003_matches_the_models_and_goes_down_and_up(pg_url: str) -> None:
     from alembic import command
-    from alembic.autogenerate import compare_metadata
-    from alembic.config import Config
-    from alembic.migration import MigrationContext
-    from ccong_testkit.service import REPO, alembic_upgrade, create_database, drop_database
-    from sqlalchemy import create_engine, inspect
+    from ccong_testkit.service import migrated_database
+    from sqlalchemy import inspect
 
-    from ccong.db.models import Base
-
-    url = create_database("ccong_mig")
-    try:
-        alembic_upgrade(url)
-        engine = create_engine(url)
-        with engine.connect() as conn:
-            assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
-        cfg = Config(str(REPO / "alembic.ini"))
-        cfg.set_main_option("sqlalchemy.url", url)
-        cfg.attributes["configure_logger"] = False
+    with migrated_database("ccong_mig") as (engine, cfg):
         command.downgrade(cfg, "0002")
         assert "scenario_observed" not in inspect(engine).get_table_names()
         command.upgrade(cfg, "head")
         assert "scenario_observed" in inspect(engine).get_table_names()
-        engine.dispose()
-    finally:
-        drop_database(url)

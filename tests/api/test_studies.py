@@ -357,31 +357,15 @@ def test_a_study_day_is_not_deleted_or_analysed_on_its_own_and_groups_on_the_dec
 
 def test_migration_0007_matches_the_models_and_goes_down_and_up(pg_url: str) -> None:
     from alembic import command
-    from alembic.autogenerate import compare_metadata
-    from alembic.config import Config
-    from alembic.migration import MigrationContext
-    from ccong_testkit.service import REPO, alembic_upgrade, create_database, drop_database
-    from sqlalchemy import create_engine, inspect
+    from ccong_testkit.service import migrated_database
+    from sqlalchemy import inspect
 
-    from ccong.db.models import Base
-
-    url = create_database("ccong_mig7")
-    try:
-        alembic_upgrade(url)
-        engine = create_engine(url)
-        with engine.connect() as conn:
-            assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
-        cfg = Config(str(REPO / "alembic.ini"))
-        cfg.set_main_option("sqlalchemy.url", url)
-        cfg.attributes["configure_logger"] = False
+    with migrated_database("ccong_mig7") as (engine, cfg):
         command.downgrade(cfg, "0006")
         assert not {"studies", "study_days", "study_day_inputs"} & set(inspect(engine).get_table_names())
         assert "study_id" not in {c["name"] for c in inspect(engine).get_columns("webhook_deliveries")}
         command.upgrade(cfg, "head")
         assert {"studies", "study_days", "study_day_inputs"} <= set(inspect(engine).get_table_names())
-        engine.dispose()
-    finally:
-        drop_database(url)
 
 
 def test_a_station_file_of_one_date_is_a_day_calibrated_by_its_job(
