@@ -33,13 +33,15 @@ from ccong.model.simulate import Plan
 from ccong.options import AnalysisOptions
 from ccong.scenario import Scenario
 
-#: the screen's largest absolute error of controllable congestion against the full MPC, percentage points,
-#: over the 29 synthetic peaks 5100..6500 (``docs/results/screen.md``, measured by ``bench/bench_screen.py``)
-SCREEN_ERROR_POINTS = 0.22
+#: the screen's largest absolute error of controllable congestion against the full MPC, percentage points, over
+#: the rows measured: the 29 synthetic peaks 5100..6500 (0.22 at most), synthetic-merge VSL + RM (0.07) and the
+#: minimum speed 60 km/h (0.36) (``docs/results/screen.md``, measured by ``bench/bench_screen.py``)
+SCREEN_ERROR_POINTS = 0.36
 #: where that figure comes from (the summary carries it beside the number)
-SCREEN_ERROR_BASIS = ("largest |screen - full| CC over the 29 synthetic-bottleneck peaks 5100..6500 veh/h (the screen was "
-                      "0.18-0.22 points above the full MPC on each; mean 0.19), docs/results/screen.md; other corridors "
-                      "and constrained runs not yet measured")
+SCREEN_ERROR_BASIS = ("largest |screen - full| CC over the rows of docs/results/screen.md: 29 synthetic-bottleneck peaks "
+                      "5100..6500 veh/h (0.18-0.22 points, the screen above the full MPC on each), synthetic-merge VSL + RM "
+                      "(+0.07) and a minimum limit of 60 km/h (+0.36); I-24 and the spatial, temporal and hold "
+                      "constraints not yet measured")
 
 
 #: the screen's prediction horizon over the analysis's (Np 40 -> 60), and its control horizon over its own
