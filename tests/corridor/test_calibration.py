@@ -131,9 +131,9 @@ def test_fit_errors_are_fractions_on_observed_rows(synthetic: tuple[ObservedFiel
     # perturb the observation: 10 % more density everywhere -> TTS error 1/1.1 - 1 ~ 9.1 %
     worse = ObservedFields(obs.flow_veh_h, obs.density_veh_km * 1.1, obs.speed_kmh, obs.lanes, obs.on_ramp,
                            obs.off_ramp, obs.cell_km, obs.step_s)
-    from ccong.calibration.fit import _numeric_params
+    from ccong.io.observed_inputs import observed_params
 
-    e = fit_errors(worse, traj, _numeric_params(obs, cp))
+    e = fit_errors(worse, traj, observed_params(obs, cp))
     assert e["tts_error"] == pytest.approx(1 - 1 / 1.1, rel=1e-3)
     assert e["mape_density"] == pytest.approx(1 - 1 / 1.1, rel=1e-3)
 

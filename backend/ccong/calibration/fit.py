@@ -50,13 +50,9 @@ from ccong.io.observed_scenario import scenario_from_fields, scenario_from_obser
 from ccong.io.params import CalibratedParams
 from ccong.model.simulate import Trajectory
 
-#: the private names these had in ``calibration.observed_model`` before they were made public in
-#: ``io.observed_inputs`` (kept for the scripts and tests that import them from this facade)
-_boundaries, _exogenous, _numeric_params = observed_boundaries, observed_exogenous, observed_params
-
 __all__ = [
     "CAPACITY", "CalibrationBounds", "CalibrationNLP", "CalibrationOptions", "CalibrationResult",
-    "PARAM_NAMES", "RHO_MAX", "VariableLayout", "_boundaries", "_exogenous", "_numeric_params", "build_nlp",
+    "PARAM_NAMES", "RHO_MAX", "VariableLayout", "build_nlp",
     "calibrate", "calibrate_with_holdout", "check_divergence", "fit_errors", "fit_report",
     "fundamental_diagram_start", "holdout_errors", "identifiability", "moving_average", "observed_boundaries",
     "observed_day", "observed_exogenous", "observed_params", "observed_rows", "parameters_on_bounds",
