@@ -162,8 +162,10 @@ def test_a_solve_longer_than_the_stale_limit_keeps_its_attempt(client: TestClien
     the job's heartbeat thread keeps the attempt alive through it, beside a reaper whose stale limit is shorter
     than the solve. In-process, as in a worker's pool process: the solve and the thread share one interpreter
     (a real worker would run at nice +10, slow to test on a busy host)."""
+    # 360 steps: the whole-period solve took 1.7 s at 180 on an idle machine, under the limit, so the test
+    # showed nothing there; it needs a solve that outlasts the limit on a fast machine too
     url, stale_s = api_settings.database_url, 2.5
-    aid = submit(client, steps=180, bound="full-horizon", nc=10)
+    aid = submit(client, steps=360, bound="full-horizon", nc=10)
     requeued: list[str] = []
     reaper = ReaperThread(url, stale_s, 0.25, requeued.append)
     reaper.start()
