@@ -242,3 +242,16 @@ def test_the_measures_are_sized_for_the_objective_scaling_and_name_their_floors(
         em.emission_measures("zero")
     with pytest.raises(ValueError, match="use one of co2, nox, hc, co, fuel"):
         em.rate(EXACT, "pm10", 50.0, 0.0)
+
+
+@pytest.mark.parametrize("ops", [EXACT, SMOOTH], ids=["exact", "smooth"])
+def test_a_whole_trajectory_at_once_is_the_sum_of_its_steps(ops: object) -> None:
+    """The numeric trajectory emission evaluates every step together; it is the sum of ``step_emission``
+    and ``idle_emission`` over the steps, the symbolic engines' loop, to rounding."""
+    p, rho, v, q = trajectory(1)
+    queued = np.linspace(0.0, 30.0, len(rho))
+    for key in em.SPECIES:
+        by_step = sum(em.step_emission(ops, p, rho[k], v[k], v[k + 1], q[k], key)  # type: ignore[arg-type]
+                      + em.idle_emission(key, queued[k], p.step_h) for k in range(len(q)))
+        whole = em.trajectory_emission(ops, p, rho, v, q, key, queued_veh=queued)  # type: ignore[arg-type]
+        assert whole == pytest.approx(by_step, rel=1e-12) and by_step > 0

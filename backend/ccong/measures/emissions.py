@@ -297,11 +297,34 @@ def trajectory_emission(
     (K+1,) vehicles waiting at each step, is given). ``rho``, ``v`` have K+1 rows, ``q`` K rows: numeric
     arrays give a float, object arrays of symbolic expressions give the NLP objective."""
     dt_h = p.step_h if step_h is None else step_h
+    if not getattr(ops, "symbolic", False):
+        return _numeric_trajectory_emission(ops, p, rho, v, q, species, dt_h, queued_veh)
     total: Any = 0.0
     for k in range(len(q)):
         total = total + step_emission(ops, p, rho[k], v[k], v[k + 1], q[k], species, dt_h)
         if queued_veh is not None:
             total = total + idle_emission(species, queued_veh[k], dt_h)
+    return total
+
+
+def _numeric_trajectory_emission(ops: Ops, p: Params, rho: Any, v: Any, q: Any, species: str, dt_h: float,
+                                 queued_veh: Any) -> float:
+    """``trajectory_emission`` of float arrays, every step at once: the same terms as ``step_emission`` (the
+    steps as rows), summed in one pass instead of a Python loop over the steps (it took a quarter of a
+    screened analysis's CPU time: every measure of every candidate is evaluated on the exact model)."""
+    sp = species_of(species)
+    rho, v, q = np.asarray(rho, dtype=float), np.asarray(v, dtype=float), np.asarray(q, dtype=float)
+    k = len(q)
+    dt_s = dt_h * SECONDS_PER_HOUR
+    now, nxt = v[:k], v[1:k + 1]
+    moving = q * dt_h
+    staying = rho[:k] * p.lanes * p.length_km - moving
+    v_down = np.concatenate([nxt[:, 1:], nxt[:, -1:]], axis=1)  # leaving the last segment: its own next speed
+    e_stay = ops.exp(log_rate(ops, sp, now, (nxt - now) / dt_s))
+    e_move = ops.exp(log_rate(ops, sp, now, (v_down - now) / dt_s))
+    total = float(sp.per_total * dt_s * np.sum(staying * e_stay + moving * e_move))
+    if queued_veh is not None:
+        total += float(np.sum(idle_emission(species, np.asarray(queued_veh, dtype=float)[:k], dt_h)))
     return total
 
 
