@@ -186,7 +186,7 @@ def delay_bars(rows: list[dict[str, Any]], units: str = "metric", x_key: str = "
     fig = go.Figure()
     fig.add_bar(x=x, y=delay - removed, name="delay left with control", marker_color="#9e9e9e")
     fig.add_bar(x=x, y=removed, name="delay removed by speed limits", marker_color="#2e7d32",
-                text=[f"{100 * c:.0f}%" + _band_label(r) for c, r in zip(cc, rows, strict=True)],
+                text=[f"{100 * c:.0f}%" + _band_label(r) + _screen_label(r) for c, r in zip(cc, rows, strict=True)],
                 textposition="outside")
     fig.update_layout(barmode="stack", title="Delay per vehicle and controllable congestion",
                       xaxis_title=x_label, yaxis_title="delay per vehicle (min)", height=460)
@@ -222,13 +222,24 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
     y_min = min([0.0, *ys]) - (5.0 if any(y < 0 for y in ys) else 0.0)
     fig = go.Figure()
     for group, members in decision_groups(points):  # one trace per intervention set / measure (issue 13)
-        fig.add_trace(go.Scatter(
-            x=[p["delay_per_vehicle_min"] for p in members], y=[100 * p["controllable_congestion"] for p in members],
-            mode="markers+text", text=[p.get("label", "") for p in members], textposition="top center",
-            customdata=[p.get("id") for p in members], marker={"size": 12, "color": members[0]["_colour"]},
-            error_y=_range_bars(members),
-            hovertemplate="%{text}<br>delay %{x:.2f} min/veh<br>CC %{y:.1f} %<extra>" + group + "</extra>",
-            name=group))
+        # issue 30: a group's screened points are a trace of their own, open markers with their stated error
+        for screen in (False, True):
+            shown = [p for p in members if (p.get("fidelity") == "screen") is screen]
+            if not shown:
+                continue
+            name = screen_trace_name(group) if screen else group
+            fig.add_trace(go.Scatter(
+                x=[p["delay_per_vehicle_min"] for p in shown], y=[100 * p["controllable_congestion"] for p in shown],
+                mode="markers+text", text=[p.get("label", "") for p in shown], textposition="top center",
+                customdata=[p.get("id") for p in shown],
+                marker={"size": 12, "color": members[0]["_colour"], "symbol": "circle-open" if screen else "circle",
+                        "line": {"width": 2.5 if screen else 0}},
+                error_y=_range_bars(shown),
+                hovertext=[f"screen: a faster estimate, stated error ± {_screen_error(p):g} points" for p in shown]
+                if screen else None,
+                hovertemplate="%{text}<br>delay %{x:.2f} min/veh<br>CC %{y:.1f} %" + ("<br>%{hovertext}" if screen else "")
+                + "<extra>" + name + "</extra>",
+                name=name, legendgroup=group))
     realized = _realized_traces(fig, points)
     y_min = min([y_min, *(y - 5.0 for y in realized if y < 0)])
     fig.add_vline(x=delay_threshold, line_dash="dot", line_color="gray")
@@ -240,20 +251,39 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
         fig.add_annotation(x=x, y=y, text=text, showarrow=False, font={"size": 14, "color": "#424242"})
     fig.update_layout(title="Congestion vs controllability", xaxis_title="delay per vehicle (min)",
                       yaxis_title="controllable congestion (%)", xaxis_range=[0, x_max],
-                      yaxis_range=[y_min, 105], height=480, showlegend=len(fig.data) > 1, margin={"r": 80})
+                      yaxis_range=[y_min, 105], height=480, margin={"r": 80},
+                      showlegend=len(fig.data) > 1 or any(p.get("fidelity") == "screen" for p in points))
     return fig
+
+
+def screen_trace_name(group: str) -> str:
+    """The legend entry of a group's screened points: "screen" beside the lone group "analyses"."""
+    return "screen" if group == "analyses" else f"{group}, screen"
+
+
+def _screen_error(point: dict[str, Any]) -> float:
+    """A screened point's stated error, points (0 for a full MPC's)."""
+    return float(point.get("screen_error_points") or 0.0) if point.get("fidelity") == "screen" else 0.0
 
 
 def _range_bars(points: list[dict[str, Any]]) -> dict[str, Any] | None:
     """Error bars from the points' ``controllable_congestion_range`` (a calibration ensemble's kept members,
-    issue 29): from the point's CC down to the range's min and up to its max; none where no point has one."""
+    issue 29): from the point's CC down to the range's min and up to its max, each widened by a screen's stated
+    error (issue 30: ± screen_error_points, the screen's own error on top of the fit's spread); none where no
+    point has either."""
     bands = [p.get("controllable_congestion_range") for p in points]
-    if not any(bands):
+    errors = [_screen_error(p) for p in points]
+    if not any(bands) and not any(errors):
         return None
-    pairs = list(zip(points, bands, strict=True))
-    up = [100 * (b["max"] - p["controllable_congestion"]) if b else 0.0 for p, b in pairs]
-    down = [100 * (p["controllable_congestion"] - b["min"]) if b else 0.0 for p, b in pairs]
+    rows = list(zip(points, bands, errors, strict=True))
+    up = [(100 * (b["max"] - p["controllable_congestion"]) if b else 0.0) + e for p, b, e in rows]
+    down = [(100 * (p["controllable_congestion"] - b["min"]) if b else 0.0) + e for p, b, e in rows]
     return {"type": "data", "symmetric": False, "array": up, "arrayminus": down, "thickness": 1.5, "width": 6}
+
+
+def _screen_label(row: dict[str, Any]) -> str:
+    """'<br>screen ±0.36' under a bar's CC when its row is a screening estimate (issue 30)."""
+    return f"<br>screen ±{_screen_error(row):g}" if row.get("fidelity") == "screen" else ""
 
 
 def _band_label(row: dict[str, Any]) -> str:

@@ -3,11 +3,14 @@ declared response schema."""
 
 from __future__ import annotations
 
+from typing import get_args
+
 import pytest
 from fastapi.testclient import TestClient
 
 from ccong import figures
 from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.screen import FIDELITY_CHOICES, SCREEN_ERROR_BASIS, SCREEN_ERROR_POINTS
 from ccong.analysis.sweeps import CONSTRAINTS
 from ccong.interventions import CONTROLS
 from ccong.io.formats import ARRAY_FORMATS, CORRIDOR_FORMATS, SOURCE_FORMATS
@@ -42,6 +45,13 @@ def test_meta_lists_the_registries(client: TestClient) -> None:
     assert [f["name"] for f in m["figures"]] == list(figures.NAMES)
     assert {f["name"]: f["controls"] for f in m["figures"]}["speed-limits"] == ["vsl"]
     assert {s["sweep"]: s["path"] for s in m["constraints"]} == CONSTRAINTS
+    # issue 30: the fidelities the form offers are options.fidelity's values, the default first, the screen with
+    # the stated error its results carry
+    fidelity = AnalysisOptions.model_fields["fidelity"]
+    assert [f["key"] for f in m["fidelities"]] == [c.key for c in FIDELITY_CHOICES] == list(get_args(fidelity.annotation))
+    assert m["fidelities"][0]["key"] == fidelity.default == "full" and m["fidelities"][0]["error_points"] is None
+    screen = {f["key"]: f for f in m["fidelities"]}["screen"]
+    assert (screen["error_points"], screen["error_basis"]) == (SCREEN_ERROR_POINTS, SCREEN_ERROR_BASIS)
 
 
 def test_meta_declares_its_schema(client: TestClient) -> None:
@@ -49,4 +59,4 @@ def test_meta_declares_its_schema(client: TestClient) -> None:
     op = spec["paths"]["/api/v1/meta"]["get"]
     assert op["responses"]["200"]["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/MetaOut"}
     assert set(spec["components"]["schemas"]["MetaOut"]["properties"]) == {
-        "controls", "measures", "formats", "figures", "constraints"}
+        "controls", "measures", "formats", "figures", "constraints", "fidelities"}

@@ -5,6 +5,7 @@ added; a failed day kept and retried alone; cancel and delete; and the bad input
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import shutil
@@ -20,6 +21,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
 from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.screen import SCREEN_ERROR_POINTS, screen_horizons
 from ccong.api.schemas.corridors import CORRIDOR_FIELDS
 from ccong.builtin import synthetic_bottleneck
 from ccong.db.models import Analysis, ScenarioRow, Study, StudyDayInput
@@ -27,6 +29,7 @@ from ccong.db.session import session_scope
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings
 from ccong.study.days import day_from_folder
+from ccong.study.report import write_study
 from ccong.study.run import StudyOptions, run_study
 from ccong.study.summary import study_summary
 
@@ -294,6 +297,55 @@ def test_bad_days_are_refused_naming_the_day_and_the_field(
                                                            "corridor_id": c.json()["id"]})
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "days[0].cells"
     assert "short" in r.json()["message"]
+
+
+def test_a_screened_study_labels_each_screened_day_everywhere(
+    client: TestClient, api_settings: Settings, days: dict[str, Path], tmp_path: Path
+) -> None:
+    """options.analysis.fidelity screen (issue 30): the congested day's row, CSV, JSON, report and bars say
+    screen with its stated error; the quiet day (CC 0 without an MPC) is no estimate, so full; and ccong
+    study's engine writes the same rows to study.json and report.html."""
+    chosen = ["2022-11-30", QUIET.date]
+    screen = {"analysis": {**OPTIONS["analysis"], "fidelity": "screen"}}
+    r = client.post("/api/v1/studies", files=[("days", zipped(days[d])) for d in chosen],
+                    data={"options": json.dumps(screen)})
+    assert r.status_code == 202, r.text
+    study = r.json()
+    assert study["options"]["analysis"]["fidelity"] == "screen"
+    assert not any(d["reused"] for d in study["days"])  # another fidelity is another content key
+    run_days(api_settings, study)
+    done = client.get(f"/api/v1/studies/{study['id']}").json()
+    assert done["status"] == "succeeded", done
+    rows = {row["date"]: row for row in done["table"]}
+    busy, quiet = rows["2022-11-30"], rows[QUIET.date]
+    assert (busy["fidelity"], busy["screen_error_points"]) == ("screen", SCREEN_ERROR_POINTS)
+    assert "screen" in busy["flags"] and busy["congested"]
+    assert (quiet["fidelity"], quiet["screen_error_points"]) == ("full", None) and "screen" not in quiet["flags"]
+    a = client.get(study["days"][0]["url"]).json()
+    assert a["result"]["fidelity"] == "screen" and a["result"]["nc"] == screen_horizons(
+        AnalysisOptions.model_validate(OPTIONS["analysis"]))[1]
+
+    report = f"/api/v1/studies/{study['id']}/report"
+    label = f"screen ± {SCREEN_ERROR_POINTS:g} points"
+    assert label in client.get(report).text
+    csv_rows = {c["date"]: c for c in csv.DictReader(io.StringIO(client.get(report, params={"format": "csv"}).text))}
+    assert csv_rows["2022-11-30"]["fidelity"] == "screen" and csv_rows[QUIET.date]["fidelity"] == "full"
+    assert float(csv_rows["2022-11-30"]["screen_error_points (points)"]) == SCREEN_ERROR_POINTS
+    doc = client.get(report, params={"format": "json"}).json()
+    assert [row["fidelity"] for row in doc["days"]] == ["screen", "full"]
+    bars = client.get(f"/api/v1/studies/{study['id']}/figures/delay-bars").json()
+    assert any("screen" in text for t in bars["data"] for text in (t.get("text") or []))
+
+    local = [day_from_folder(days[d]) for d in chosen]
+    options = StudyOptions(analysis=AnalysisOptions.model_validate(
+        {**screen["analysis"], "max_total_s": api_settings.max_analysis_s}))
+    outcomes = run_study(local, options, tmp_path / "cache")
+    out = write_study(tmp_path / "out", outcomes, study_summary(outcomes), options)
+    written = json.loads((out / "study.json").read_text())
+    assert [(row["fidelity"], row["screen_error_points"]) for row in written["days"]] == [
+        (rows[d]["fidelity"], rows[d]["screen_error_points"]) for d in chosen]
+    assert written["days"][0]["controllable_congestion"] == busy["controllable_congestion"]
+    assert label in (out / "report.html").read_text()
 
 
 def test_a_study_webhook_comes_once_every_day_ended(

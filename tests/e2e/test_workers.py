@@ -27,6 +27,7 @@ from ccong_testkit.service import (
 from sqlalchemy import func, select
 
 from ccong.analysis.options import AnalysisOptions
+from ccong.analysis.screen import SCREEN_ERROR_BASIS, SCREEN_ERROR_POINTS, screen_horizons
 from ccong.builtin import synthetic_bottleneck
 from ccong.db.models import Analysis, AnalysisFigureRow, AnalysisResultRow
 from ccong.db.session import session_scope
@@ -93,6 +94,40 @@ def test_builtin_analysis_through_http_and_a_celery_worker(
         direct = run_analysis(synthetic_bottleneck(5500, steps=SHORT_STEPS), AnalysisOptions(**SHORT_OPTIONS))
         assert a["result"]["controllable_congestion"] == direct.summary["controllable_congestion"]
         assert rows(own_pg_url, a["id"])[0] == 1
+    finally:
+        worker.stop()
+
+
+def test_a_screened_analysis_through_http_and_a_celery_worker(
+    stack: tuple[dict[str, str], httpx.Client], tmp_path: Path
+) -> None:
+    """options.fidelity screen (issue 30): the worker runs the screen, the result says so with its stated error
+    and is the engine's screen, and the decision chart draws it as an open "screen" marker with that error bar."""
+    env, http = stack
+    worker = start_worker(env, "w-screen", tmp_path)
+    try:
+        options = {**SHORT_OPTIONS, "fidelity": "screen"}
+        r = http.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "peak_demand_veh_h": 5500,
+                                                "steps": SHORT_STEPS, "options": options})
+        assert r.status_code == 202, r.text
+        a = poll_analysis(http, str(r.json()["url"]))
+        assert a["status"] == "succeeded", f"{a}\n{worker.log()}"
+        assert a["options"]["fidelity"] == "screen"
+        s = a["result"]
+        assert (s["fidelity"], s["screen_error_points"], s["screen_error_basis"]) == (
+            "screen", SCREEN_ERROR_POINTS, SCREEN_ERROR_BASIS)
+        n_p, n_c = screen_horizons(AnalysisOptions(**SHORT_OPTIONS))
+        assert (s["np"], s["nc"]) == (n_p, n_c) and a["progress"]["windows_total"] == -(-SHORT_STEPS // n_c)
+        from ccong.analysis.engine import run_analysis
+
+        direct = run_analysis(synthetic_bottleneck(5500, steps=SHORT_STEPS), AnalysisOptions(**options))
+        assert s["controllable_congestion"] == direct.summary["controllable_congestion"]
+        chart = http.get("/api/v1/decision-chart").json()
+        (trace,) = [t for t in chart["data"] if a["id"] in (t.get("customdata") or [])]
+        assert trace["name"] == "screen" and trace["marker"]["symbol"] == "circle-open"
+        at = trace["customdata"].index(a["id"])
+        assert trace["error_y"]["array"][at] == trace["error_y"]["arrayminus"][at] == SCREEN_ERROR_POINTS
+        assert chart["layout"]["showlegend"] is True
     finally:
         worker.stop()
 

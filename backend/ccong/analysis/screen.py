@@ -75,6 +75,35 @@ def screen_summary(options: AnalysisOptions) -> dict[str, Any]:
             "screen_error_points": SCREEN_ERROR_POINTS if screen else None,
             "screen_error_basis": SCREEN_ERROR_BASIS if screen else None}
 
+def screen_text(row: dict[str, Any]) -> str:
+    """' (screen ± 0.36 points)' after a screened CC (a result summary or a study's day row), '' after a full
+    one: how the report, the CLI and the figures label a screen."""
+    if row.get("fidelity") != "screen":
+        return ""
+    error = row.get("screen_error_points")
+    return " (screen)" if error is None else f" (screen ± {error:g} points)"
+
+
+@dataclass(frozen=True)
+class FidelityChoice:
+    """One value of ``options.fidelity`` as the dashboard offers it (``GET /api/v1/meta``)."""
+
+    key: str
+    label: str
+    description: str
+    error_points: float | None
+    error_basis: str | None
+
+
+#: the choices of ``options.fidelity``, the default first
+FIDELITY_CHOICES = (
+    FidelityChoice("full", "Full MPC", "the MPC as set: the reference figure", None, None),
+    FidelityChoice("screen", "Screen", "a faster estimate: the same MPC with Np x 1.5 and Nc = Np / 2 (a sixth of "
+                   "the windows), its plan re-simulated on the exact model, so its CC is achievable; it differs from "
+                   "the full MPC's by at most the stated error on the cases measured", SCREEN_ERROR_POINTS,
+                   SCREEN_ERROR_BASIS),
+)
+
 #: the segment parameters a cell must share (a change of any of them starts a new cell)
 _CELL_KEYS = ("lanes", "v_free_kmh", "rho_cr_veh_km_lane", "alpha", "tau_s", "nu_km2_h", "kappa_veh_km_lane")
 

@@ -132,6 +132,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def summary_lines(study: dict[str, Any], out: Path) -> str:
+    from ccong.analysis.screen import screen_text
     from ccong.study.report import band_text
 
     lines = []
@@ -142,7 +143,7 @@ def summary_lines(study: dict[str, Any], out: Path) -> str:
         lines.append(f"{r['date']} {r['weekday']}  TTS error {100 * r['tts_error']:4.1f} %  TTS "
                      f"{r['uncontrolled_tts_veh_h']:7.1f} -> {r['controlled_tts_veh_h']:7.1f} veh-h  delay "
                      f"{r['delay_per_vehicle_min']:5.2f} min/veh  CC {100 * r['controllable_congestion']:5.1f} %"
-                     f"{band_text(r)}  "
+                     f"{band_text(r)}{screen_text(r)}  "
                      f"saved {r['tt_reduced_per_vehicle_min']:4.2f} min/veh  {' '.join(r['flags'])}")
     mean, corr = study["weighted_mean_cc"], study["correlation_delay_cc"]
     lines.append(f"TTS-weighted mean CC over {study['congested_days']} congested days: "

@@ -19,6 +19,7 @@ from typing import Any
 import plotly.graph_objects as go
 
 from ccong import figures
+from ccong.analysis.screen import screen_text
 from ccong.study.run import FIT_TTS_ERROR_BAR, NO_CONGESTION_DELAY_MIN_PER_VEH, DayOutcome, StudyOptions
 from ccong.study.summary import COLUMNS, FLAGS
 
@@ -110,7 +111,7 @@ def _table_html(rows: list[dict[str, Any]]) -> str:
             f"<td>{_pct(r['tts_error'])}</td><td>{_pct(r['mape_speed'])}</td><td>{_pct(r['mape_density'])}</td>"
             f"<td>{_num(r['uncontrolled_tts_veh_h'], 0)}</td><td>{_num(r['controlled_tts_veh_h'], 0)}</td>"
             f"<td>{_num(r['delay_per_vehicle_min'], 2)}</td><td><b>{_pct(r['controllable_congestion'], 0)}</b>"
-            f"{band_text(r)}</td>"
+            f"{band_text(r)}{html.escape(screen_text(r))}</td>"
             f"<td>{_num(r['tt_reduced_per_vehicle_min'], 1)}</td><td>{html.escape(note)}</td></tr>")
     return f"<table>{head}{''.join(body)}</table>"
 

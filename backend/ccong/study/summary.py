@@ -41,6 +41,9 @@ COLUMNS: dict[str, str] = {
     "delay_per_vehicle_min": "min", "controllable_congestion": "fraction",
     # a study with --ensemble K: the day's CC over its kept fits (issue 29); empty for one fit per day
     "controllable_congestion_min": "fraction", "controllable_congestion_max": "fraction", "ensemble_kept": "",
+    # issue 30: "screen" for a day run with options.fidelity screen (its CC within screen_error_points of the full
+    # MPC's), "full" otherwise (an uncongested day's CC 0 needs no MPC, so it is no estimate)
+    "fidelity": "", "screen_error_points": "points",
     "tt_reduced_per_vehicle_min": "min",
     "vehicles": "veh", "co2_reduced_kg": "kg", "congested": "", "windows": "", "windows_failed": "",
     "flags": "", "reason": "", "reused": "", "wall_s": "s", "error": "",
@@ -51,6 +54,8 @@ FLAGS = {
     "uncongested": "delay per vehicle below the no-congestion threshold: CC 0, no MPC",
     "windows-failed": "some MPC windows found no plan better than their start (summary windows_failed)",
     "failed": "the day's calibration or analysis failed (see error)",
+    "screen": "a screening estimate (options.fidelity screen): its CC is achievable and within screen_error_points "
+              "of the full MPC's",
 }
 
 
@@ -80,6 +85,8 @@ def row_of(date: str, weekday: str, synthetic: bool, source: str, record: dict[s
                 "controlled_delay_veh_h", "delay_per_vehicle_min", "controllable_congestion",
                 "tt_reduced_per_vehicle_min", "vehicles", "congested", "windows", "windows_failed"):
         row[key] = s.get(key)
+    # a record written before fidelity existed, and an uncongested day (no MPC), are full
+    row.update(fidelity=s.get("fidelity") or "full", screen_error_points=s.get("screen_error_points"))
     band = s.get("controllable_congestion_range")
     if band:
         row.update(controllable_congestion_min=band["min"], controllable_congestion_max=band["max"],
@@ -92,6 +99,8 @@ def row_of(date: str, weekday: str, synthetic: bool, source: str, record: dict[s
         flags.append("uncongested")
     if s.get("windows_failed"):
         flags.append("windows-failed")
+    if row["fidelity"] == "screen":
+        flags.append("screen")
     row["flags"] = flags
     return row
 

@@ -15,9 +15,11 @@ from ccong.api.services.meta import meta
 router = APIRouter(tags=["meta"])
 
 
-@router.get("/meta", response_model=MetaOut, summary="What the service offers: controls, measures, formats, figures, constraints",
+@router.get("/meta", response_model=MetaOut,
+            summary="What the service offers: controls, measures, formats, figures, constraints, fidelities",
             description="The engine's registries: each control kind with its settings (the form's fields), each "
             "measure (the objective's choices), the corridor, array and source file formats, the analysis "
-            "figures, and every setting a constraint sweep can vary.")
+            "figures, every setting a constraint sweep can vary, and the fidelities of an analysis (the full MPC "
+            "and the screening estimate with its stated error).")
 def get_meta(agency_id: AgencyDep) -> dict[str, Any]:
     return meta().model_dump()

@@ -80,9 +80,20 @@ class FigureOut(BaseModel):
     controls: list[str] = Field(description="the control kinds whose own figure it is")
 
 
+class FidelityOut(BaseModel):
+    key: str = Field(description="its value of options.fidelity")
+    label: str
+    description: str
+    error_points: float | None = Field(description="its stated error of controllable congestion against the full "
+                                       "MPC, percentage points (null: the full MPC itself)")
+    error_basis: str | None = Field(description="where that error comes from")
+
+
 class MetaOut(BaseModel):
     controls: list[ControlOut]
     measures: list[MeasureOut]
     formats: FormatsOut
     figures: list[FigureOut]
     constraints: list[SettingOut] = Field(description="every control's settings: what a constraint sweep can vary")
+    fidelities: list[FidelityOut] = Field(description="the choices of options.fidelity (the default first): the "
+                                          "full MPC and the screening estimate with its stated error")

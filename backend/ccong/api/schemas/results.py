@@ -22,6 +22,8 @@ bottleneck at 5500 veh/h (720 steps, uncontrolled) has 612.76 vs 615.43 veh-h, i
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -163,5 +165,14 @@ class ResultSummary(_Open):
         default=None, description="every MPC the analysis ran, in the order run (its own first), then the "
         "no-control plan")
     ramps: list[RampReport] | None = Field(default=None, description="the queued on-ramps (ramp_* fields' columns)")
+    fidelity: Literal["full", "screen"] | None = Field(
+        default=None, description="full: the MPC as set; screen: the screening estimate (options.fidelity, issue 30), "
+        "its plan re-simulated on the exact model, so its CC is achievable, possibly lower than the full MPC's "
+        "(null: a result stored before fidelity existed, a full MPC)")
+    screen_error_points: Num = Field(default=None, description="a screen's stated error: the largest absolute "
+                                     "difference of its CC from the full MPC's over the measured cases, percentage "
+                                     "points (null for a full MPC)")
+    screen_error_basis: str | None = Field(default=None, description="where screen_error_points comes from (the "
+                                           "cases measured, docs/results/screen.md); null for a full MPC")
     warnings: list[str] | None = None
     wall_s: Num = None

@@ -118,6 +118,9 @@ def decision_point(a: Analysis, summary: dict[str, Any], corridor: str | None = 
         "controllers": summary.get("controllers"),  # issue 12: what deployable controllers realize
         # issue 29: a study day fitted K times: its CC's range over the kept fits, drawn as an error bar
         "controllable_congestion_range": summary.get("controllable_congestion_range"),
+        # issue 30: a screening estimate is drawn as an open marker with its stated error as an error bar
+        "fidelity": summary.get("fidelity"),
+        "screen_error_points": summary.get("screen_error_points"),
         "interventions": summary.get("interventions"),  # issue 13: the chart groups by these two
         "measure": summary.get("measure"),
     }

@@ -1,5 +1,5 @@
 """GET /api/v1/meta's answer, read from the engine's registries: control kinds with their settings,
-measures, file formats, figures and the constraints a sweep can vary, so that a new control or measure
+measures, file formats, figures, the constraints a sweep can vary and the fidelities of an analysis, so that a new control or measure
 appears without a change to the frontend."""
 
 from __future__ import annotations
@@ -7,10 +7,12 @@ from __future__ import annotations
 from annotated_types import Ge, Gt, Le, Lt
 
 from ccong import figures
+from ccong.analysis.screen import FIDELITY_CHOICES
 from ccong.api.schemas.meta import (
     ArrayFormatOut,
     ControlOut,
     CorridorFormatOut,
+    FidelityOut,
     FigureOut,
     FormatsOut,
     MeasureOut,
@@ -59,4 +61,7 @@ def meta() -> MetaOut:
     shown = [FigureOut(name=n, title=figures.TITLES.get(n, n), controls=[c.key for c in CONTROLS.values() if c.figure == n])
              for n in figures.NAMES]
     return MetaOut(controls=controls, measures=measures, formats=formats, figures=shown,
-                   constraints=[s for c in controls for s in c.settings])
+                   constraints=[s for c in controls for s in c.settings],
+                   fidelities=[FidelityOut(key=f.key, label=f.label, description=f.description,
+                                           error_points=f.error_points, error_basis=f.error_basis)
+                               for f in FIDELITY_CHOICES])
