@@ -1,5 +1,5 @@
 // What the service offers (GET /api/v1/meta): the control kinds with their settings, the measures, the
-// file formats, the figures and the constraints a sweep can vary. Nothing of these lists is written in
+// file formats, the figures, the constraints a sweep can vary and the fidelities of an analysis. Nothing of these lists is written in
 // the dashboard: pages await loadMeta() once, then read them here.
 
 import { get } from './api.js';
@@ -16,7 +16,7 @@ export async function loadMeta() {
 
 /** the lists loaded so far (empty before loadMeta resolved) */
 export function meta() {
-  return current || { controls: [], measures: [], formats: { corridor: [], array: [], source: [] }, figures: [], constraints: [] };
+  return current || { controls: [], measures: [], formats: { corridor: [], array: [], source: [] }, figures: [], constraints: [], fidelities: [] };
 }
 
 export const controlOf = (key) => meta().controls.find((c) => c.key === key);

@@ -74,10 +74,27 @@ export function settingField(p, st) {
   });
 }
 
+/** a fidelity's choice text: "Full MPC (default)", "Screen (faster estimate, stated error ± 0.36 points)" */
+export function fidelityText(f, first = false) {
+  if (f.error_points === null || f.error_points === undefined) return `${f.label}${first ? ' (default)' : ''}`;
+  return `${f.label} (faster estimate, stated error ± ${f.error_points} points)`;
+}
+
+/** the choice of options.fidelity (issue 30), its values and stated errors from GET /meta; null without them */
+function fidelityFieldset(p) {
+  const list = meta().fidelities || [];
+  if (!list.length) return null;
+  const screened = list.filter((f) => f.error_points !== null && f.error_points !== undefined);
+  const hint = [...list.map((f) => `${f.label}: ${f.description}.`), ...screened.map((f) => `Its stated error: ${f.error_basis}.`)].join(' ');
+  return h('fieldset', { dataset: { fieldset: 'fidelity' } }, h('legend', 'Fidelity'),
+    h('div.fields', field({ name: p('fidelity'), label: 'What to run', options: list.map((f, i) => [f.key, fidelityText(f, i === 0)]), value: list[0].key, hint })));
+}
+
 /** the MPC, constraint and controller fieldsets (call after loadMeta: the constraints come from GET /meta) */
 export function optionsFieldset(prefix = 'options') {
   const p = (n) => `${prefix}.${n}`;
   return [
+    fidelityFieldset(p),
     h('fieldset', h('legend', 'MPC horizons and solver'),
       h('div.fields',
         field({ name: p('backend'), label: 'Optimizer backend', options: [['casadi', 'CasADi + IPOPT (default)'], ['pyomo', 'Pyomo + IPOPT']], value: 'casadi' }),
@@ -112,6 +129,8 @@ export function readOptions(form, prefix = 'options') {
     const v = valueOf(form, `${prefix}.${k}`);
     if (v !== undefined) o[k] = v;
   }
+  const fidelity = valueOf(form, `${prefix}.fidelity`);
+  if (fidelity && fidelity !== (meta().fidelities || [])[0]?.key) o.fidelity = fidelity; // the default is left to the service
   for (const st of speedLimitSettings()) {
     const v = valueOf(form, `${prefix}.constraints.${st.field}`);
     if (v !== undefined) c[st.field] = typeof v === 'number' && st.type === 'float' ? Math.round(v * 1000) / 1000 : v;

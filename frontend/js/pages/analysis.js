@@ -14,14 +14,16 @@ import { bandText, rangePanel } from '../components/cc-range.js';
 import { fitReportPanel } from '../components/fit-report.js';
 import { emissionsPanel, boundPanel, candidatesPanel, rampPanel, hasRamps, interventionsText, figureLabel } from '../components/interventions.js';
 import { loadMeta } from '../meta.js';
+import { screenBadge, screenNote, isScreen } from '../components/screen.js';
 
 // ---- the headline numbers ----
 
 function cards(summary, band) {
   return h('div.cards', { role: 'list', 'aria-label': 'Headline figures' }, HEADLINE.map((it) => {
     const v = headlineValue(summary, it);
+    const cc = it.key === 'controllable_congestion';
     return h('div.card', { role: 'listitem', class: it.primary ? 'primary' : '', dataset: { metric: it.key } },
-      h('div.k', it.label),
+      h('div.k', it.label, cc ? screenBadge(summary, 'screen-note') : null),
       h('div.v', v === undefined ? '–' : fmt(v, it.digits), h('span.u', it.unit)),
       band && it.key === 'controllable_congestion' ? h('div.d.band', { dataset: { testid: 'cc-band' } }, bandText(band)) : null,
       it.note ? h('div.d', it.note) : null);
@@ -47,7 +49,8 @@ export function summaryRows(summary, prefix = '') {
 }
 
 const MPC_KEYS = new Set(['windows', 'windows_failed', 'windows_unconverged', 'windows_kept_start', 'kept_start_gap_max', 'windows_fallback', 'windows_free_flow', 'iterations_median', 'iterations_max',
-  'window_seconds_median', 'window_seconds_max', 'active_limit_share', 'backend', 'np', 'nc', 'starts', 'steps', 'step_s', 'wall_s']);
+  'window_seconds_median', 'window_seconds_max', 'active_limit_share', 'backend', 'np', 'nc', 'starts', 'steps', 'step_s', 'wall_s',
+  'fidelity', 'screen_error_points', 'screen_error_basis']);
 const LABELS = {
   uncontrolled_tts_veh_h: 'total time spent, no control', controlled_tts_veh_h: 'total time spent, with speed limits',
   freeflow_tts_veh_h: 'total time spent at free flow', uncontrolled_delay_veh_h: 'delay, no control',
@@ -60,6 +63,7 @@ const LABELS = {
   window_seconds_median: 'solve time per window, median', window_seconds_max: 'solve time per window, longest',
   active_limit_share: 'share of limits below the maximum', backend: 'optimizer backend', np: 'prediction horizon Np', nc: 'control horizon Nc',
   starts: 'starts per window', steps: 'steps', step_s: 'time step', wall_s: 'wall time of the analysis',
+  fidelity: 'fidelity (full MPC or screen)', screen_error_points: 'stated error of the screen (CC, points)', screen_error_basis: 'basis of the stated error',
   'constraints.hold_steps': 'hold length H (steps)', 'constraints.min_speed_limit_kmh': 'lowest speed limit',
   'constraints.max_spatial_step_kmh': 'largest change between adjacent segments', 'constraints.max_temporal_step_kmh': 'largest change per step',
 };
@@ -167,6 +171,7 @@ export async function detail(root, ctx) {
     const o = a.options || {};
     const cons = o.constraints || {};
     const parts = [`${o.backend || 'casadi'}`, `Np ${o.np ?? 'default'}`, `Nc ${o.nc ?? 'default'}`];
+    if (o.fidelity === 'screen') parts.unshift('screen (faster estimate)');
     if (o.interventions && o.interventions.join() !== 'vsl') parts.push(interventionsText(o.interventions));
     if (o.measure && o.measure !== 'tts') parts.push(`minimising ${o.measure.toUpperCase()}`);
     if (o.bound === 'full-horizon') parts.push('full-horizon bound');
@@ -219,6 +224,7 @@ export async function detail(root, ctx) {
     const sweep = a.sweep_id && !s.controllable_congestion_range ? await get(`sweeps/${a.sweep_id}`, { signal: ctx.signal }) : null;
     const band = s.controllable_congestion_range || (sweep && sweep.controllable_congestion_range);
     body.append(cards(s, band));
+    if (isScreen(s)) body.append(screenNote(s, 'screen-note'));
     if (band) body.append(rangePanel(band));
     if (Array.isArray(s.warnings) && s.warnings.length) {
       body.append(h('div.msg.warn', { role: 'note' }, h('strong', 'Notes on this result'), h('ul', s.warnings.map((w) => h('li', w)))));
@@ -369,7 +375,7 @@ export async function list(root, ctx) {
         { key: 'status', label: 'status', render: (r) => badge(r.status) },
         { key: 'progress', label: 'windows', num: true, value: (r) => r.progress.windows_done, render: (r) => `${r.progress.windows_done} / ${r.progress.windows_total ?? '?'}` },
         { key: 'delay', label: 'delay per vehicle (min)', num: true, value: (r) => r.result?.delay_per_vehicle_min, render: (r) => fmt(r.result?.delay_per_vehicle_min, 2) },
-        { key: 'cc', label: 'controllable congestion (%)', num: true, value: (r) => r.result?.controllable_congestion, render: (r) => (r.result ? fmt(r.result.controllable_congestion * 100, 1) : '–') },
+        { key: 'cc', label: 'controllable congestion (%)', num: true, value: (r) => r.result?.controllable_congestion, render: (r) => (r.result ? h('span', fmt(r.result.controllable_congestion * 100, 1), screenBadge(r.result)) : '–') },
         { key: 'created_at', label: 'submitted', render: (r) => fmtDate(r.created_at) },
       ],
     }));

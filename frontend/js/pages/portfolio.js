@@ -7,6 +7,7 @@ import { fmt } from '../units.js';
 import { loadFigure } from '../components/plots.js';
 import { sortableTable } from '../components/table.js';
 import { HEADLINE, headlineValue } from '../components/headline.js';
+import { screenBadge } from '../components/screen.js';
 
 const ID_RE = /^[0-9a-f]{32}$|^[0-9a-f-]{36}$/i;
 
@@ -83,7 +84,7 @@ export async function render(root, ctx) {
   const grid = h('div.grid.stack');
   const chart = h('div.figure.tall', { dataset: { figure: 'decision-chart' } });
   const chartPanel = h('section.panel', { 'aria-labelledby': 'dc-h' }, h('h2#dc-h', 'Decision chart'),
-    h('p.hint', 'x: delay per vehicle without control; y: controllable congestion (the share of that delay speed limits remove). Click a point to open its result.'),
+    h('p.hint', 'x: delay per vehicle without control; y: controllable congestion (the share of that delay speed limits remove). Open markers (legend "screen") are screening estimates, their error bars ± the stated error. Click a point to open its result.'),
     chart);
   const tablePanel = h('section.panel', { 'aria-labelledby': 'pt-h' }, h('h2#pt-h', 'Finished analyses'));
   grid.append(chartPanel, tablePanel);
@@ -106,7 +107,8 @@ export async function render(root, ctx) {
     { key: 'label', label: 'analysis', header: true, render: (r) => h('a', { href: `#/analyses/${r.id}` }, r.label) },
     ...HEADLINE.filter((it) => short[it.key]).map((it) => ({
       key: it.key, label: short[it.key], num: true,
-      value: (r) => headlineValue(r.result, it), render: (r) => fmt(headlineValue(r.result, it), it.digits),
+      value: (r) => headlineValue(r.result, it),
+      render: (r) => (it.key === 'controllable_congestion' ? h('span', fmt(headlineValue(r.result, it), it.digits), screenBadge(r.result)) : fmt(headlineValue(r.result, it), it.digits)),
     })),
   ];
   if (classify) {

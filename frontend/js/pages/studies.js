@@ -11,6 +11,7 @@ import { sortableTable } from '../components/table.js';
 import { items as errItems, markFields, errorBox } from '../components/errors.js';
 import { optionsFieldset, readOptions } from '../components/options-form.js';
 import { loadMeta } from '../meta.js';
+import { screenBadge } from '../components/screen.js';
 
 const pct = (x, d = 0) => (x === null || x === undefined ? '–' : `${fmt(x * 100, d)} %`);
 // a study with an ensemble (options.ensemble >= 2): the day's CC with its band over the kept fits (issue 29)
@@ -117,7 +118,7 @@ export async function detail(root, ctx) {
         { key: 'uncontrolled_tts_veh_h', label: 'TTS, no control (veh·h)', num: true, render: (r) => fmt(r.uncontrolled_tts_veh_h, 0) },
         { key: 'controlled_tts_veh_h', label: 'TTS, with control (veh·h)', num: true, render: (r) => fmt(r.controlled_tts_veh_h, 0) },
         { key: 'delay_per_vehicle_min', label: 'delay per vehicle (min)', num: true, render: (r) => fmt(r.delay_per_vehicle_min, 2) },
-        { key: 'controllable_congestion', label: 'controllable congestion', num: true, render: (r) => ccWithBand(r) },
+        { key: 'controllable_congestion', label: 'controllable congestion', num: true, render: (r) => h('span', ccWithBand(r), screenBadge(r)) },
         { key: 'tt_reduced_per_vehicle_min', label: 'minutes saved per vehicle', num: true, render: (r) => fmt(r.tt_reduced_per_vehicle_min, 2) },
         { key: 'flags', label: 'flags', render: (r) => (r.flags || []).join(', ') },
         { key: 'error', label: 'note', render: (r) => r.error || r.reason || '' },

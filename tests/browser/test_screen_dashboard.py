@@ -1,0 +1,98 @@
+"""The screening estimate in the dashboard (issue 30), in headless Chromium against a real `ccong serve`: the
+form offers Full MPC (default) or the screen with its stated error from GET /meta; a short screened analysis
+shows the "screen ± N points" badge on its headline with the basis as its title and a note, and the decision
+chart draws it as an open marker under the legend entry "screen" with ± N as its error bar; a study run from the
+form as a screen badges its screened days in the day table."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from ccong_testkit.browser import Server, shot
+from test_study_dashboard import PANEL, day_zips
+
+pytestmark = pytest.mark.browser
+
+STEPS = 180  # Np 20 / Nc 5 screened: Np 30, Nc 15, 12 windows; the jam forms and the screen removes part of it
+RUN_TIMEOUT_MS = 150_000
+
+
+def test_a_screened_analysis_is_labelled_on_its_page_and_on_the_decision_chart(page: Any, server: Server) -> None:
+    offered = {f["key"]: f for f in httpx.get(server.base + "/api/v1/meta", timeout=30).json()["fidelities"]}
+    error = offered["screen"]["error_points"]
+    page.goto("/#/new")
+    select = page.wait_for_selector('select[name="options.fidelity"]')
+    assert select.evaluate("el => el.value") == "full"  # the full MPC unless the planner picks the screen
+    texts = page.locator('select[name="options.fidelity"] option').all_inner_texts()
+    assert texts == ["Full MPC (default)", f"Screen (faster estimate, stated error ± {error:g} points)"], texts
+    page.check("#src-builtin")
+    page.fill('[name="peak_demand_veh_h"]', "5500")
+    page.fill('[name="steps"]', str(STEPS))
+    page.fill('[name="options.np"]', "20")
+    page.fill('[name="options.nc"]', "5")
+    page.select_option('select[name="options.fidelity"]', "screen")
+    page.click("button:has-text('Start analysis')")
+    page.wait_for_url(re.compile(r"#/analyses/[0-9a-f]+$"))
+    analysis_id = page.url.rsplit("/", 1)[1]
+
+    badge = page.wait_for_selector("[data-metric=controllable_congestion] [data-testid=screen-badge]",
+                                   timeout=RUN_TIMEOUT_MS)
+    a = httpx.get(f"{server.base}/api/v1/analyses/{analysis_id}", timeout=30).json()
+    assert a["options"]["fidelity"] == "screen" and a["result"]["fidelity"] == "screen", a["options"]
+    assert a["result"]["controllable_congestion"] > 0  # a case the screen controls, not a trivial zero
+    assert badge.inner_text() == f"screen ± {a['result']['screen_error_points']:g} points"
+    assert badge.get_attribute("title") == a["result"]["screen_error_basis"]
+    note = page.locator("[data-testid=screen-note]")
+    assert badge.get_attribute("aria-describedby") == note.get_attribute("id")
+    assert "Screening estimate" in note.inner_text() and a["result"]["screen_error_basis"] in note.inner_text()
+    assert "screen" in page.locator("#main p.muted").first.inner_text()  # the options line
+    shot(page, "analysis-screen")
+
+    page.goto("/#/portfolio")
+    page.wait_for_selector("[data-figure=decision-chart] .js-plotly-plot", timeout=60_000)
+    trace = page.evaluate("""(id) => {
+        const t = document.querySelector('[data-figure=decision-chart] .js-plotly-plot').data
+            .find((t) => (t.customdata || []).includes(id));
+        const at = t.customdata.indexOf(id);
+        return { name: t.name, symbol: t.marker.symbol, up: t.error_y.array[at], down: t.error_y.arrayminus[at] };
+    }""", analysis_id)
+    assert trace == {"name": "screen", "symbol": "circle-open", "up": error, "down": error}, trace
+    legend = page.locator("[data-figure=decision-chart] .legend text.legendtext")
+    assert "screen" in legend.all_text_contents(), legend.all_text_contents()  # SVG text: no inner text
+    row = page.locator(f"tr:has(a[href='#/analyses/{analysis_id}'])")
+    assert row.locator("[data-testid=screen-badge]").inner_text() == f"screen ± {error:g} points"
+    shot(page, "portfolio-screen")
+
+
+def test_a_screened_study_marks_its_screened_days(page: Any, server: Server, tmp_path: Path) -> None:
+    """The study form's fidelity goes to every day; the day table badges the screened days, not the quiet one
+    (CC 0 without an MPC is no estimate), and says screen among the flags."""
+    zips = day_zips(tmp_path)
+    page.goto("/#/studies")
+    page.wait_for_selector(f"{PANEL} h2:has-text('New study')")
+    page.fill(f"{PANEL} input[name=name]", "I-24 westbound, screened")
+    page.set_input_files(f"{PANEL} input[name=days]", zips)
+    page.click(f"{PANEL} summary")
+    page.select_option(f'{PANEL} select[name="options.fidelity"]', "screen")
+    page.fill(f'{PANEL} [name="options.np"]', "10")
+    page.fill(f'{PANEL} [name="options.nc"]', "5")
+    page.click(f"{PANEL} button:has-text('Start study')")
+    page.wait_for_url(re.compile(r"#/studies/[0-9a-f]+$"))
+    study_id = page.url.rsplit("/", 1)[1]
+    page.wait_for_selector("[data-testid=study-summary]", timeout=RUN_TIMEOUT_MS)
+    table = httpx.get(f"{server.base}/api/v1/studies/{study_id}", timeout=30).json()["table"]
+    screened = {r["date"] for r in table if r["fidelity"] == "screen"}
+    assert screened and screened < {r["date"] for r in table}, table  # the quiet day is full
+    for r in table:
+        row = page.locator(f"[data-testid=study-days] tbody tr:has-text('{r['date']}')")
+        badges = row.locator("[data-testid=screen-badge]")
+        if r["date"] in screened:
+            assert badges.inner_text() == f"screen ± {r['screen_error_points']:g} points"
+            assert "screen" in row.inner_text().split("screen ±")[1]  # the flags column too
+        else:
+            assert badges.count() == 0
+    shot(page, "study-screen")
