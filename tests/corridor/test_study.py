@@ -250,3 +250,67 @@ def test_a_study_with_an_ensemble_gives_each_day_its_range(tmp_path: Path,
     assert code == 0 and f"over {row['ensemble_kept']} fits" in capsys.readouterr().out  # from the cache
     assert main(["study", str(day), "--out", str(out), "--ensemble", "0"]) == 2
     assert "--ensemble 0" in capsys.readouterr().err
+
+
+def test_a_screened_study_refines_its_top_day_with_the_full_mpc(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """--screen --refine top:1 on two short days: both screened, the one with the higher screened CC run again at
+    full fidelity; its row is the full MPC's (the same as a full study's, found in the cache under the same key)
+    with its screened CC kept beside it (issue 30)."""
+    fields, params = truncated_i24(tmp_path / "src", steps=STEPS)
+    real = tmp_path / "days" / "2022-11-30"
+    shutil.copytree(fields, real)
+    synthetic = make_day(STUDY_DAYS[2], tmp_path / "days", STEPS)
+    for day in (real, synthetic):  # given parameters: no calibration, so the test is the MPC's
+        shutil.copyfile(params, day / "params.json")
+    cache = tmp_path / "cache"
+    screened = _study(capsys, [real, synthetic], tmp_path / "screen", cache, "--screen")
+    assert [r["fidelity"] for r in screened["days"]] == ["screen", "screen"] and screened["refine"] is None
+    assert all(r["congested"] and not r["refined"] for r in screened["days"]), screened["days"]
+    top = max(screened["days"], key=lambda r: (r["controllable_congestion"], [-ord(c) for c in r["date"]]))
+
+    study = _study(capsys, [real, synthetic], tmp_path / "out", cache, "--screen", "--refine", "top:1")
+    rows = {r["date"]: r for r in study["days"]}
+    refined = [r for r in study["days"] if r["refined"]]
+    assert [r["date"] for r in refined] == [top["date"]]
+    row = rows[top["date"]]
+    assert row["fidelity"] == "full" and row["screen_controllable_congestion"] == top["controllable_congestion"]
+    assert row["controllable_congestion"] is not None and not row["reused"]  # the full MPC ran on it
+    other = next(r for r in study["days"] if not r["refined"])
+    assert other["fidelity"] == "screen" and other["screen_controllable_congestion"] is None and other["reused"]
+    assert other["controllable_congestion"] == next(r for r in screened["days"]
+                                                    if r["date"] == other["date"])["controllable_congestion"]
+    refine = study["refine"]
+    assert refine["rule"] == "top:1" and refine["refined_days"] == 1 and refine["screened_days"] == 2
+    assert refine["refined_dates"] == [top["date"]] and refine["screen_error_points"] > 0
+    record = json.loads((tmp_path / "out" / "days" / top["date"] / "day.json").read_text())
+    assert record["summary"]["fidelity"] == "full"  # the refined day's folder is the full MPC's
+    with (tmp_path / "out" / "study.csv").open() as f:
+        csv_row = next(r for r in csv.DictReader(f) if r["date"] == top["date"])
+    assert csv_row["refined"] == "True" and csv_row["fidelity"] == "full"
+    assert float(csv_row["screen_controllable_congestion (fraction)"]) == pytest.approx(top["controllable_congestion"])
+
+    # the refined day is the full study's day: a full study finds it in the cache, with the same figures
+    full = _study(capsys, [real, synthetic], tmp_path / "full", cache)
+    full_row = next(r for r in full["days"] if r["date"] == top["date"])
+    assert full_row["reused"] and full_row["fidelity"] == "full"
+    assert full_row["controllable_congestion"] == row["controllable_congestion"]
+
+    # the text lines say which figure is which
+    code = main(["study", str(real), str(synthetic), "--out", str(tmp_path / "out"), "--cache", str(cache),
+                 "--quiet", *MPC, "--screen", "--refine", "top:1"])
+    text = capsys.readouterr().out
+    assert code == 0 and "(full; screen" in text and "(screen)" in text and "refined 1 of 2" in text
+
+
+@pytest.mark.parametrize(("words", "expected"), [(["--screen", "--refine", "top:0"], "--refine = 'top:0'"),
+                                                  (["--screen", "--refine", "best"], "top:N"),
+                                                  (["--refine", "top:1"], "add --screen")])
+def test_a_bad_refine_rule_is_refused(short_day: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                      words: list[str], expected: str) -> None:
+    out = tmp_path / "out"
+    assert main(["study", str(short_day), "--out", str(out), "--cache", str(tmp_path / "cache"), "--quiet",
+                 *words]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err, err
+    assert not out.exists() and not (tmp_path / "cache").exists()

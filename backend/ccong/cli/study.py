@@ -42,6 +42,11 @@ def register(subparsers: Subparsers) -> None:
                    help="fits per day (default 1): with K >= 2 each day is calibrated K times from different starts "
                         "and bounds, the MPC runs on every fit that meets the error goals and passes the stability "
                         "check, and the day's CC gets its range over them (a params.json beside a day is not used)")
+    p.add_argument("--refine", default=None, metavar="RULE",
+                   help="with --screen: screen every day, then run the full MPC again on the days RULE chooses: "
+                        "top:N (the N highest screened CC; ties: the earlier date), top:P%% (that share of the "
+                        "days), threshold (screened CC within the screen's stated error + 1 point of the decision "
+                        "chart's 30 %% CC threshold; threshold:M for a margin of M points); docs/study.md")
     p.add_argument("--cache", default=None,
                    help=f"folder of computed days, by content key (default {default_cache()})")
     p.add_argument("--no-cache", action="store_true", help="compute every day again (the cache is not read)")
@@ -95,6 +100,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     import tempfile
 
     from ccong.study.days import load_days
+    from ccong.study.refine import parse_refine, run_refined_study
     from ccong.study.report import write_study
     from ccong.study.run import StudyOptions, run_study
     from ccong.study.summary import (
@@ -110,16 +116,29 @@ def cmd_study(args: argparse.Namespace) -> int:
         raise UsageError(f"--ensemble {args.ensemble}: give the number of fits per day, 1 (one fit) or more")
     if args.days_per_year <= 0 or args.value_of_time < 0:
         raise UsageError("--days-per-year must be above 0 and --value-of-time at least 0")
+    rule = None
+    if args.refine is not None:
+        try:
+            rule = parse_refine(args.refine, "--refine")
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        if not args.screen:
+            raise UsageError(f"--refine {args.refine}: the days are screened first, then refined; add --screen")
     days = load_days(args.days, _grid(args))  # every day read and checked before anything runs
     options = StudyOptions(analysis=with_controllers(options_from_args(args), args),
                            ramp_capacity_veh_h=args.ramp_capacity, ensemble=args.ensemble)
     with tempfile.TemporaryDirectory(prefix="ccong-study-") as scratch:
         cache = Path(scratch) if args.no_cache else Path(args.cache) if args.cache else default_cache()
-        outcomes = run_study(days, options, cache, args.workers, _progress(args.quiet))
         source = VALUE_OF_TIME_SOURCE if args.value_of_time == VALUE_OF_TIME_USD_PER_VEH_H else "--value-of-time"
         period = ReportingPeriod(days_per_year=args.days_per_year, value_of_time_usd_per_veh_h=args.value_of_time,
                                  value_of_time_source=source)
-        study = study_summary(outcomes, period, args.pair_tolerance)
+        if rule is None:
+            outcomes = run_study(days, options, cache, args.workers, _progress(args.quiet))
+            study = study_summary(outcomes, period, args.pair_tolerance)
+        else:
+            refined = run_refined_study(days, options, rule, cache, args.workers, _progress(args.quiet))
+            outcomes = refined.reported()
+            study = refined.summary(period, args.pair_tolerance)
         out = write_study(Path(args.out), outcomes, study, options, args.units)
     if args.json:
         print(json.dumps({**study, "out": str(out)}, default=float))
@@ -129,6 +148,13 @@ def cmd_study(args: argparse.Namespace) -> int:
         if r["error"]:
             print(f"ccong study: day {r['date']} failed: {r['error']}", file=sys.stderr)
     return 0
+
+
+def _fidelity_text(row: dict[str, Any]) -> str:
+    """' (screen)' after a screened CC, ' (full; screen 41.2 %)' after a refined day's."""
+    if row.get("refined"):
+        return f" (full; screen {100 * row['screen_controllable_congestion']:.1f} %)"
+    return " (screen)" if row.get("fidelity") == "screen" else ""
 
 
 def summary_lines(study: dict[str, Any], out: Path) -> str:
@@ -142,7 +168,7 @@ def summary_lines(study: dict[str, Any], out: Path) -> str:
         lines.append(f"{r['date']} {r['weekday']}  TTS error {100 * r['tts_error']:4.1f} %  TTS "
                      f"{r['uncontrolled_tts_veh_h']:7.1f} -> {r['controlled_tts_veh_h']:7.1f} veh-h  delay "
                      f"{r['delay_per_vehicle_min']:5.2f} min/veh  CC {100 * r['controllable_congestion']:5.1f} %"
-                     f"{band_text(r)}  "
+                     f"{band_text(r)}{_fidelity_text(r)}  "
                      f"saved {r['tt_reduced_per_vehicle_min']:4.2f} min/veh  {' '.join(r['flags'])}")
     mean, corr = study["weighted_mean_cc"], study["correlation_delay_cc"]
     lines.append(f"TTS-weighted mean CC over {study['congested_days']} congested days: "
@@ -153,6 +179,10 @@ def summary_lines(study: dict[str, Any], out: Path) -> str:
         lines.append(f"pair: {p['dates'][0]} and {p['dates'][1]} (delay {p['delay_per_vehicle_min'][0]:.2f} and "
                      f"{p['delay_per_vehicle_min'][1]:.2f} min/veh, CC {100 * p['controllable_congestion'][0]:.0f} "
                      f"and {100 * p['controllable_congestion'][1]:.0f} %)")
+    if study.get("refine"):
+        r = study["refine"]
+        lines.append(f"refined {r['refined_days']} of {r['screened_days']} screened day(s) with the full MPC by "
+                     f"{r['rule']}: {r['description']}")
     if study["synthetic_days"]:
         lines.append(f"{study['synthetic_days']} day(s) are synthetic (generated, not observed)")
     lines.append(f"wrote {out}/report.html, study.csv, study.json")

@@ -197,6 +197,7 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
     service's job reports each window and stops at a cancel). The one engine call of a study's day, for
     ``ccong study`` and the service's jobs alike."""
     from ccong.analysis.engine import geometry_of, metrics_of, run_analysis, simulate_plan, state_fields
+    from ccong.analysis.screen import screen_summary
     from ccong.calibration.fit import calibrate, fit_report, scenario_from_fields
     from ccong.io.params import load_params, save_params
 
@@ -224,7 +225,8 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
         summary: dict[str, Any] = {
             "scenario": scenario.name, **quiet.as_dict(), "controllable_congestion": 0.0, "congested": False,
             "mpc": False, "reason": NO_CONGESTION_REASON.format(threshold=options.no_congestion_delay_min),
-            "windows": 0, "windows_failed": 0, "steps": scenario.steps, "step_s": scenario.step_s, "warnings": []}
+            "windows": 0, "windows_failed": 0, "steps": scenario.steps, "step_s": scenario.step_s, "warnings": [],
+            **screen_summary(options.analysis)}  # labelled as the study's fidelity, as its other days are
         fields = {**state_fields("uncontrolled", uncontrolled), **state_fields("controlled", uncontrolled)}
         result = AnalysisResult(summary=summary, windows=[], fields=fields, geometry=geometry_of(scenario),
                                 observed=observed)
