@@ -450,3 +450,94 @@ def test_a_study_with_an_ensemble_reports_each_days_range_as_ccong_study(
     refused = client.post("/api/v1/studies", files=[("days", zipped(folder))],
                           data={"options": json.dumps({**OPTIONS, "ensemble": 0})})
     assert refused.status_code == 422 and refused.json()["errors"][0]["field"] == "options.ensemble"
+
+
+# ---- screen, then refine (issue 30) ----
+
+
+def _wait_refined(client: TestClient, study_id: str, timeout_s: float = 60.0) -> dict[str, Any]:
+    """The study once the app's refine pass (a thread of the app, as in the service) has made its refined days."""
+    from ccong_testkit.service import wait_for
+
+    def made() -> dict[str, Any] | None:
+        body: dict[str, Any] = client.get(f"/api/v1/studies/{study_id}").json()
+        return body if body["summary"] is not None or any(d["refined_analysis_id"] for d in body["days"]) else None
+
+    return wait_for(made, timeout_s, "the study's refined days", 0.2)  # type: ignore[no-any-return]
+
+
+def test_a_screened_study_refines_its_top_day_with_one_more_job(
+    client: TestClient, api_settings: Settings, days: dict[str, Path], tmp_path: Path
+) -> None:
+    chosen = ["2022-11-30", MILD.date]
+    options = {"analysis": {**OPTIONS["analysis"], "fidelity": "screen"}, "refine": "TOP:1"}
+    r = client.post("/api/v1/studies", files=[("days", zipped(days[d])) for d in chosen],
+                    data={"options": json.dumps(options)})
+    assert r.status_code == 202, r.text
+    study = r.json()
+    assert study["options"]["refine"] == "top:1" and study["options"]["analysis"]["fidelity"] == "screen"
+    run_days(api_settings, study)  # the screens
+    waiting = _wait_refined(client, study["id"])
+    assert waiting["status"] == "running" and waiting["summary"] is None and waiting["table"] is None
+    refined = [d for d in waiting["days"] if d["refined_analysis_id"]]
+    assert len(refined) == 1 and refined[0]["refined_status"] == "queued"
+    full = client.get(f"/api/v1/analyses/{refined[0]['refined_analysis_id']}").json()
+    assert full["options"]["fidelity"] == "full" and full["options"]["np"] == OPTIONS["analysis"]["np"]
+    assert run_job(refined[0]["refined_analysis_id"], api_settings.database_url, 1.0) == "succeeded"
+
+    done = client.get(f"/api/v1/studies/{study['id']}").json()
+    assert done["status"] == "succeeded" and done["days"][chosen.index(refined[0]["date"])]["refined_status"] == \
+        "succeeded"
+    rows = {row["date"]: row for row in done["table"]}
+    row, other = rows[refined[0]["date"]], next(r for d, r in rows.items() if d != refined[0]["date"])
+    assert row["refined"] and row["fidelity"] == "full" and not other["refined"] and other["fidelity"] == "screen"
+    assert row["screen_controllable_congestion"] >= other["controllable_congestion"]  # top:1 took the higher
+    assert done["summary"]["refine"]["rule"] == "top:1" and done["summary"]["refine"]["refined_days"] == 1
+
+    # the same days through `ccong study --screen --refine top:1`'s engine: the same rows, to the digit
+    from ccong.study.refine import parse_refine, run_refined_study
+
+    local = [day_from_folder(days[d]) for d in chosen]
+    engine_options = StudyOptions(analysis=AnalysisOptions.model_validate(
+        {**options["analysis"], "max_total_s": api_settings.max_analysis_s}))
+    engine = run_refined_study(local, engine_options, parse_refine("top:1"), tmp_path / "cache").summary()
+    for e in engine["days"]:
+        for key in ("controllable_congestion", "screen_controllable_congestion", "fidelity", "refined"):
+            assert rows[e["date"]][key] == e[key], (e["date"], key)
+    assert done["summary"]["weighted_mean_cc"] == engine["weighted_mean_cc"]
+    assert client.get(f"/api/v1/studies/{study['id']}/report", params={"format": "csv"}).text.count("True") >= 1
+    # deleting the study deletes its refined day's analysis too
+    assert client.delete(f"/api/v1/studies/{study['id']}").status_code == 204
+    assert client.get(f"/api/v1/analyses/{refined[0]['refined_analysis_id']}").status_code == 404
+
+
+@pytest.mark.parametrize(("options", "words"), [
+    ({"analysis": {"fidelity": "screen"}, "refine": "top:0"}, ["options.refine = 'top:0'", "top:N", "threshold"]),
+    ({"analysis": {"fidelity": "screen"}, "refine": "best days"}, ["is not a refine rule", "top:N"]),
+    ({"analysis": {"np": 10}, "refine": "threshold"}, ["options.refine", "fidelity", "screen"]),
+])
+def test_a_bad_refine_rule_is_refused_naming_the_field(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path],
+    options: dict[str, Any], words: list[str]
+) -> None:
+    r = client.post("/api/v1/studies", files=[("days", zipped(days["2022-11-30"]))],
+                    data={"options": json.dumps(options)})
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["errors"][0]["field"] == "options.refine", body
+    for w in words:
+        assert w in body["message"], (w, body["message"])
+    assert stored(api_settings, agency[0]) == (0, 0, 0, 0)
+
+
+def test_migration_0008_matches_the_models_and_goes_down_and_up(pg_url: str) -> None:
+    from alembic import command
+    from ccong_testkit.service import migrated_database
+    from sqlalchemy import inspect
+
+    with migrated_database("ccong_mig8") as (engine, cfg):
+        command.downgrade(cfg, "0007")
+        assert "refine_state" not in {c["name"] for c in inspect(engine).get_columns("studies")}
+        assert "refined_analysis_id" not in {c["name"] for c in inspect(engine).get_columns("study_days")}
+        command.upgrade(cfg, "head")
+        assert "refined_analysis_id" in {c["name"] for c in inspect(engine).get_columns("study_days")}

@@ -32,9 +32,11 @@ from ccong.api.routes import (
     sweeps,
     webhooks,
 )
+from ccong.api.services.study_refine import refine_pass
 from ccong.db import migrate
 from ccong.db.session import get_engine, get_sessionmaker, use_pool_size
 from ccong.jobs import store
+from ccong.jobs.periodic import PeriodicThread
 from ccong.jobs.queue import make_queue
 from ccong.jobs.reaper import ReaperThread
 from ccong.settings import Settings
@@ -58,6 +60,9 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
             queue.enqueue(analysis_id)
     reaper = ReaperThread.from_settings(settings, queue)
     reaper.start()
+    maker = app.state.sessionmaker  # screen, then refine (issue 30): a study's refined days once its screens end
+    refiner = PeriodicThread("ccong-study-refine", lambda: refine_pass(maker, settings, queue))
+    refiner.start()
     deliveries = WebhookThread(app.state.sessionmaker, app.state.egress)
     app.state.webhooks = deliveries
     deliveries.start()
@@ -75,6 +80,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
     finally:
         deliveries.stop()
+        refiner.stop()
         reaper.stop()
         offload.close()
         queue.close()

@@ -259,6 +259,10 @@ class Study(Base):
     #: POSTed once every day of the study has ended (``ccong.webhooks.delivery``)
     callback_url: Mapped[str | None] = mapped_column(String(2000), default=None)
     webhook_state: Mapped[str | None] = mapped_column(String(16), default=None)
+    #: screen, then refine (issue 30; the rule is ``options["refine"]``): None for a study of one fidelity,
+    #: ``screening`` until every day's screen has ended, then ``refining`` once the refined days' analyses are
+    #: made (``ccong.api.services.study_refine``)
+    refine_state: Mapped[str | None] = mapped_column(String(16), default=None, index=True)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
@@ -277,6 +281,9 @@ class StudyDayRow(Base):
     synthetic: Mapped[bool] = mapped_column(Boolean, default=False)
     #: found computed (or being computed) for an earlier study under the same content key
     reused: Mapped[bool] = mapped_column(Boolean, default=False)
+    #: a refined day's full-fidelity analysis (screen, then refine: ``analysis_id`` is its screen)
+    refined_analysis_id: Mapped[str | None] = mapped_column(ForeignKey("analyses.id", ondelete="SET NULL"),
+                                                            default=None, index=True)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 

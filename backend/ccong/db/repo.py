@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from datetime import timedelta
 from typing import Any, TypeVar
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -407,10 +407,23 @@ class Repo:
         ).all()
         return [(r[0], r[1]) for r in rows]
 
+    def study_refined(self, study_id: str) -> dict[str, Analysis]:
+        """Screen, then refine: the study's refined days' full-fidelity analyses, by date."""
+        rows = self.s.execute(
+            select(StudyDayRow.date, Analysis).join(Analysis, Analysis.id == StudyDayRow.refined_analysis_id)
+            .where(StudyDayRow.agency_id == self.agency_id, StudyDayRow.study_id == study_id)
+        ).all()
+        return {r[0]: r[1] for r in rows}
+
     def add_study_input(self, analysis_id: str, content_key: str, observed_npz: bytes, params: bytes | None,
                         options: dict[str, Any]) -> StudyDayInput:
         return self._add(StudyDayInput(analysis_id=analysis_id, content_key=content_key,
                                        observed_npz=observed_npz, params=params, options=options))
+
+    def study_input(self, analysis_id: str) -> StudyDayInput | None:
+        """What a study day's job reads (its fields, given parameters and options)."""
+        return self.s.scalar(select(StudyDayInput).where(StudyDayInput.agency_id == self.agency_id,
+                                                         StudyDayInput.analysis_id == analysis_id))
 
     def reusable_day(self, content_key: str) -> Analysis | None:
         """The agency's analysis of a study day under ``content_key`` that succeeded or is on its way (queued,
@@ -437,8 +450,9 @@ class Repo:
     def studies_of_analysis(self, analysis_id: str) -> list[str]:
         """The studies one analysis is a day of."""
         return list(self.s.scalars(
-            select(StudyDayRow.study_id).where(StudyDayRow.agency_id == self.agency_id,
-                                               StudyDayRow.analysis_id == analysis_id)))
+            select(StudyDayRow.study_id).distinct().where(
+                StudyDayRow.agency_id == self.agency_id,
+                or_(StudyDayRow.analysis_id == analysis_id, StudyDayRow.refined_analysis_id == analysis_id))))
 
     def retry_analysis(self, analysis_id: str) -> bool:
         """CAS: a failed or cancelled analysis queued again with its attempts renewed (the retry of a study's

@@ -101,6 +101,18 @@ def sweep_counts(s: Session, sweep_id: str) -> dict[str, int]:
                              .group_by(Analysis.status)).all())
 
 
+def study_refine_open(s: Session, study: Study) -> bool:
+    """Screen, then refine: True while the study waits for its screens or a refined day's analysis runs."""
+    if study.refine_state is None:
+        return False
+    if study.refine_state == "screening":
+        return True
+    running = s.scalar(select(func.count()).select_from(StudyDayRow)
+                       .join(Analysis, Analysis.id == StudyDayRow.refined_analysis_id)
+                       .where(StudyDayRow.study_id == study.id, Analysis.status.not_in(list(TERMINAL))))
+    return bool(running)
+
+
 def study_counts(s: Session, study_id: str) -> tuple[dict[str, int], int]:
     """Status -> count of the study's days' analyses, and how many of its days are synthetic."""
     counts = _counts(s.execute(select(Analysis.status, func.count())

@@ -77,7 +77,7 @@ def _sweep_event(s: Session, sweep: Sweep) -> dict[str, Any] | None:
 def _study_event(s: Session, study: Study) -> dict[str, Any] | None:
     """The study's event once every day of it has ended; None before."""
     counts, synthetic = store.study_counts(s, study.id)
-    if not counts or any(st not in TERMINAL for st in counts):
+    if not counts or any(st not in TERMINAL for st in counts) or store.study_refine_open(s, study):
         return None
     return {"event": "study.ended", "id": study.id, "name": study.name, "counts": counts,
             "synthetic_days": synthetic, "url": f"/api/v1/studies/{study.id}"}

@@ -6,7 +6,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from ccong.analysis.options import AnalysisOptions
 from ccong.api.schemas.common import Out, Page, ProgressOut
@@ -35,6 +35,19 @@ class StudyOptionsIn(BaseModel):
                           "that many times, the MPC runs on every fit kept (error goals met, stability check "
                           "passed) and the day's row gets controllable_congestion_min/_max over them (ccong study "
                           "--ensemble)")
+    refine: str | None = Field(default=None, max_length=40, description="screen, then refine (issue 30; with "
+                               "analysis.fidelity screen): every day is screened, then the full MPC runs again, one "
+                               "job per day, on the days the rule chooses: top:N (the N highest screened CC; ties: "
+                               "the earlier date), top:P% (that share of the days), threshold (screened CC within the "
+                               "screen's stated error + 1 point of the decision chart's 30 % CC threshold; "
+                               "threshold:M for a margin of M points), as ccong study --refine")
+
+    @field_validator("refine")
+    @classmethod
+    def _refine_rule(cls, value: str | None) -> str | None:
+        from ccong.study.refine import parse_refine
+
+        return None if value is None else parse_refine(value, "options.refine").text
 
 
 class StudyDayOut(BaseModel):
@@ -50,6 +63,10 @@ class StudyDayOut(BaseModel):
     reused: bool
     error: str | None
     attempts: int
+    #: screen, then refine: the day's full-fidelity analysis, once the rule chose it (None: not refined, or the
+    #: screen has not ended)
+    refined_analysis_id: str | None = None
+    refined_status: DayStatus | None = None
 
 
 class StudyOut(Out):

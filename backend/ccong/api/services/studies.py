@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import date
 from typing import Any
 
@@ -25,6 +25,7 @@ from ccong.db.repo import Repo
 from ccong.jobs.queue import JobQueue
 from ccong.settings import Settings
 from ccong.study.days import WEEKDAYS
+from ccong.study.refine import merged_row, parse_refine, refine_summary, screen_error_of
 from ccong.study.run import (
     FIT_TTS_ERROR_BAR,
     NO_CONGESTION_DELAY_MIN_PER_VEH,
@@ -36,11 +37,18 @@ from ccong.study.summary import row_of, summary_of_rows
 from ccong.webhooks.delivery import PENDING
 
 SOURCE = "study-day"
+#: ``Study.refine_state``: waiting for every day's screen; the refined days' analyses made; cancelled while
+#: screening (nothing is refined)
+SCREENING, REFINING, NOT_REFINED = "screening", "refining", "cancelled"
 
 
 def study_options(settings: Settings, body: StudyOptionsIn) -> StudyOptions:
     """The study's options within the service's limits (horizons, budgets)."""
     analysis = check_options(settings, body.analysis, "options.analysis")
+    if body.refine is not None and analysis.fidelity != "screen":
+        raise ApiError(422, f"options.refine: '{body.refine}' screens every day first, then runs the full MPC on the "
+                       "days it chooses; give options.analysis.fidelity \"screen\" with it, or leave refine out",
+                       "options.refine")
     return StudyOptions(
         analysis=analysis, ramp_capacity_veh_h=body.ramp_capacity_veh_h, ensemble=body.ensemble,
         fit_tts_error_bar=FIT_TTS_ERROR_BAR if body.fit_tts_error_bar is None else body.fit_tts_error_bar,
@@ -82,11 +90,19 @@ def check_on_corridor(corridor: Corridor, days: list[UploadedDay]) -> None:
                                "segments", f"{u.field}.cell_km")
 
 
-def _pending_scenario(u: UploadedDay, name: str) -> dict[str, Any]:
+def _pending_scenario(steps: int, step_s: float, name: str) -> dict[str, Any]:
     """The scenario row of a day until its job stored the scenario it ran (calibrated: unknown before)."""
-    o = u.day.observed
     return {"name": name, "pending": "the scenario is the day's calibrated model, stored when its job ends",
-            "steps": int(o.steps) - 1, "step_s": float(o.step_s), "segments": []}
+            "steps": int(steps) - 1, "step_s": float(step_s), "segments": []}
+
+
+def new_day_analysis(repo: Repo, settings: Settings, label: str, steps: int, step_s: float, corridor_id: str | None,
+                     key: str, observed_npz: bytes, params: bytes | None, options: StudyOptions) -> Analysis:
+    """A study day's analysis, its pending scenario and its job's inputs (not yet committed nor sent)."""
+    scenario = repo.add_scenario(label[:200], SOURCE, _pending_scenario(steps, step_s, label), corridor_id)
+    a = repo.add_analysis(scenario.id, options.analysis.model_dump(mode="json"), label[:300], settings.max_attempts)
+    repo.add_study_input(a.id, key, observed_npz, params, options.as_dict())
+    return a
 
 
 def day_label(study_name: str, u: UploadedDay) -> str:
@@ -116,18 +132,19 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
     # submitted meanwhile has committed its analysis, which this one then links to instead of a second
     found = [repo.reusable_day(k) for k in keys]
     study_name = name or f"study of {len(days)} day(s) from {days[0].day.label}"
-    study = repo.add_study(study_name, corridor_id, options.as_dict(), geometry_of(days))
+    stored = {**options.as_dict(), **({"refine": body.refine} if body.refine is not None else {})}
+    study = repo.add_study(study_name, corridor_id, stored, geometry_of(days))
+    if body.refine is not None:
+        study.refine_state = SCREENING
     if callback_url is not None:
 
         study.callback_url, study.webhook_state = callback_url, PENDING
     new: list[Analysis] = []
     for u, key, reused in zip(days, keys, found, strict=True):
         if reused is None:
-            label = day_label(study_name, u)
-            scenario = repo.add_scenario(label[:200], SOURCE, _pending_scenario(u, label), corridor_id)
-            a = repo.add_analysis(scenario.id, options.analysis.model_dump(mode="json"), label[:300],
-                                  settings.max_attempts)
-            repo.add_study_input(a.id, key, observed_bytes(u.day.observed), u.params, options.as_dict())
+            o = u.day.observed
+            a = new_day_analysis(repo, settings, day_label(study_name, u), o.steps, o.step_s, corridor_id, key,
+                                 observed_bytes(o), u.params, options)
             new.append(a)
             analysis_id = a.id
         else:
@@ -160,31 +177,55 @@ def status_of(counts: dict[str, int]) -> str:
 
 @dataclass
 class StudyView:
-    """A study read once: its days with their analyses, records and summaries."""
+    """A study read once: its days with their analyses, records and summaries (and, screened then refined,
+    the refined days' full-fidelity analyses by date)."""
 
     study: Study
     days: list[tuple[StudyDayRow, Analysis]]
     records: dict[str, dict[str, Any] | None]
+    refined: dict[str, Analysis] = field(default_factory=dict)
+
+    @property
+    def analyses(self) -> list[Analysis]:
+        """Every analysis of the study: each day's (its screen, in a refined study) and the refined days'."""
+        return [a for _, a in self.days] + list(self.refined.values())
 
     @property
     def ended(self) -> bool:
-        return all(a.status in TERMINAL for _, a in self.days)
+        return self.study.refine_state != SCREENING and all(a.status in TERMINAL for a in self.analyses)
+
+    def _row(self, d: StudyDayRow, a: Analysis) -> dict[str, Any]:
+        record = self.records.get(a.id) if a.status == AnalysisStatus.SUCCEEDED else None
+        error = a.error if a.status != AnalysisStatus.SUCCEEDED else None
+        if record is None and error is None:
+            error = f"the day's analysis is {a.status}"
+        return row_of(d.date, WEEKDAYS[date.fromisoformat(d.date).weekday()], d.synthetic, d.source, record,
+                      reused=d.reused, wall_s=float((record or {}).get("wall_s") or 0.0), error=error)
+
+    def screened_rows(self) -> list[dict[str, Any]]:
+        """The day table of each day's own analysis (a refined study's screen)."""
+        return [self._row(d, a) for d, a in self.days]
 
     def rows(self) -> list[dict[str, Any]]:
-        """The day table (``ccong.study.summary.row_of``): a day that did not succeed is a failed row."""
-        out = []
-        for d, a in self.days:
-            record = self.records.get(a.id) if a.status == AnalysisStatus.SUCCEEDED else None
-            error = a.error if a.status != AnalysisStatus.SUCCEEDED else None
-            if record is None and error is None:
-                error = f"the day's analysis is {a.status}"
-            out.append(row_of(d.date, WEEKDAYS[date.fromisoformat(d.date).weekday()], d.synthetic, d.source,
-                              record, reused=d.reused, wall_s=float((record or {}).get("wall_s") or 0.0),
-                              error=error))
-        return out
+        """The day table (``ccong.study.summary.row_of``): a day that did not succeed is a failed row; a refined
+        day's row is its full analysis's, with the screened CC beside it (``ccong.study.refine.merged_row``)."""
+        rows = self.screened_rows()
+        if self.study.refine_state is None:
+            return rows
+        return [merged_row(r, self._row(d, self.refined[d.date]) if d.date in self.refined else None)
+                for r, (d, _) in zip(rows, self.days, strict=True)]
+
+    def screen_error_points(self) -> float | None:
+        return screen_error_of([self.records.get(a.id) for _, a in self.days])
 
     def summary(self) -> dict[str, Any]:
-        return summary_of_rows(self.rows())
+        refine = None
+        rule = self.study.options.get("refine")
+        if self.study.refine_state is not None and rule:
+            refined = [i for i, (d, _) in enumerate(self.days) if d.date in self.refined]
+            refine = refine_summary(parse_refine(rule), self.screened_rows(), refined, self.screen_error_points())
+            refine["state"] = self.study.refine_state
+        return summary_of_rows(self.rows(), refine=refine)
 
 
 def view(repo: Repo, study_id: str) -> StudyView:
@@ -198,7 +239,9 @@ def view_of(repo: Repo, study: Study) -> StudyView:
     """The view of a study row already read (a list's, which must not answer 404 for a study deleted
     between the list's query and this one)."""
     days = list(repo.study_days(study.id))
-    return StudyView(study, days, repo.study_records([a.id for _, a in days]))
+    refined = repo.study_refined(study.id) if study.refine_state is not None else {}
+    ids = [a.id for _, a in days] + [a.id for a in refined.values()]
+    return StudyView(study, days, repo.study_records(ids), refined)
 
 
 def etag(v: StudyView, *parts: str) -> str | None:
@@ -206,7 +249,7 @@ def etag(v: StudyView, *parts: str) -> str | None:
     if not v.ended:
         return None
     items = [v.study.id, *parts] + [f"{a.id}:{a.status}:{a.finished_at.isoformat() if a.finished_at else ''}"
-                                     for _, a in v.days]
+                                     for a in v.analyses]
     return '"' + hashlib.sha256("|".join(items).encode()).hexdigest()[:32] + '"'
 
 
@@ -220,10 +263,15 @@ def study_out(v: StudyView) -> StudyOut:
             synthetic=d.synthetic, analysis_id=a.id, url=f"/api/v1/analyses/{a.id}", status=day_status(a),  # type: ignore[arg-type]
             progress=ProgressOut(windows_done=a.windows_done, windows_total=a.windows_total, elapsed_s=a.elapsed_s,
                                  eta_s=a.eta_s),
-            reused=d.reused, error=a.error if a.status != AnalysisStatus.SUCCEEDED else None, attempts=a.attempts))
+            reused=d.reused, error=a.error if a.status != AnalysisStatus.SUCCEEDED else None, attempts=a.attempts,
+            refined_analysis_id=v.refined[d.date].id if d.date in v.refined else None,
+            refined_status=day_status(v.refined[d.date]) if d.date in v.refined else None))  # type: ignore[arg-type]
     summary = json.loads(json.dumps(v.summary(), default=float)) if v.ended else None
+    status = status_of(counts)
+    if not v.ended and status not in ("queued", "running"):  # every screen ended: the refined days run next
+        status = "running"
     return StudyOut(id=v.study.id, name=v.study.name, corridor_id=v.study.corridor_id, options=v.study.options,
-                    geometry=v.study.geometry, status=status_of(counts), counts=counts, days=days,  # type: ignore[arg-type]
+                    geometry=v.study.geometry, status=status, counts=counts, days=days,  # type: ignore[arg-type]
                     table=summary["days"] if summary else None,
                     summary={k: val for k, val in summary.items() if k != "days"} if summary else None,
                     synthetic_days=sum(1 for d, _ in v.days if d.synthetic), created_at=v.study.created_at)
@@ -234,7 +282,7 @@ def study_out(v: StudyView) -> StudyOut:
 
 def own_analyses(repo: Repo, v: StudyView) -> list[Analysis]:
     """The study's analyses no other study links to (a day reused by another study stays with it)."""
-    return [a for _, a in v.days if repo.studies_of_analysis(a.id) == [v.study.id]]
+    return [a for a in v.analyses if repo.studies_of_analysis(a.id) == [v.study.id]]
 
 
 def cancel(repo: Repo, study_id: str) -> None:
@@ -242,6 +290,8 @@ def cancel(repo: Repo, study_id: str) -> None:
     if v.ended:
         raise ApiError(409, f"every day of study '{study_id}' has ended; there is nothing to cancel", "study_id")
     deletion.cancel_all(repo, own_analyses(repo, v))
+    if v.study.refine_state == SCREENING:  # cancelled before its refinement: no day is refined
+        v.study.refine_state = NOT_REFINED
     repo.s.commit()
 
 
@@ -253,6 +303,9 @@ def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
         dates = ", ".join(d.date for d, _ in v.days)
         raise ApiError(404, f"study '{study_id}' has no day {day} (its days: {dates})", "date")
     a = match[0]
+    refined = v.refined.get(day)
+    if refined is not None and refined.status in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED):
+        a = refined  # the day's full-fidelity analysis is what failed (its screen succeeded)
     if a.status not in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED):
         raise ApiError(409, f"day {day} of study '{study_id}' is {a.status}; only a failed or cancelled day is "
                        "retried", "date")
