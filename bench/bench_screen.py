@@ -5,6 +5,7 @@
     python bench/bench_screen.py --cases merge-vsl-rm,spatial5,temporal2,hold10,min-speed60,i24
     python bench/bench_screen.py --lever nc:40:10                  # another lever (Np:Nc on the fine grid)
     python bench/bench_screen.py --lever coarse:2:2:20:10          # coarse grid SF:TF, its MPC Np:Nc (coarse steps)
+    python bench/bench_screen.py --lever condensed:60:30:10        # condensed windows Np:Nc, control blocks of 10 steps
     python bench/bench_screen.py --baseline rows.json              # against a previous run's rows (--save rows.json)
 
 Every case runs twice, the baseline (``--baseline full``: the full MPC, the engine's defaults) and the lever
@@ -70,7 +71,16 @@ def lever_cc(scenario: Any, options: Any, lever: str) -> float:
         best, _, _ = run_candidates(grid.coarse, opts, lambda f: make_solver(opts.backend, f))
         unc = simulate_plan(scenario, None)
         return float(metrics_of(scenario, unc, simulate_plan(scenario, grid.fine_plan(best.plan))).controllable_congestion)
-    raise SystemExit(f"--lever {lever!r}: use screen, nc:NP:NC or coarse:SF:TF:NP:NC")
+    if kind == "condensed":  # the condensed (single-shooting, L-BFGS) windows of ccong.optimize.condensed
+        from ccong.optimize.condensed import CondensedWindowSolver
+
+        n_p, n_c, block = (int(x) for x in nums[:3])
+        eps = {"eps": float(nums[3])} if len(nums) > 3 else {}
+        opts = options.model_copy(update={"np": n_p, "nc": n_c, "relaxed_start": False})
+        best, _, _ = run_candidates(scenario, opts, lambda f: CondensedWindowSolver(block, **eps))
+        unc = simulate_plan(scenario, None)
+        return float(metrics_of(scenario, unc, best.trajectory).controllable_congestion)
+    raise SystemExit(f"--lever {lever!r}: use screen, nc:NP:NC, coarse:SF:TF:NP:NC or condensed:NP:NC:BLOCK[:EPS]")
 
 
 def measure(task: tuple[str, dict[str, Any], str]) -> dict[str, Any]:
@@ -107,7 +117,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--peaks", default="5100:6500:50", help="synthetic-bottleneck peaks, A:B:STEP or a list ('' for none)")
     ap.add_argument("--cases", default="", help=f"named cases too: {', '.join(CASES)}")
-    ap.add_argument("--lever", default="screen", help="screen (options.fidelity), nc:NP:NC or coarse:SF:TF:NP:NC")
+    ap.add_argument("--lever", default="screen", help="screen (options.fidelity), nc:NP:NC, coarse:SF:TF:NP:NC or condensed:NP:NC:BLOCK[:EPS]")
     ap.add_argument("--baseline", default="full", help="full (the full MPC in this run) or a --save JSON of an earlier run")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--save", default=None, help="write the rows (both sides) to this JSON")

@@ -111,3 +111,34 @@ def test_a_coarse_plan_maps_to_the_fine_grid_cell_by_cell_and_step_by_step() -> 
         assert plan[RAMP_RATE][t, 0] == coarse_plan[RAMP_RATE][t // 2, 0]
     assert c.on_ramps[0].segment == next(k for k, cell in enumerate(grid.cells) if 18 in cell)
     assert simulate_plan(fine, plan).finite  # a plan the exact model runs
+
+
+def _condensed_run(scenario: object, options: AnalysisOptions) -> tuple[object, object]:
+    from ccong.analysis.candidate_plans import run_candidates
+    from ccong.optimize.condensed import CondensedWindowSolver, block_steps_for
+
+    n_c = options.horizons[1]
+    best, _, _ = run_candidates(scenario, options, lambda formulation: CondensedWindowSolver(block_steps_for(options, n_c)))  # type: ignore[arg-type]
+    return best, options
+
+
+def test_the_condensed_lever_controls_a_short_jam_and_obeys_the_posting_rules() -> None:
+    """The benchmark's condensed windows (single shooting, control blocks): its plan re-simulated on the exact
+    model removes delay on the short jam, and a hold of 6 steps and a spatial bound of 10 km/h hold in it."""
+    from ccong.optimize.constraints import violations
+
+    scenario = synthetic_bottleneck(5500, STEPS)
+    rules = ConstraintOptions(hold_steps=6, max_spatial_step_kmh=10.0)
+    best, options = _condensed_run(scenario, AnalysisOptions(np=60, nc=30, relaxed_start=False, constraints=rules))
+    m = metrics_of(scenario, simulate_plan(scenario, None), best.trajectory)  # type: ignore[attr-defined]
+    assert best.run is not None and m.controllable_congestion > 0.05  # type: ignore[attr-defined]
+    assert violations(rules, best.plan[SPEED_LIMIT]) == {}  # type: ignore[attr-defined]
+
+
+def test_condensed_blocks_are_whole_hold_blocks_that_divide_the_control_horizon() -> None:
+    from ccong.optimize.condensed import block_steps_for
+
+    assert block_steps_for(AnalysisOptions(), 30) == 10
+    assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=6)), 30) == 6
+    assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=4)), 32) == 8
+    assert block_steps_for(AnalysisOptions(), 25) == 5

@@ -18,7 +18,7 @@ from ccong.analysis.options import AnalysisOptions
 from ccong.analysis.planner_metrics import planner_metrics
 from ccong.analysis.plant import geometry_of, measures_of, metrics_of, simulate_plan, state_fields
 from ccong.analysis.result import AnalysisResult, Progress
-from ccong.analysis.screen import screen_options, screen_summary
+from ccong.analysis.screen import screen_options, screen_solver, screen_summary
 from ccong.interventions import interventions_of, unavailable
 from ccong.measures import MEASURES
 from ccong.model.ops import EXACT
@@ -70,8 +70,12 @@ def run_analysis(
 ) -> AnalysisResult:
     """Controllable congestion of one scenario: uncontrolled plant, MPC, controlled plant re-simulated."""
     options = options or AnalysisOptions()
-    if options.fidelity == "screen":  # issue 30: the same analysis with the screen's horizons (ccong.analysis.screen)
+    solver_for: Callable[[str], WindowSolver] | None = None
+    if options.fidelity == "screen":  # issue 30: the screen's horizons and windows (ccong.analysis.screen)
         options = screen_options(options)
+        solver_for = screen_solver(options)
+    if solver_for is None:
+        solver_for = lambda formulation: make_solver(options.backend, formulation)  # noqa: E731
     started = time.perf_counter()
     notes = scenario.stability_warnings()
     for msg in notes:
@@ -81,7 +85,7 @@ def run_analysis(
     deadline = time.monotonic() + options.max_total_s if options.max_total_s else None
     _check_interventions(scenario, options)
     chosen, candidates, skipped = run_candidates(
-        scenario, options, lambda formulation: make_solver(options.backend, formulation),
+        scenario, options, solver_for,
         progress=progress, should_cancel=should_cancel, deadline=deadline, uncontrolled=uncontrolled)
     # the windows reported are those of the MPC whose plan is applied, the analysis's own where no control won
     run = chosen.run if chosen.run is not None else candidates[0].run

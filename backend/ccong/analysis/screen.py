@@ -23,6 +23,7 @@ plans re-simulated on the fine grid were worse than no control.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +32,7 @@ import numpy as np
 from ccong.analysis.options import AnalysisOptions
 from ccong.model.metanet import RAMP_RATE, SPEED_LIMIT
 from ccong.model.simulate import Plan
+from ccong.optimize.window import WindowSolver
 from ccong.scenario import Scenario
 
 #: the screen's largest absolute error of controllable congestion against the full MPC, percentage points, over
@@ -62,16 +64,54 @@ def screen_horizons(options: AnalysisOptions) -> tuple[int, int]:
     return n_p, min(nc, n_p)
 
 
-def screen_options(options: AnalysisOptions) -> AnalysisOptions:
-    """The options the screen runs: the same analysis with the screen's horizons (fidelity stays "screen")."""
+#: how the screen solves its windows: "condensed" (``ccong.optimize.condensed``: single shooting over control
+#: blocks, L-BFGS) or "multiple-shooting" (the full MPC's window NLP, the screen before the condensed one: the
+#: baseline the benchmark measures it against). The condensed windows optimise the delay (TTS): an analysis of
+#: another measure is screened by the multiple-shooting windows
+SCREEN_WINDOWS = "condensed"
+WINDOW_METHODS = ("condensed", "multiple-shooting")
+#: the condensed windows keep the better of two successful starts (the MPC driver's ``starts``): with a minimum
+#: limit of 60 km/h one start reached CC 16.1 % against the full MPC's 21.0 %, two 19.7 % (peak 5500); at peak
+#: 6500 two cost 1.7x one for +0.25 points (docs/results/screen.md)
+CONDENSED_STARTS = 2
+
+
+def screen_windows(options: AnalysisOptions, method: str | None = None) -> str:
+    """The window method a screen of these options uses."""
+    chosen = method or SCREEN_WINDOWS
+    if chosen not in WINDOW_METHODS:
+        raise ValueError(f"screen windows = {chosen!r}; use one of {', '.join(WINDOW_METHODS)}")
+    return chosen if options.measure == "tts" else "multiple-shooting"
+
+
+def screen_options(options: AnalysisOptions, method: str | None = None) -> AnalysisOptions:
+    """The options the screen runs: the same analysis with the screen's horizons (fidelity stays "screen"); the
+    condensed windows carry the operational rules in their own NLP, so they need no relaxed start."""
     n_p, n_c = screen_horizons(options)
-    return options.model_copy(update={"np": n_p, "nc": n_c, "fidelity": "screen"})
+    update: dict[str, Any] = {"np": n_p, "nc": n_c, "fidelity": "screen"}
+    if screen_windows(options, method) == "condensed":
+        update["relaxed_start"] = False
+        update["starts"] = max(options.starts, CONDENSED_STARTS)
+    return options.model_copy(update=update)
 
 
-def screen_summary(options: AnalysisOptions) -> dict[str, Any]:
-    """The result summary's fidelity keys: every result says which it is, a screen its stated error."""
+def screen_solver(options: AnalysisOptions, method: str | None = None) -> Callable[[str], WindowSolver] | None:
+    """The window solver of a screen (``options`` as :func:`screen_options` made them), by formulation; None =
+    the analysis's own backend (the multiple-shooting windows)."""
+    if screen_windows(options, method) != "condensed":
+        return None
+    from ccong.optimize.condensed import CondensedWindowSolver, block_steps_for
+
+    block = block_steps_for(options, options.horizons[1])
+    return lambda formulation: CondensedWindowSolver(block)
+
+
+def screen_summary(options: AnalysisOptions, method: str | None = None) -> dict[str, Any]:
+    """The result summary's fidelity keys: every result says which it is, a screen its stated error and how
+    its windows were solved."""
     screen = options.fidelity == "screen"
     return {"fidelity": options.fidelity,
+            "screen_windows": screen_windows(options, method) if screen else None,
             "screen_error_points": SCREEN_ERROR_POINTS if screen else None,
             "screen_error_basis": SCREEN_ERROR_BASIS if screen else None}
 

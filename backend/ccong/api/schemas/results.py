@@ -174,5 +174,9 @@ class ResultSummary(_Open):
                                      "points (null for a full MPC)")
     screen_error_basis: str | None = Field(default=None, description="where screen_error_points comes from (the "
                                            "cases measured, docs/results/screen.md); null for a full MPC")
+    screen_windows: Literal["condensed", "multiple-shooting"] | None = Field(
+        default=None, description="how a screen solved its windows: condensed (single shooting over 100 s control "
+        "blocks, L-BFGS; the delay measure) or multiple-shooting (the full MPC's window NLP; other measures); null "
+        "for a full MPC")
     warnings: list[str] | None = None
     wall_s: Num = None
