@@ -300,7 +300,7 @@ def test_a_screened_study_refines_its_top_day_with_the_full_mpc(tmp_path: Path,
     code = main(["study", str(real), str(synthetic), "--out", str(tmp_path / "out"), "--cache", str(cache),
                  "--quiet", *MPC, "--screen", "--refine", "top:1"])
     text = capsys.readouterr().out
-    assert code == 0 and "(full; screen" in text and "(screen)" in text and "refined 1 of 2" in text
+    assert code == 0 and "(full; screen" in text and "(screen ± " in text and "refined 1 of 2" in text
 
 
 @pytest.mark.parametrize(("words", "expected"), [(["--screen", "--refine", "top:0"], "--refine = 'top:0'"),

@@ -226,7 +226,8 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
             "scenario": scenario.name, **quiet.as_dict(), "controllable_congestion": 0.0, "congested": False,
             "mpc": False, "reason": NO_CONGESTION_REASON.format(threshold=options.no_congestion_delay_min),
             "windows": 0, "windows_failed": 0, "steps": scenario.steps, "step_s": scenario.step_s, "warnings": [],
-            **screen_summary(options.analysis)}  # labelled as the study's fidelity, as its other days are
+            # CC 0 by rule, no MPC: exact at either fidelity, so no estimate ("full", as the day table says)
+            **screen_summary(options.analysis.model_copy(update={"fidelity": "full"}))}
         fields = {**state_fields("uncontrolled", uncontrolled), **state_fields("controlled", uncontrolled)}
         result = AnalysisResult(summary=summary, windows=[], fields=fields, geometry=geometry_of(scenario),
                                 observed=observed)
