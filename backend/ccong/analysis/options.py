@@ -171,7 +171,8 @@ class _AnalysisOptions(BaseModel):
     fidelity: Literal["full", "screen"] = Field(
         default="full",
         description="full: the MPC as set; screen: a faster estimate (issue 30, ccong.analysis.screen: the MPC with "
-        "Np x 1.5 and Nc = Np / 2: Np 60, Nc 30, a sixth of the windows), its plan re-simulated on the exact "
+        "Np x 1.5 and Nc = Np / 2: Np 60, Nc 30, a sixth of the windows, each window a condensed problem over "
+        "100 s control blocks for the delay measure), its plan re-simulated on the exact "
         "model like every plan; the summary carries fidelity and screen_error_points (the stated error)",
     )
     bound: Literal["none", "full-horizon"] = Field(

@@ -1,11 +1,15 @@
 """The screening estimate of controllable congestion (issue 30): ``options.fidelity = "screen"``.
 
-The screen is the same MPC on the same exact model with longer horizons: Np x 1.5 and Nc = Np / 2 (Np 60,
-Nc 30 by default: 24 windows where the full MPC solves 144), so a sixth of the window NLPs, each 1.5 times
-as long (:func:`screen_options`). Its plan is applied and re-simulated on the exact model by the engine as
-every plan is, so a screened controllable congestion is achievable, only possibly lower than the full
-MPC's; the summary says ``fidelity`` and carries the screen's stated error (``screen_error_points``, the
-largest absolute error of the 29-peak table in ``docs/results/screen.md``).
+The screen is the same receding-horizon MPC on the same exact model with longer horizons, Np x 1.5 and
+Nc = Np / 2 (Np 60, Nc 30 by default: 24 windows where the full MPC solves 144), and cheaper windows: for the
+delay measure each window is the condensed NLP of :mod:`ccong.optimize.condensed` (single shooting over
+100 s control blocks, a limited-memory Hessian, the smoothed minimum at eps 1 instead of the paper's 1e-4,
+the better of two successful starts), instead of the multiple-shooting NLP with the exact Hessian that the
+full MPC solves (``SCREEN_WINDOWS``; "multiple-shooting" is the screen before the condensed one, and the
+screen of other measures). Its plan is applied and re-simulated on the exact model by the engine as every
+plan is, so a screened controllable congestion is achievable, only possibly lower than the full MPC's; the
+summary says ``fidelity``, ``screen_windows`` and carries the screen's stated error (``screen_error_points``,
+the largest absolute error of the table in ``docs/results/screen.md``).
 
 The other levers of issue 30 were measured against the full MPC (``bench/bench_screen.py``,
 ``docs/results/screen.md``). One is kept here because the benchmark measures it: a coarse grid
@@ -138,9 +142,10 @@ class FidelityChoice:
 #: the choices of ``options.fidelity``, the default first
 FIDELITY_CHOICES = (
     FidelityChoice("full", "Full MPC", "the MPC as set: the reference figure", None, None),
-    FidelityChoice("screen", "Screen", "a faster estimate: the same MPC with Np x 1.5 and Nc = Np / 2 (a sixth of "
-                   "the windows), its plan re-simulated on the exact model, so its CC is achievable; it differs from "
-                   "the full MPC's by at most the stated error on the cases measured", SCREEN_ERROR_POINTS,
+    FidelityChoice("screen", "Screen", "a faster estimate: the MPC with Np x 1.5 and Nc = Np / 2 (a sixth of the "
+                   "windows), each window a condensed problem over 100 s control blocks, its plan re-simulated on "
+                   "the exact model, so its CC is achievable; it differs from the full MPC's by at most the stated "
+                   "error on the cases measured", SCREEN_ERROR_POINTS,
                    SCREEN_ERROR_BASIS),
 )
 

@@ -172,7 +172,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="also solve the whole period as one NLP and report the gap (summary.bound)")
     i.add_argument("--screen", action="store_true",
                    help="a screening estimate (options.fidelity = screen): the MPC with Np x 1.5, Nc = Np / 2 (60 / 30, "
-                        "a sixth of the windows), its plan re-simulated on the exact model; the summary carries its stated error "
+                        "a sixth of the windows), each a condensed problem over 100 s control blocks, its plan re-simulated on the exact model; the summary carries its stated error "
                         "(screen_error_points)")
     i.add_argument("--candidate-plans", choices=["auto", "none"], default="auto",
                    help="auto (default): also run each single intervention's MPC (with several) and the "
