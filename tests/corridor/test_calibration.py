@@ -197,3 +197,30 @@ def test_the_calibration_step_takes_the_speed_floor(synthetic: tuple[ObservedFie
         - 60.0 * dt_h / (tau_h * obs.cell_km) * (rho[-1] - rho[-2]) / (rho[-2] + 10.0)
     assert unfloored < -100.0
     assert float(np.min(np.asarray(v_next))) >= 0.0
+
+
+def test_the_speed_margin_reaches_the_nlp_as_a_bound_the_fit_honours(
+        synthetic: tuple[ObservedFields, dict[str, np.ndarray]]) -> None:
+    """``speed_margin_kmh`` (issue 29's stability margin) is the lower bound of every speed variable of the
+    calibration NLP, and the fit's own trajectory keeps it: with the margin 5 km/h above the synthetic day's
+    slowest speed the fit without it goes below the margin, the fit with it does not. A hold-out's ramp-only
+    re-estimation (fixed segments) keeps the plain bound, and a negative margin is refused by name."""
+    from dataclasses import replace
+
+    from ccong.calibration.nlp import V_MIN_VARIABLE, build_nlp
+
+    obs, _ = synthetic
+    margin = float(obs.speed_kmh[1:, 1:-1].min()) + 5.0
+    plain, held = calibrate(obs, CalibrationOptions()), calibrate(obs, CalibrationOptions(speed_margin_kmh=margin))
+    v_slice = plain.extra["problem"].layout.slices()["v"]
+    assert np.all(plain.extra["problem"].lbx[v_slice] == V_MIN_VARIABLE)
+    assert np.all(held.extra["problem"].lbx[v_slice] == margin)
+    v_plain = plain.extra["problem"].layout.states(plain.extra["x"])[1]
+    v_held = held.extra["problem"].layout.states(held.extra["x"])[1]
+    assert v_plain.min() < margin - 1.0  # the bound binds on this day
+    assert v_held.min() >= margin - 1e-6
+    assert held.solver_status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    fixed = replace(CalibrationOptions(speed_margin_kmh=margin), fixed_segments=plain.params.segment_list(obs.n_segments))
+    assert np.all(build_nlp(obs, fixed).lbx[v_slice] == V_MIN_VARIABLE)
+    with pytest.raises(ValueError, match="speed_margin_kmh"):
+        build_nlp(obs, CalibrationOptions(speed_margin_kmh=-1.0))

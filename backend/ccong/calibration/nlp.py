@@ -106,6 +106,8 @@ class CalibrationNLP:
 
 #: the speed variables' upper bound (km/h), where no outflow limit is tighter
 V_MAX = 200.0
+#: the speed variables' lower bound (km/h) without a stability margin (``CalibrationOptions.speed_margin_kmh``)
+V_MIN_VARIABLE = 0.5
 
 
 def _step_function(obs: ObservedFields, rho_max: float, capacity: float) -> Any:
@@ -418,7 +420,10 @@ def _variable_bounds(obs: ObservedFields, opt: CalibrationOptions, layout: Varia
         return np.concatenate([np.atleast_1d(reduce(values[k]) if c == 0 else values[k])
                                for k, c in enumerate(shared_cols)])
 
-    lbx = np.concatenate([pack(lower, np.max), np.full(m, 1e-3), np.full(m, 0.5), np.zeros(K),
+    v_min = V_MIN_VARIABLE
+    if opt.speed_margin_kmh is not None and opt.fixed_segments is None:
+        v_min = max(V_MIN_VARIABLE, float(opt.speed_margin_kmh))
+    lbx = np.concatenate([pack(lower, np.max), np.full(m, 1e-3), np.full(m, v_min), np.zeros(K),
                           np.full(n_on * nb, b.on_ramp_veh_h[0] / 1000.0), np.full(n_off * nb, b.split_ratio[0]),
                           [0.0]])
     v_max = np.full((K, n), V_MAX)
@@ -438,6 +443,9 @@ def build_nlp(obs: ObservedFields, opt: CalibrationOptions) -> CalibrationNLP:
     (:func:`_layout`, :func:`_symbols`), the named rows (dynamics, TTS, anticipation, outflow), the
     objective, the variables' bounds and start, and the derivatives the solver settings ask for."""
     settings = SOLVER_SETTINGS[opt.solver]
+    if opt.speed_margin_kmh is not None and not 0.0 <= opt.speed_margin_kmh < V_MAX / 2:
+        raise ValueError(f"speed_margin_kmh {opt.speed_margin_kmh}: give a speed in km/h from 0 to below "
+                         f"{V_MAX / 2:g}, or None for no margin")
     layout = _layout(obs, opt)
     sym = _symbols(layout)
     s_tts = sym.x[layout.slices()["tts"]]

@@ -120,6 +120,14 @@ class CalibrationOptions:
     #: count the exact-model runs that diverge (``fit["stability"]``, :mod:`ccong.calibration.stability`);
     #: None: not checked
     stability_perturbation: float | None = 0.02
+    #: a stability margin in the NLP (issue 29): every speed of the fit's own (smoothed) trajectory at least
+    #: this, km/h. The traced mechanism of the divergences: at a jam front the anticipation term (kappa at its
+    #: bound, nu up to 31) drove a speed of the update below zero and METANET's floor is what catches it; with
+    #: the bound the fitted parameters must reproduce the day with every speed update >= the margin before the
+    #: floor acts (the floor's smooth maximum is >= the margin only where its argument is), so a perturbation
+    #: has that much room before it reaches the floor. Not applied to a hold-out's ramp-only re-estimation
+    #: (fixed segments). None: the variables' own 0.5 km/h bound only
+    speed_margin_kmh: float | None = None
     max_iter: int = 3000
     max_wall_s: float = 540.0
     tol: float = 1e-6

@@ -67,8 +67,8 @@ def _moved(p: Params, exo: Exogenous, change: Perturbation, rel: float) -> tuple
     return p, Exogenous(exo.demand, exo.rho_downstream, exo.ramp_inflow, split, exo.ramp_demand)
 
 
-def stability(obs: ObservedFields, cp: CalibratedParams, perturbation: float = STABILITY_PERTURBATION
-              ) -> dict[str, Any]:
+def stability(obs: ObservedFields, cp: CalibratedParams, perturbation: float = STABILITY_PERTURBATION,
+              speed_floor: bool = True) -> dict[str, Any]:
     """The stability report of the fit ``cp`` of the day ``obs`` (the whole file, as
     :func:`ccong.calibration.observed_model.simulate_observed` takes it).
 
@@ -76,11 +76,15 @@ def stability(obs: ObservedFields, cp: CalibratedParams, perturbation: float = S
     change whose run broke first (segment, parameter, sign, and where: ``step``, ``at_segment``,
     ``density``); when none diverged, the change that moved the model's TTS most (``tts_change``, a
     share). ``diverged_by_parameter`` counts the divergences per parameter; ``diverging`` lists them
-    (segment, parameter, sign); ``wall_s`` the check's time."""
+    (segment, parameter, sign); ``wall_s`` the check's time. ``speed_floor=False`` runs the paper's METANET
+    (no speed floor): how far the fit itself is from the edge the floor now catches (a measurement; the
+    check a fit's report carries is with the floor)."""
     started = time.perf_counter()
     exo_day = observed_exogenous(obs, cp)
     day = observed_day(obs, cp)
     p = observed_params(day, cp)
+    if not speed_floor:
+        p = p.replace(v_min_kmh=None)
     exo = exo_day.window(cp.first_step, day.steps - 1)
     start = State(np.minimum(day.density_per_lane[0, 1:-1], cp.rho_max_veh_km_lane), day.speed_kmh[0, 1:-1], 0.0)
     with np.errstate(all="ignore"):

@@ -92,6 +92,10 @@ def register(subparsers: Subparsers) -> None:
                      help="after the fit, move each fitted parameter of each segment and each ramp series by "
                      "-+ this share and count the runs of the exact model that diverge (the fit's 'stability'; "
                      "default 0.02; 0 = not checked)")
+    cal.add_argument("--speed-margin", type=float, default=None, metavar="KMH",
+                     help="a stability margin in the NLP: every speed of the fit's own trajectory at least KMH "
+                     "km/h, so no speed update of the fit leans on METANET's floor (default: none; "
+                     "docs/results/ensemble.md, 'Margin in the NLP against selection')")
     cal.add_argument("--ensemble", type=int, default=None, metavar="K",
                      help="K fits from different bound sets (tau, kappa) and starts, each with its errors in and out "
                      "of sample and its stability; --out is then a folder (ensemble.json and member-NN.json); the "
@@ -155,6 +159,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         weight_speed=args.weight_speed, weight_density=args.weight_density, weight_tts=args.weight_tts,
         solver=args.solver, stability_perturbation=args.stability_perturbation or None,
     )
+    if args.speed_margin is not None:
+        if not (0.0 <= args.speed_margin < 100.0):
+            print(f"ccong calibrate: --speed-margin {args.speed_margin:g}: give a speed in km/h from 0 to below "
+                  "100 (the data's slowest speeds are a few km/h)", file=sys.stderr)
+            return 2
+        opts.speed_margin_kmh = args.speed_margin
     if args.error_scale:
         opts.error_scale = args.error_scale
     if args.ramp_block_steps:
