@@ -22,7 +22,7 @@ from sqlalchemy import func, select
 from ccong.analysis.options import AnalysisOptions
 from ccong.api.schemas.corridors import CORRIDOR_FIELDS
 from ccong.builtin import synthetic_bottleneck
-from ccong.db.models import Analysis, ScenarioRow, Study, StudyDayInput
+from ccong.db.models import Analysis, ScenarioRow, Study, StudyDayInput, StudyDayMember
 from ccong.db.session import session_scope
 from ccong.jobs.runner import run_job
 from ccong.settings import Settings
@@ -368,6 +368,42 @@ def test_migration_0007_matches_the_models_and_goes_down_and_up(pg_url: str) -> 
         assert {"studies", "study_days", "study_day_inputs"} <= set(inspect(engine).get_table_names())
 
 
+def test_a_cancelled_ensemble_day_retried_runs_its_members_again(
+    client: TestClient, api_settings: Settings, days: dict[str, Path]
+) -> None:
+    """The retry of an ensemble day cancelled before it ran: its members are queued again (no job for the day
+    itself), and when they have run the day ends with its range."""
+    r = client.post("/api/v1/studies", files=[("days", zipped(days[MILD.date]))],
+                    data={"options": json.dumps({**OPTIONS, "ensemble": 2})})
+    study = r.json()
+    (day,) = study["days"]
+    assert client.post(f"/api/v1/studies/{study['id']}/cancel").json()["status"] == "cancelled"
+    again = client.post(f"/api/v1/studies/{study['id']}/days/{MILD.date}/retry")
+    assert again.status_code == 202, again.text
+    assert again.json()["days"][0]["status"] == "calibrating"
+    members = members_of(api_settings, day["analysis_id"])
+    assert [m.status for m in members] == ["queued", "queued"]
+    for m in members:
+        run_job(m.id, api_settings.database_url, 1.0)
+    (row,) = client.get(f"/api/v1/studies/{study['id']}").json()["table"]
+    assert row["ensemble_kept"] >= 1 and row["controllable_congestion_min"] <= row["controllable_congestion_max"]
+
+
+def test_migration_0008_matches_the_models_and_goes_down_and_up(pg_url: str) -> None:
+    from alembic import command
+    from ccong_testkit.service import migrated_database
+    from sqlalchemy import inspect
+
+    with migrated_database("ccong_mig8") as (engine, cfg):
+        assert "study_day_members" in set(inspect(engine).get_table_names())
+        command.downgrade(cfg, "0007")
+        assert "study_day_members" not in set(inspect(engine).get_table_names())
+        assert "study_day_inputs" in set(inspect(engine).get_table_names())
+        command.upgrade(cfg, "head")
+        assert {c["name"] for c in inspect(engine).get_columns("study_day_members")} == {
+            "id", "agency_id", "day_analysis_id", "member", "analysis_id", "created_at"}
+
+
 def test_a_station_file_of_one_date_is_a_day_calibrated_by_its_job(
     client: TestClient, api_settings: Settings, agency: tuple[str, str]
 ) -> None:
@@ -419,11 +455,22 @@ def test_two_studies_of_one_new_day_submitted_at_once_compute_it_once(
     assert stored(api_settings, agency[0])[3] == 1  # one day's inputs, one analysis
 
 
+def members_of(settings: Settings, day_id: str) -> list[Analysis]:
+    with session_scope(settings.database_url) as s:
+        rows = s.execute(select(Analysis).join(StudyDayMember, StudyDayMember.analysis_id == Analysis.id)
+                         .where(StudyDayMember.day_analysis_id == day_id).order_by(StudyDayMember.member)).scalars()
+        out = list(rows)
+        s.expunge_all()
+        return out
+
+
 def test_a_study_with_an_ensemble_reports_each_days_range_as_ccong_study(
     client: TestClient, api_settings: Settings, tmp_path: Path, days: dict[str, Path]
 ) -> None:
-    """options.ensemble 2: the day's job fits the day twice and runs the MPC on each kept fit; the table row
-    carries the range, equal to ccong study --ensemble 2's on the same day (issue 29)."""
+    """options.ensemble 2: the day is two member analyses, each its own job (calibrate member i, then its MPC),
+    and the day's own analysis runs no job: it is running until its last member has ended, then carries the
+    first kept member's result and the range; the table row equals ccong study --ensemble 2's on the same day,
+    which fits and runs both members in one process (issue 29)."""
     folder = days[MILD.date]
     r = client.post("/api/v1/studies", files=[("days", zipped(folder))],
                     data={"options": json.dumps({**OPTIONS, "ensemble": 2})})
@@ -431,16 +478,26 @@ def test_a_study_with_an_ensemble_reports_each_days_range_as_ccong_study(
     study = r.json()
     assert study["options"]["ensemble"] == 2
     (day,) = study["days"]
-    assert run_job(day["analysis_id"], api_settings.database_url, 1.0) == "succeeded"
+    assert day["status"] == "calibrating"  # running, its members queued
+    members = members_of(api_settings, day["analysis_id"])
+    assert len(members) == 2 and all(m.status == "queued" for m in members)
+    assert run_job(day["analysis_id"], api_settings.database_url, 1.0) == "running"  # not a job of its own
+    assert run_job(members[0].id, api_settings.database_url, 1.0) in ("succeeded", "failed")
+    assert client.get(f"/api/v1/studies/{study['id']}").json()["days"][0]["status"] == "calibrating"
+    assert run_job(members[1].id, api_settings.database_url, 1.0) in ("succeeded", "failed")
+    ran = members_of(api_settings, day["analysis_id"])
+    assert all(m.attempts == 1 and m.worker for m in ran)  # each member one job of its own
+    assert client.get(f"/api/v1/analyses/{day['analysis_id']}").json()["status"] == "succeeded"
     (row,) = client.get(f"/api/v1/studies/{study['id']}").json()["table"]
     assert row["ensemble_kept"] >= 1 and row["params"] == "calibrated"
+    assert row["ensemble_kept"] == sum(1 for m in ran if m.status == "succeeded")
     assert row["controllable_congestion_min"] <= row["controllable_congestion"] <= row["controllable_congestion_max"]
     options = StudyOptions(analysis=AnalysisOptions.model_validate({**OPTIONS["analysis"],
                                                                     "max_total_s": api_settings.max_analysis_s}),
                            ensemble=2)
     (engine,) = study_summary(run_study([day_from_folder(folder)], options, tmp_path / "cache"))["days"]
     for key in ("controllable_congestion", "controllable_congestion_min", "controllable_congestion_max",
-                "ensemble_kept"):
+                "ensemble_kept", "tts_error", "mape_speed", "mape_density", "uncontrolled_tts_veh_h"):
         assert row[key] == engine[key], key
     chart = client.get("/api/v1/decision-chart").json()  # the day's point with its range as an error bar
     (trace,) = [t for t in chart["data"] if day["analysis_id"] in (t.get("customdata") or [])]
@@ -450,3 +507,26 @@ def test_a_study_with_an_ensemble_reports_each_days_range_as_ccong_study(
     refused = client.post("/api/v1/studies", files=[("days", zipped(folder))],
                           data={"options": json.dumps({**OPTIONS, "ensemble": 0})})
     assert refused.status_code == 422 and refused.json()["errors"][0]["field"] == "options.ensemble"
+
+
+def test_a_cancelled_ensemble_study_leaves_no_member_running(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path]
+) -> None:
+    """A study of two ensemble days cancelled before any member ran: every member ends cancelled at once, and
+    with them each day (no worker has anything to combine); nothing is left queued or running, a member's
+    job sent afterwards does nothing, and the study deletes whole. (Cancelled while a member runs:
+    tests/e2e/test_workers.py.)"""
+    r = client.post("/api/v1/studies", files=[("days", zipped(days[d])) for d in (MILD.date, LIGHT.date)],
+                    data={"options": json.dumps({**OPTIONS, "ensemble": 2})})
+    assert r.status_code == 202, r.text
+    study = r.json()
+    answer = client.post(f"/api/v1/studies/{study['id']}/cancel").json()
+    assert answer["status"] == "cancelled" and [d["status"] for d in answer["days"]] == ["cancelled", "cancelled"]
+    members = [m for d in study["days"] for m in members_of(api_settings, d["analysis_id"])]
+    assert len(members) == 4 and all(m.status == "cancelled" for m in members)
+    assert run_job(members[0].id, api_settings.database_url, 1.0) == "cancelled"
+    with session_scope(api_settings.database_url) as s:
+        assert s.scalar(select(func.count()).select_from(Analysis).where(
+            Analysis.agency_id == agency[0], Analysis.status.in_(("queued", "running")))) == 0
+    assert client.delete(f"/api/v1/studies/{study['id']}").status_code == 204
+    assert stored(api_settings, agency[0]) == (0, 0, 0, 0)

@@ -234,3 +234,80 @@ def test_a_study_runs_its_days_across_two_workers(stack: tuple[dict[str, str], h
     finally:
         for w in workers:
             w.stop()
+
+
+def test_an_ensemble_day_runs_its_members_as_separate_jobs_and_a_cancel_ends_them(
+        stack: tuple[dict[str, str], httpx.Client], tmp_path: Path) -> None:
+    """POST /studies with options.ensemble 2 and one short synthetic day (no parameters beside it: calibrated):
+    two member analyses, each one Celery task on the two workers (calibrate member i, then its MPC), and the
+    day's row, which ran no task, carries the range over the kept members when the last has ended. Then a
+    study of ensemble 3 on one worker, cancelled while its first member runs: the queued members end at once,
+    the running one at its next check, the day ends cancelled and nothing is left queued or running."""
+    import io
+    import json
+    import zipfile
+
+    from ccong_testkit.study_days import STUDY_DAYS, make_day
+
+    from ccong.db.models import StudyDayMember
+
+    env, http = stack
+    folder = make_day(STUDY_DAYS[2], tmp_path / "days", 30)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.iterdir()):
+            z.write(p, p.name)
+    part = [("days", (f"{folder.name}.zip", buf.getvalue(), "application/zip"))]
+
+    def post(k: int) -> str:
+        r = http.post("/api/v1/studies", files=part, data={"options": json.dumps({"analysis": SHORT_OPTIONS,
+                                                                                 "ensemble": k})})
+        assert r.status_code == 202, r.text
+        return str(r.json()["id"])
+
+    def ended(sid: str) -> dict[str, Any] | None:
+        body = http.get(f"/api/v1/studies/{sid}").json()
+        return body if body["status"] not in ("queued", "running") else None
+
+    def members(day_id: str) -> list[Analysis]:
+        with session_scope(env["CCONG_DATABASE_URL"]) as s:
+            out = list(s.scalars(select(Analysis).join(StudyDayMember, StudyDayMember.analysis_id == Analysis.id)
+                                 .where(StudyDayMember.day_analysis_id == day_id).order_by(StudyDayMember.member)))
+            s.expunge_all()
+            return out
+
+    workers = [start_worker(env, f"w{i}", tmp_path) for i in (1, 2)]
+    try:
+        sid = post(2)
+        study = wait_for(lambda: ended(sid), 300, "the ensemble study to end")
+        assert study["status"] == "succeeded", (study, [w.log() for w in workers])
+        (day,) = study["days"]
+        ran = members(day["analysis_id"])
+        assert [m.status for m in ran].count("succeeded") >= 1 and all(m.status in ("succeeded", "failed") for m in ran)
+        assert len(ran) == 2
+        assert all(m.attempts == 1 and m.worker and ":" in m.worker for m in ran)  # each taken by a worker
+        tasks = sum(w.whole_log().count("] received") for w in workers)
+        assert tasks == 2, [w.log() for w in workers]  # one Celery task per member, none for the day
+        with session_scope(env["CCONG_DATABASE_URL"]) as s:
+            assert s.get(Analysis, day["analysis_id"]).worker == "ensemble of 2 member jobs"  # type: ignore[union-attr]
+        (row,) = study["table"]
+        assert row["ensemble_kept"] == [m.status for m in ran].count("succeeded")
+        assert row["controllable_congestion_min"] <= row["controllable_congestion"] <= row["controllable_congestion_max"]
+    finally:
+        workers[1].stop()
+    try:
+        sid = post(3)  # a new content key: the same day with another ensemble
+        day_id = http.get(f"/api/v1/studies/{sid}").json()["days"][0]["analysis_id"]
+        wait_for(lambda: any(m.status == "running" for m in members(day_id)), 120, "a member to start")
+        r = http.post(f"/api/v1/studies/{sid}/cancel")  # one worker: the other two members are queued
+        assert r.status_code == 200, r.text
+        assert [m.status for m in members(day_id)][1:] == ["cancelled", "cancelled"]
+        study = wait_for(lambda: ended(sid), 300, "the cancelled study to end")
+        left = members(day_id)
+        assert study["status"] == "cancelled" and left[0].status in ("cancelled", "succeeded", "failed"), \
+            [m.status for m in left]
+        with session_scope(env["CCONG_DATABASE_URL"]) as s:
+            assert not s.scalar(select(func.count()).select_from(Analysis).where(
+                Analysis.status.in_(("queued", "running"))))
+    finally:
+        workers[0].stop()

@@ -298,3 +298,21 @@ class StudyDayInput(Base):
     #: day.json of ``ccong study``: {format, calibration, fit, summary, wall_s}; written with the result
     record: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class StudyDayMember(Base):
+    """One member of a study day's calibration ensemble (``options.ensemble`` K above 1, issue 29): its own
+    analysis, a separate job on the workers that calibrates member ``member`` and runs its MPC. The day's
+    analysis (``day_analysis_id``, the one :class:`StudyDayRow` links) runs no job of its own: it is
+    ``running`` while its members run and ends when the last of them has ended (``ccong.jobs.ensemble_day``),
+    with the first kept member's result and the range over the kept ones."""
+
+    __tablename__ = "study_day_members"
+    __table_args__ = (UniqueConstraint("day_analysis_id", "member", name="uq_study_day_members_day_member"),
+                      UniqueConstraint("analysis_id", name="uq_study_day_members_analysis_id"))
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"), index=True)
+    day_analysis_id: Mapped[str] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"), index=True)
+    member: Mapped[int] = mapped_column(Integer)
+    analysis_id: Mapped[str] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -32,6 +32,7 @@ from ccong.db.models import (
     ScenarioRow,
     Study,
     StudyDayInput,
+    StudyDayMember,
     StudyDayRow,
     Sweep,
     WebhookDelivery,
@@ -411,6 +412,23 @@ class Repo:
                         options: dict[str, Any]) -> StudyDayInput:
         return self._add(StudyDayInput(analysis_id=analysis_id, content_key=content_key,
                                        observed_npz=observed_npz, params=params, options=options))
+
+    def add_study_member(self, day_analysis_id: str, member: int, analysis_id: str) -> StudyDayMember:
+        return self._add(StudyDayMember(day_analysis_id=day_analysis_id, member=member, analysis_id=analysis_id))
+
+    def study_members(self, day_analysis_ids: Sequence[str]) -> dict[str, list[Analysis]]:
+        """Each day's ensemble member analyses, by member (days of one fit: absent)."""
+        if not day_analysis_ids:
+            return {}
+        rows = self.s.execute(
+            select(StudyDayMember.day_analysis_id, Analysis).join(Analysis, Analysis.id == StudyDayMember.analysis_id)
+            .where(StudyDayMember.agency_id == self.agency_id,
+                   StudyDayMember.day_analysis_id.in_(list(day_analysis_ids)))
+            .order_by(StudyDayMember.member)).all()
+        out: dict[str, list[Analysis]] = {}
+        for day_id, a in rows:
+            out.setdefault(day_id, []).append(a)
+        return out
 
     def reusable_day(self, content_key: str) -> Analysis | None:
         """The agency's analysis of a study day under ``content_key`` that succeeded or is on its way (queued,

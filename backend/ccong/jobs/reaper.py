@@ -2,7 +2,8 @@
 ``heartbeat_stale_s``) and requeues them, or fails them with that reason once ``max_attempts`` runs were
 spent; and (the reconciler) resends analyses left ``queued`` whose message the broker no longer holds
 (Redis restarted without persistence, a message acknowledged by a task that crashed before its claim, the
-embedded pool broke). Safe to run in several processes at once: each change is a compare-and-set."""
+embedded pool broke); and ends the study days whose ensemble members have all ended
+(``ccong.jobs.ensemble_day``). Safe to run in several processes at once: each change is a compare-and-set."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from collections.abc import Callable
 from datetime import datetime
 
 from ccong.db.models import AnalysisStatus
-from ccong.jobs import store
+from ccong.jobs import ensemble_day, store
 from ccong.jobs.queue import JobQueue
 from ccong.settings import Settings
 
@@ -148,6 +149,10 @@ class ReaperThread(threading.Thread):
             except Exception:
                 self.watch.restart()  # the workers could not write either: their silence proves nothing
                 log.exception("reaper pass failed")
+            try:  # a study day whose last ensemble member was ended by this pass, a claim or a cancel
+                ensemble_day.finish_ready_days(self.database_url)
+            except Exception:
+                log.exception("ending the study days whose ensemble members have all ended failed")
             if (self.pending is not None and self.requeue_queued_s
                     and time.monotonic() - reconciled >= max(self.interval_s, self.requeue_queued_s / 4)):
                 reconciled = time.monotonic()

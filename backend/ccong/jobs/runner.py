@@ -17,15 +17,16 @@ import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from pydantic import ValidationError
 
 from ccong.analysis.options import AnalysisOptions
 from ccong.analysis.result import BudgetExceeded, Cancelled, Progress, arrays_from_npz
 from ccong.checks import demand_warnings
-from ccong.db.models import AnalysisStatus
-from ccong.jobs import store
+from ccong.db.models import TERMINAL, AnalysisStatus
+from ccong.jobs import ensemble_day, store
+from ccong.jobs.figures import stored_figures, study_figures
 from ccong.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -161,10 +162,14 @@ class _Attempt:
     def run_study_day(self, job: store.StudyJob) -> str:
         """A study's day: the study's per-day engine call (``ccong.study.run.compute_day``: calibrate or take
         the given parameters, the fit report and its flag, the analysis or CC 0 without congestion), its
-        result stored as an analysis's, with the day's record and the scenario it ran."""
+        result stored as an analysis's, with the day's record and the scenario it ran. A member of a day's
+        ensemble runs :meth:`run_study_member` instead."""
         import json
         import tempfile
         from pathlib import Path
+
+        if job.member is not None:
+            return self.run_study_member(job)
 
         try:
             from ccong.analysis.result import arrays_npz
@@ -211,6 +216,57 @@ class _Attempt:
                                 study_figures(data, npz), study=outcome)
         return AnalysisStatus.SUCCEEDED if ok else SUPERSEDED
 
+    def run_study_member(self, job: store.StudyJob) -> str:
+        """One member of a study day's ensemble (``ccong.study.run.compute_member``: its fit, then, when it is
+        kept, the day on its parameters), stored as its own analysis with its record; a member that was not
+        kept ends failed with its fit row as the record and why. The day is ended by ``run_job`` after."""
+        import tempfile
+        from pathlib import Path
+
+        try:
+            from ccong.study.run import StudyOptions, compute_member, observed_from_bytes
+        except ImportError as e:
+            return self.end(AnalysisStatus.FAILED, f"the engine could not be loaded on worker {worker_name()}: {e}")
+        assert job.member is not None
+        try:
+            options = StudyOptions.from_dict(job.options)
+            obs = observed_from_bytes(job.observed_npz)
+        except Exception as e:  # noqa: BLE001 - stored inputs that cannot be read: the member fails, with why
+            return self.end(AnalysisStatus.FAILED, f"the stored study day cannot be read ({type(e).__name__}: {e})")
+        progress = ProgressReporter(self.url, self.claim, self.started, options.analysis.max_total_s)
+        try:
+            with tempfile.TemporaryDirectory(prefix="ccong-study-member-") as tmp:
+                member = compute_member(obs, options, job.member, Path(tmp), progress=progress.report,
+                                        should_cancel=progress.should_cancel)
+        except Cancelled:
+            return self.end(AnalysisStatus.CANCELLED, None)
+        except BudgetExceeded as e:
+            return self.end(AnalysisStatus.FAILED, str(e))
+        except store.LostClaim:
+            return SUPERSEDED
+        except self.time_limit_errors:
+            raise
+        except Exception as e:  # noqa: BLE001 - the member's row says why; the day goes on with the others
+            if self.beat.lost:
+                return SUPERSEDED
+            log.error("ensemble member %s failed: %s\n%s", self.claim.analysis_id, e, traceback.format_exc())
+            return self.end(AnalysisStatus.FAILED, f"ensemble member {job.member} failed: {type(e).__name__}: {e}")
+        record = member.record()
+        if member.day is None:
+            row = member.row
+            why = row.get("error") or ("it missed the error goals" if not row.get("meets_goals")
+                                       else "it failed the stability check")
+            ok = store.finish(self.url, self.claim, AnalysisStatus.FAILED,
+                              f"ensemble member {job.member} ({row.get('label')}) was not kept: {why}",
+                              self.elapsed_s(), record=record)
+            return AnalysisStatus.FAILED if ok else SUPERSEDED
+        result = member.day.result
+        data, npz = result.to_dict(), result.fields_npz()
+        windows = int(result.summary.get("windows") or 0)
+        ok = store.store_result(self.url, self.claim, dict(result.summary), data, npz, windows, self.elapsed_s(),
+                                study_figures(data, npz), record=record)
+        return AnalysisStatus.SUCCEEDED if ok else SUPERSEDED
+
     @staticmethod
     def load_engine() -> Callable[..., AnalysisResult]:
         try:
@@ -245,45 +301,6 @@ class _Attempt:
         return AnalysisStatus.SUCCEEDED if ok else SUPERSEDED
 
 
-#: the units the worker builds figures in (the dashboard's default); other units are built on request
-FIGURE_UNITS = "metric"
-
-
-def stored_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], bytes]:
-    """The analysis's figures, built here (below the API's priority) from the result as the database will
-    hold it, so that they are the texts the API would build from the stored row. A figure that cannot be
-    built is left out (the API builds it on request and reports its error there); the result is kept."""
-    import json
-
-    from ccong.analysis.result import AnalysisResult
-    from ccong.figures import figure_texts
-
-    try:
-        stored = AnalysisResult.from_stored(json.loads(json.dumps(store.finite_json(data))), npz)
-        return {(name, FIGURE_UNITS): body for name, body in figure_texts(stored, FIGURE_UNITS).items()}
-    except Exception:  # noqa: BLE001 - figures are a convenience; the result must be stored regardless
-        log.exception("the figures of the result could not be built; they will be built on request")
-        return {}
-
-
-def study_figures(data: dict[str, Any], npz: bytes) -> dict[tuple[str, str], bytes]:
-    """A study day's figures, each built on its own: an uncongested day ran no MPC, so it has no speed limits
-    to draw (its time-space diagram and the rest are stored)."""
-    import json
-
-    from ccong.analysis.result import AnalysisResult
-    from ccong.figures import NAMES, figure_text
-
-    stored = AnalysisResult.from_stored(json.loads(json.dumps(store.finite_json(data))), npz)
-    out = {}
-    for name in NAMES:
-        try:
-            out[(name, FIGURE_UNITS)] = figure_text(name, stored, FIGURE_UNITS)
-        except Exception as e:  # noqa: BLE001 - a figure the day has no data for is left out
-            log.info("study day figure %s not built: %s: %s", name, type(e).__name__, e)
-    return out
-
-
 def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 3.0, db_retry_s: float = 60.0,
             time_limit: TimeLimit | None = None) -> str:
     """Run analysis ``analysis_id`` if it is queued; return its final status (or why nothing ran).
@@ -295,7 +312,19 @@ def run_job(analysis_id: str, database_url: str, heartbeat_interval_s: float = 3
     claim = store.claim(database_url, analysis_id, worker_name())
     if isinstance(claim, str):
         log.info("analysis %s not run: status %s", analysis_id, claim)
+        if claim in TERMINAL:  # a member the claim failed (its attempts spent) may be its day's last
+            ensemble_day.after_member(database_url, analysis_id)
         return claim
+    try:
+        return _run_claimed(database_url, claim, heartbeat_interval_s, time_limit)
+    finally:
+        if claim.study is not None and claim.study.day_analysis_id is not None:
+            ensemble_day.after_member(database_url, analysis_id)
+
+
+def _run_claimed(database_url: str, claim: store.Claim, heartbeat_interval_s: float,
+                 time_limit: TimeLimit | None) -> str:
+    analysis_id = claim.analysis_id
     time_limit_errors = (time_limit.exception,) if time_limit is not None else ()
     beat = _Heartbeat(database_url, claim, heartbeat_interval_s)
     beat.start()

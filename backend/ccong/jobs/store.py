@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, ParamSpec, TypeVar
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, exists, func, select, update
 from sqlalchemy.engine import CursorResult
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session
@@ -27,6 +27,7 @@ from ccong.db.models import (
     ScenarioObserved,
     ScenarioRow,
     StudyDayInput,
+    StudyDayMember,
     new_id,
     utcnow,
 )
@@ -98,6 +99,9 @@ class StudyJob:
     observed_npz: bytes
     params: bytes | None
     options: dict[str, Any]
+    #: a member of a day's ensemble (``StudyDayMember``): its index, and the day's analysis it is one fit of
+    member: int | None = None
+    day_analysis_id: str | None = None
 
 
 @dataclass
@@ -155,7 +159,10 @@ def claim(url: str, analysis_id: str, worker: str) -> Claim | str:
             ).one()
             study = s.execute(select(StudyDayInput.observed_npz, StudyDayInput.params, StudyDayInput.options)
                               .where(StudyDayInput.analysis_id == analysis_id)).one_or_none()
-            job = StudyJob(study[0], study[1], study[2]) if study is not None else None
+            member = s.execute(select(StudyDayMember.member, StudyDayMember.day_analysis_id)
+                               .where(StudyDayMember.analysis_id == analysis_id)).one_or_none()
+            job = (StudyJob(study[0], study[1], study[2], *(member or (None, None))) if study is not None
+                   else None)
             return Claim(analysis_id, row[0], token, int(row[1]), row[2], row[3], row[4], job)
         a = s.get(Analysis, analysis_id)
         if a is None:
@@ -218,10 +225,16 @@ def cancel_requested(url: str, c: Claim) -> bool:
 
 
 @retrying
-def finish(url: str, c: Claim, status: str, error: str | None = None, elapsed_s: float | None = None) -> bool:
-    """End this attempt as ``failed`` or ``cancelled`` (no result row); False when it no longer owns the job."""
+def finish(url: str, c: Claim, status: str, error: str | None = None, elapsed_s: float | None = None,
+           record: dict[str, Any] | None = None) -> bool:
+    """End this attempt as ``failed`` or ``cancelled`` (no result row); False when it no longer owns the job.
+    ``record``: the study job's record, kept with the end (an ensemble member that was not kept: its fit row)."""
     assert status in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED)
     with session_scope(url) as s:
+        if record is not None:
+            s.execute(update(StudyDayInput).where(StudyDayInput.analysis_id == c.analysis_id,
+                                                  exists().where(*_owned_by(c)))
+                      .values(record=finite_json(record)))
         values: dict[str, Any] = {"status": status, "error": error, "finished_at": utcnow(), "eta_s": None}
         if elapsed_s is not None:
             values["elapsed_s"] = elapsed_s
@@ -248,10 +261,12 @@ def finite_json(obj: Any) -> Any:
 @retrying
 def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, Any], npz: bytes,
                  windows_total: int | None, elapsed_s: float | None,
-                 figures: dict[tuple[str, str], bytes] | None = None, study: StudyOutcome | None = None) -> bool:
+                 figures: dict[tuple[str, str], bytes] | None = None, study: StudyOutcome | None = None,
+                 record: dict[str, Any] | None = None) -> bool:
     """Write the result and its ``figures`` ((name, units) -> plotly JSON) and mark the analysis succeeded,
     in one transaction. A rerun replaces the rows (unique ``analysis_id``), so the database ends in the same
-    state; a stale attempt writes nothing."""
+    state; a stale attempt writes nothing. ``study``: a study day's outcome; ``record``: a study job's record
+    alone (an ensemble member's: its fit row and its day, ``ccong.study.run.ComputedMember.record``)."""
     summary, data = finite_json(summary), finite_json(data)
     with session_scope(url) as s:
         res = s.execute(
@@ -285,6 +300,9 @@ def store_result(url: str, c: Claim, summary: dict[str, Any], data: dict[str, An
                                     body=body))
         if study is not None:
             _store_study_day(s, c, study)
+        elif record is not None:
+            s.execute(update(StudyDayInput).where(StudyDayInput.analysis_id == c.analysis_id)
+                      .values(record=finite_json(record)))
     return True
 
 
@@ -336,10 +354,17 @@ def _running(row: Any) -> RunningAttempt:
     return RunningAttempt(row[0], row[1], int(row[2]), int(row[3]), bool(row[4]), row[5], row[6])
 
 
+#: a study day whose ensemble runs as member jobs: ``running`` with no attempt of its own (no worker, no
+#: heartbeat) until its last member ends (``ccong.jobs.ensemble_day``)
+HAS_MEMBERS = exists().where(StudyDayMember.day_analysis_id == Analysis.id)
+
+
 def running_attempts(url: str) -> list[RunningAttempt]:
-    """Every running attempt (one per busy worker process) with its last heartbeat."""
+    """Every running attempt (one per busy worker process) with its last heartbeat; a study day waiting for its
+    ensemble's member jobs is no attempt (its members are)."""
     with session_scope(url) as s:
-        rows = s.execute(select(*_RUNNING_COLUMNS).where(Analysis.status == AnalysisStatus.RUNNING)).all()
+        rows = s.execute(select(*_RUNNING_COLUMNS).where(Analysis.status == AnalysisStatus.RUNNING,
+                                                         ~HAS_MEMBERS)).all()
     return [_running(r) for r in rows]
 
 

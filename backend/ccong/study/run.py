@@ -47,6 +47,9 @@ NO_CONGESTION_DELAY_MIN_PER_VEH = UNCONGESTED_DELAY_MIN_PER_VEH
 #: what a cached day's folder holds; a change of it is a change of the key
 CACHE_FORMAT = "ccong-study-day/1"
 NO_CONGESTION_REASON = "uncongested: delay per vehicle below {threshold:g} min, no delay to remove (no MPC run)"
+#: the share of a day each ensemble member's parameters are fitted on before its hold-out errors are taken
+#: (``ccong calibrate --holdout``'s default; the same for the day's ensemble in one process and as member jobs)
+ENSEMBLE_HOLDOUT = 2 / 3
 
 
 @dataclass
@@ -249,16 +252,70 @@ def _calibrate_members(obs: ObservedFields, options: StudyOptions,
     from ccong.calibration.ensemble import calibrate_ensemble, member_params
     from ccong.io.params import save_params
 
-    doc = calibrate_ensemble(obs, options.ensemble, options.calibration)
+    doc = calibrate_ensemble(obs, options.ensemble, options.calibration, ENSEMBLE_HOLDOUT)
     kept = member_params(doc)
     if not kept:
-        raise ValueError(f"none of the {options.ensemble} fits of the ensemble met the error goals and passed the "
-                         "stability check, so the day has no range; give a larger --ensemble or look at the fits")
-    first = min(kept)
-    save_params(kept[first], work / "params.json")
+        raise ValueError(no_member_kept(options.ensemble))
+    save_params(kept[min(kept)], work / "params.json")
     rows = [{k: v for k, v in m.items() if k != "params"} for m in doc["members"]]
-    return {"params": "calibrated", "ensemble": options.ensemble, "kept": sorted(kept), "analysed_member": first,
-            "members": rows, "wall_s": doc["wall_s"]}, kept
+    return ensemble_calibration(options.ensemble, rows, list(kept), doc["wall_s"]), kept
+
+
+def no_member_kept(k: int) -> str:
+    return (f"none of the {k} fits of the ensemble met the error goals and passed the stability check, so the day "
+            "has no range; give a larger --ensemble or look at the fits")
+
+
+def ensemble_calibration(k: int, rows: list[dict[str, Any]], kept: list[int], wall_s: float) -> dict[str, Any]:
+    """A day's calibration record with an ensemble: every member's fit row (no parameters), the kept members
+    and the one whose analysis is the day's own (the first kept)."""
+    return {"params": "calibrated", "ensemble": k, "kept": sorted(kept), "analysed_member": min(kept),
+            "members": rows, "wall_s": wall_s}
+
+
+@dataclass
+class ComputedMember:
+    """One member of a day's ensemble as its own job computes it (the service's member jobs, issue 29): its fit
+    row (errors in and out of sample, stability, kept) and, when kept, the day computed on its parameters."""
+
+    member: int
+    row: dict[str, Any]
+    day: ComputedDay | None
+
+    def record(self) -> dict[str, Any]:
+        """The member's record: its row, and the day's record and scenario on its parameters when kept."""
+        out: dict[str, Any] = {"format": CACHE_FORMAT, "member": self.member, "member_row": self.row}
+        if self.day is not None:
+            out.update(self.day.record(), scenario=self.day.scenario.model_dump(mode="json"))
+        return out
+
+
+def compute_member(obs: ObservedFields, options: StudyOptions, member: int, work: Path,
+                   progress: Callable[..., None] | None = None,
+                   should_cancel: Callable[[], bool] | None = None) -> ComputedMember:
+    """Member ``member`` of the day's ensemble of ``options.ensemble`` fits: the fit
+    (``calibration.ensemble.fit_member``, as ``calibrate_ensemble`` runs it) and, when it is kept, the day on its
+    parameters (:func:`compute_day` with them given: the fit report, the analysis or CC 0 without congestion).
+    What the day's ensemble in one process (:func:`compute_day` with ``ensemble`` K) computes for this member."""
+    from ccong.analysis.result import Cancelled
+    from ccong.calibration.ensemble import fit_member, member_specs
+    from ccong.io.params import save_params
+
+    specs = member_specs(options.ensemble, options.calibration.bounds)
+    if not 0 <= member < len(specs):
+        raise ValueError(f"ensemble member {member}: the ensemble has members 0 to {len(specs) - 1}")
+    fit = fit_member(obs, specs[member], options.calibration, ENSEMBLE_HOLDOUT)
+    row = fit["row"]
+    if not row["kept"] or fit["params"] is None:
+        return ComputedMember(member, row, None)
+    if should_cancel is not None and should_cancel():
+        raise Cancelled()
+    work.mkdir(parents=True, exist_ok=True)
+    params_path = work / "member-params.json"
+    save_params(CalibratedParams.model_validate(fit["params"]), params_path)
+    day = compute_day(obs, str(params_path), dataclasses.replace(options, ensemble=1), work / "day", progress,
+                      should_cancel)
+    return ComputedMember(member, row, day)
 
 
 def _member_range(obs: ObservedFields, members: dict[int, CalibratedParams], rows: list[dict[str, Any]],
@@ -286,10 +343,15 @@ def _member_range(obs: ObservedFields, members: dict[int, CalibratedParams], row
                 cc = float(run_analysis(scenario, options.analysis, observed=observed).summary[
                     "controllable_congestion"])
         fit = fit_of.get(member, {})
-        out.append({"member": member, "label": fit.get("label"), "controllable_congestion": cc,
-                    **{k: fit.get(k) for k in ("tts_error", "mape_speed", "mape_density")},
-                    "stability_diverged": (fit.get("stability") or {}).get("diverged")})
+        out.append(range_member(member, fit, cc))
     return cc_range(out)
+
+
+def range_member(member: int, fit: dict[str, Any], cc: float) -> dict[str, Any]:
+    """A kept member's entry of a day's ``controllable_congestion_range``: its CC beside its fit's errors."""
+    return {"member": member, "label": fit.get("label"), "controllable_congestion": cc,
+            **{k: fit.get(k) for k in ("tts_error", "mape_speed", "mape_density")},
+            "stability_diverged": (fit.get("stability") or {}).get("diverged")}
 
 
 def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, tmp: Path,

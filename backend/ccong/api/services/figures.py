@@ -3,7 +3,7 @@
 Figures are served as the JSON text plotly writes (``FigureJson``), never as a dict that FastAPI would walk
 and encode again: a 720-step time-space figure is tens of thousands of numbers. A succeeded analysis never
 changes, so its figure text is cached per (analysis, name, units). The worker stores the metric ones with
-the result (``jobs.runner.stored_figures``), so a reader waits for a build only in other units. The
+the result (``jobs.figures.stored_figures``), so a reader waits for a build only in other units. The
 decision chart is cached per (agency, units) until the agency's set of succeeded analyses changes
 (``Repo.finished_version``)."""
 
@@ -51,7 +51,7 @@ def analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
 
 
 def _build_analysis_figure(repo: Repo, a: Analysis, name: str, units: str) -> bytes:
-    prebuilt = repo.get_figure(a.id, name, units)  # the worker's (jobs.runner.stored_figures)
+    prebuilt = repo.get_figure(a.id, name, units)  # the worker's (jobs.figures.stored_figures)
     if prebuilt is not None:
         return prebuilt
     stored = repo.get_result(a.id)

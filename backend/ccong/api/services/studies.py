@@ -20,8 +20,9 @@ from ccong.api.services.analyses import enqueue_committed
 from ccong.api.services.limits import check_options, check_segments
 from ccong.api.services.quota import check_active
 from ccong.api.services.study_upload import UploadedDay
-from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Corridor, Study, StudyDayRow
+from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Corridor, Study, StudyDayRow, utcnow
 from ccong.db.repo import Repo
+from ccong.jobs import ensemble_day
 from ccong.jobs.queue import JobQueue
 from ccong.settings import Settings
 from ccong.study.days import WEEKDAYS
@@ -111,7 +112,9 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
                            f"{settings.max_steps} (CCONG_MAX_STEPS)", f"{u.field}.steps")
     keys = [content_key_of(u.day.observed, u.params, options) for u in days]
     found = [repo.reusable_day(k) for k in keys]
-    quota = check_active(repo, settings, sum(1 for f in found if f is None))
+    # a day of an ensemble is its own analysis and one per member (each a job)
+    per_day = 1 + (options.ensemble if options.ensemble > 1 else 0)
+    quota = check_active(repo, settings, per_day * sum(1 for f in found if f is None))
     # again under the agency's lock (check_active holds it until the commit): a study of the same new day
     # submitted meanwhile has committed its analysis, which this one then links to instead of a second
     found = [repo.reusable_day(k) for k in keys]
@@ -127,14 +130,43 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
             scenario = repo.add_scenario(label[:200], SOURCE, _pending_scenario(u, label), corridor_id)
             a = repo.add_analysis(scenario.id, options.analysis.model_dump(mode="json"), label[:300],
                                   settings.max_attempts)
-            repo.add_study_input(a.id, key, observed_bytes(u.day.observed), u.params, options.as_dict())
-            new.append(a)
+            npz = observed_bytes(u.day.observed)
+            repo.add_study_input(a.id, key, npz, u.params, options.as_dict())
+            new.extend(_add_members(repo, settings, a, key, npz, options, label) if options.ensemble > 1 else [a])
             analysis_id = a.id
         else:
             analysis_id = reused.id
         repo.add_study_day(study.id, analysis_id, u.day.label, u.day.source, u.day.synthetic, reused is not None)
     enqueue_committed(repo, queue, new)
     return study, quota
+
+
+def _add_members(repo: Repo, settings: Settings, day: Analysis, key: str, npz: bytes, options: StudyOptions,
+                 label: str) -> list[Analysis]:
+    """The day's ensemble as ``options.ensemble`` member analyses, one job each (``ccong.study.run.
+    compute_member``), on the day's scenario (deleted with it); the day itself runs no job: it is running
+    until its last member has ended (``ccong.jobs.ensemble_day``). Returns the members, to be sent."""
+    members = []
+    for i in range(options.ensemble):
+        m = repo.add_analysis(day.scenario_id, options.analysis.model_dump(mode="json"),
+                              f"{label} ensemble member {i}"[:300], settings.max_attempts)
+        # the member's own key: a member is never found as a day computed before
+        repo.add_study_input(m.id, f"{key}-member-{i:02d}", npz, None, {**options.as_dict(), "ensemble_member": i})
+        repo.add_study_member(day.id, i, m.id)
+        members.append(m)
+    now = utcnow()
+    day.status, day.worker, day.started_at, day.enqueued_at = (AnalysisStatus.RUNNING,
+                                                               f"ensemble of {options.ensemble} member jobs", now, None)
+    repo.s.flush()
+    return members
+
+
+def _end_days_without_running_members(repo: Repo, days: list[Analysis]) -> None:
+    """After a cancel: each ensemble day whose members have all ended now ends (cancelled, or failed when no
+    member was kept); a day whose members all succeeded meanwhile is left to the workers to combine."""
+    for a in days:
+        ensemble_day.finish_day_in(repo.s, a.id, combine=False)
+    repo.s.flush()
 
 
 # ---- reading a study ----
@@ -237,11 +269,23 @@ def own_analyses(repo: Repo, v: StudyView) -> list[Analysis]:
     return [a for _, a in v.days if repo.studies_of_analysis(a.id) == [v.study.id]]
 
 
+def _cancel_members(repo: Repo, days: list[Analysis]) -> None:
+    """Cancel the ensemble members of ``days`` (queued ones at once, running ones at their next window or
+    after their fit), then end each day whose members have all ended."""
+    members = repo.study_members([a.id for a in days])
+    deletion.cancel_all(repo, [m for ms in members.values() for m in ms])
+    _end_days_without_running_members(repo, [a for a in days if a.id in members])
+    for a in days:
+        repo.s.refresh(a)
+
+
 def cancel(repo: Repo, study_id: str) -> None:
     v = view(repo, study_id)
     if v.ended:
         raise ApiError(409, f"every day of study '{study_id}' has ended; there is nothing to cancel", "study_id")
-    deletion.cancel_all(repo, own_analyses(repo, v))
+    own = own_analyses(repo, v)
+    deletion.cancel_all(repo, own)
+    _cancel_members(repo, own)
     repo.s.commit()
 
 
@@ -258,10 +302,19 @@ def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
                        "retried", "date")
     if not repo.retry_analysis(a.id):
         raise ApiError(409, f"day {day} of study '{study_id}' changed meanwhile; read the study again", "date")
+    members = repo.study_members([a.id]).get(a.id, [])
+    again = [m for m in members if m.status in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED)
+             and repo.retry_analysis(m.id)]
+    if members:  # an ensemble day: its failed or cancelled members run again, the others' results stand
+        repo.s.refresh(a)
+        a.status, a.started_at, a.enqueued_at = AnalysisStatus.RUNNING, utcnow(), None
+        repo.s.flush()
     if v.study.callback_url is not None:
 
         v.study.webhook_state = PENDING  # the study ends again: its webhook is sent again
-    enqueue_committed(repo, queue, [a])
+    # an ensemble day none of whose members is to run again (a cancel came after they all succeeded) is
+    # combined by the next reaper pass (ccong.jobs.ensemble_day.finish_ready_days)
+    enqueue_committed(repo, queue, again if members else [a])
 
 
 def delete(repo: Repo, study_id: str) -> None:
@@ -269,8 +322,10 @@ def delete(repo: Repo, study_id: str) -> None:
     ones: cancelled first, 409 with Retry-After until they stop)."""
     v = view(repo, study_id)
     own = own_analyses(repo, v)
-    scenario_ids = {a.scenario_id for a in own}
-    deletion.delete_after_cancel(repo, v.study, "study", study_id, own)
+    scenario_ids = {a.scenario_id for a in own}  # an ensemble's members share their day's scenario
+    _cancel_members(repo, own)
+    members = [m for ms in repo.study_members([a.id for a in own]).values() for m in ms]
+    deletion.delete_after_cancel(repo, v.study, "study", study_id, own + members)
     for scenario_id in scenario_ids:
         scenario = repo.get_scenario(scenario_id)
         if scenario is not None and scenario.source == SOURCE:
