@@ -97,7 +97,7 @@ def main() -> None:
                   f"{' | '.join(errs)} | {'yes' if m['meets_goals'] else 'no'} | {m['diverged']} | "
                   f"{m.get('diverged_without_floor', '-')} | "
                   f"{m['min_speed_kmh']:.2f} | {'yes' if m['kept'] else 'no'} | "
-                  f"{f'{cc:.1f}' if cc is not None else '-'} |" if "min_speed_kmh" in m else
+                  f"{f'{100 * cc:.1f}' if cc is not None else '-'} |" if "min_speed_kmh" in m else
                   f"| {r['margin_kmh']} | {m['member']} | failed: {m.get('error')} |")
 
 
