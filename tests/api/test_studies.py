@@ -481,12 +481,16 @@ def test_a_study_with_an_ensemble_reports_each_days_range_as_ccong_study(
     assert day["status"] == "calibrating"  # running, its members queued
     members = members_of(api_settings, day["analysis_id"])
     assert len(members) == 2 and all(m.status == "queued" for m in members)
+    assert [(m["member"], m["analysis_id"], m["status"]) for m in day["members"]] == [
+        (0, members[0].id, "queued"), (1, members[1].id, "queued")]
     assert run_job(day["analysis_id"], api_settings.database_url, 1.0) == "running"  # not a job of its own
     assert run_job(members[0].id, api_settings.database_url, 1.0) in ("succeeded", "failed")
     assert client.get(f"/api/v1/studies/{study['id']}").json()["days"][0]["status"] == "calibrating"
     assert run_job(members[1].id, api_settings.database_url, 1.0) in ("succeeded", "failed")
     ran = members_of(api_settings, day["analysis_id"])
     assert all(m.attempts == 1 and m.worker for m in ran)  # each member one job of its own
+    shown = client.get(f"/api/v1/studies/{study['id']}").json()["days"][0]["members"]
+    assert [m["status"] for m in shown] == [m.status for m in ran] and all(m["attempts"] == 1 for m in shown)
     assert client.get(f"/api/v1/analyses/{day['analysis_id']}").json()["status"] == "succeeded"
     (row,) = client.get(f"/api/v1/studies/{study['id']}").json()["table"]
     assert row["ensemble_kept"] >= 1 and row["params"] == "calibrated"

@@ -37,6 +37,17 @@ class StudyOptionsIn(BaseModel):
                           "--ensemble)")
 
 
+class StudyMemberOut(BaseModel):
+    """One fit of a day's calibration ensemble (``options.ensemble`` above 1): its own analysis and job."""
+
+    member: int
+    analysis_id: str
+    url: str
+    status: DayStatus
+    attempts: int
+    error: str | None
+
+
 class StudyDayOut(BaseModel):
     date: str
     weekday: str
@@ -50,6 +61,9 @@ class StudyDayOut(BaseModel):
     reused: bool
     error: str | None
     attempts: int
+    #: with options.ensemble K above 1: the day's K member jobs (the day's own analysis runs none and ends
+    #: with the last of them); empty for one fit per day
+    members: list[StudyMemberOut] = Field(default_factory=list)
 
 
 class StudyOut(Out):

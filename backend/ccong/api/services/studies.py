@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import date
 from typing import Any
 
 from ccong.api.http.errors import ApiError, not_found
 from ccong.api.schemas.common import ProgressOut
-from ccong.api.schemas.studies import StudyDayOut, StudyOptionsIn, StudyOut
+from ccong.api.schemas.studies import StudyDayOut, StudyMemberOut, StudyOptionsIn, StudyOut
 from ccong.api.services import deletion
 from ccong.api.services.analyses import enqueue_committed
 from ccong.api.services.limits import check_options, check_segments
@@ -197,6 +197,8 @@ class StudyView:
     study: Study
     days: list[tuple[StudyDayRow, Analysis]]
     records: dict[str, dict[str, Any] | None]
+    #: each ensemble day's member analyses, by member
+    members: dict[str, list[Analysis]] = field(default_factory=dict)
 
     @property
     def ended(self) -> bool:
@@ -230,7 +232,8 @@ def view_of(repo: Repo, study: Study) -> StudyView:
     """The view of a study row already read (a list's, which must not answer 404 for a study deleted
     between the list's query and this one)."""
     days = list(repo.study_days(study.id))
-    return StudyView(study, days, repo.study_records([a.id for _, a in days]))
+    ids = [a.id for _, a in days]
+    return StudyView(study, days, repo.study_records(ids), repo.study_members(ids))
 
 
 def etag(v: StudyView, *parts: str) -> str | None:
@@ -252,7 +255,11 @@ def study_out(v: StudyView) -> StudyOut:
             synthetic=d.synthetic, analysis_id=a.id, url=f"/api/v1/analyses/{a.id}", status=day_status(a),  # type: ignore[arg-type]
             progress=ProgressOut(windows_done=a.windows_done, windows_total=a.windows_total, elapsed_s=a.elapsed_s,
                                  eta_s=a.eta_s),
-            reused=d.reused, error=a.error if a.status != AnalysisStatus.SUCCEEDED else None, attempts=a.attempts))
+            reused=d.reused, error=a.error if a.status != AnalysisStatus.SUCCEEDED else None, attempts=a.attempts,
+            members=[StudyMemberOut(member=i, analysis_id=m.id, url=f"/api/v1/analyses/{m.id}",
+                                    status=day_status(m), attempts=m.attempts,  # type: ignore[arg-type]
+                                    error=m.error if m.status != AnalysisStatus.SUCCEEDED else None)
+                     for i, m in enumerate(v.members.get(a.id, []))]))
     summary = json.loads(json.dumps(v.summary(), default=float)) if v.ended else None
     return StudyOut(id=v.study.id, name=v.study.name, corridor_id=v.study.corridor_id, options=v.study.options,
                     geometry=v.study.geometry, status=status_of(counts), counts=counts, days=days,  # type: ignore[arg-type]
