@@ -310,8 +310,10 @@ def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
     if not repo.retry_analysis(a.id):
         raise ApiError(409, f"day {day} of study '{study_id}' changed meanwhile; read the study again", "date")
     members = repo.study_members([a.id]).get(a.id, [])
-    again = [m for m in members if m.status in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED)
-             and repo.retry_analysis(m.id)]
+    again = []
+    for m in members:  # the members that ended without a result run again
+        if m.status in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED) and repo.retry_analysis(m.id):
+            again.append(m)
     if members:  # an ensemble day: its failed or cancelled members run again, the others' results stand
         repo.s.refresh(a)
         a.status, a.started_at, a.enqueued_at = AnalysisStatus.RUNNING, utcnow(), None
