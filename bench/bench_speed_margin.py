@@ -51,7 +51,8 @@ def bench(obs: Any, k: int, margin: float | None, holdout: float, workers: int, 
     members = []
     for m in doc["members"]:
         row = {key: m.get(key) for key in ("member", "label", "tts_error", "mape_speed", "mape_density",
-                                           "meets_goals", "stable", "kept", "wall_s", "error")}
+                                           "meets_goals", "stable", "kept", "wall_s", "error", "solver_status",
+                                           "iterations")}
         row["diverged"] = (m.get("stability") or {}).get("diverged")
         if m["params"] is not None:
             row.update(_member_checks(obs, CalibratedParams.model_validate(m["params"])))
