@@ -50,6 +50,17 @@ class StudyOptionsIn(BaseModel):
         return None if value is None else parse_refine(value, "options.refine").text
 
 
+class StudyMemberOut(BaseModel):
+    """One fit of a day's calibration ensemble (``options.ensemble`` above 1): its own analysis and job."""
+
+    member: int
+    analysis_id: str
+    url: str
+    status: DayStatus
+    attempts: int
+    error: str | None
+
+
 class StudyDayOut(BaseModel):
     date: str
     weekday: str
@@ -67,6 +78,9 @@ class StudyDayOut(BaseModel):
     #: screen has not ended)
     refined_analysis_id: str | None = None
     refined_status: DayStatus | None = None
+    #: with options.ensemble K above 1: the day's K member jobs (the day's own analysis runs none and ends
+    #: with the last of them); empty for one fit per day
+    members: list[StudyMemberOut] = Field(default_factory=list)
 
 
 class StudyOut(Out):

@@ -14,14 +14,15 @@ from typing import Any
 
 from ccong.api.http.errors import ApiError, not_found
 from ccong.api.schemas.common import ProgressOut
-from ccong.api.schemas.studies import StudyDayOut, StudyOptionsIn, StudyOut
+from ccong.api.schemas.studies import StudyDayOut, StudyMemberOut, StudyOptionsIn, StudyOut
 from ccong.api.services import deletion
 from ccong.api.services.analyses import enqueue_committed
 from ccong.api.services.limits import check_options, check_segments
 from ccong.api.services.quota import check_active
 from ccong.api.services.study_upload import UploadedDay
-from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Corridor, Study, StudyDayRow
+from ccong.db.models import TERMINAL, Analysis, AnalysisStatus, Corridor, Study, StudyDayRow, utcnow
 from ccong.db.repo import Repo
+from ccong.jobs import ensemble_day
 from ccong.jobs.queue import JobQueue
 from ccong.settings import Settings
 from ccong.study.days import WEEKDAYS
@@ -127,7 +128,9 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
                            f"{settings.max_steps} (CCONG_MAX_STEPS)", f"{u.field}.steps")
     keys = [content_key_of(u.day.observed, u.params, options) for u in days]
     found = [repo.reusable_day(k) for k in keys]
-    quota = check_active(repo, settings, sum(1 for f in found if f is None))
+    # a day of an ensemble is its own analysis and one per member (each a job)
+    per_day = 1 + (options.ensemble if options.ensemble > 1 else 0)
+    quota = check_active(repo, settings, per_day * sum(1 for f in found if f is None))
     # again under the agency's lock (check_active holds it until the commit): a study of the same new day
     # submitted meanwhile has committed its analysis, which this one then links to instead of a second
     found = [repo.reusable_day(k) for k in keys]
@@ -143,15 +146,44 @@ def create(repo: Repo, settings: Settings, queue: JobQueue, days: list[UploadedD
     for u, key, reused in zip(days, keys, found, strict=True):
         if reused is None:
             o = u.day.observed
-            a = new_day_analysis(repo, settings, day_label(study_name, u), o.steps, o.step_s, corridor_id, key,
-                                 observed_bytes(o), u.params, options)
-            new.append(a)
+            label = day_label(study_name, u)
+            npz = observed_bytes(o)
+            a = new_day_analysis(repo, settings, label, o.steps, o.step_s, corridor_id, key, npz, u.params, options)
+            new.extend(_add_members(repo, settings, a, key, npz, options, label) if options.ensemble > 1 else [a])
             analysis_id = a.id
         else:
             analysis_id = reused.id
         repo.add_study_day(study.id, analysis_id, u.day.label, u.day.source, u.day.synthetic, reused is not None)
     enqueue_committed(repo, queue, new)
     return study, quota
+
+
+def _add_members(repo: Repo, settings: Settings, day: Analysis, key: str, npz: bytes, options: StudyOptions,
+                 label: str) -> list[Analysis]:
+    """The day's ensemble as ``options.ensemble`` member analyses, one job each (``ccong.study.run.
+    compute_member``), on the day's scenario (deleted with it); the day itself runs no job: it is running
+    until its last member has ended (``ccong.jobs.ensemble_day``). Returns the members, to be sent."""
+    members = []
+    for i in range(options.ensemble):
+        m = repo.add_analysis(day.scenario_id, options.analysis.model_dump(mode="json"),
+                              f"{label} ensemble member {i}"[:300], settings.max_attempts)
+        # the member's own key: a member is never found as a day computed before
+        repo.add_study_input(m.id, f"{key}-member-{i:02d}", npz, None, {**options.as_dict(), "ensemble_member": i})
+        repo.add_study_member(day.id, i, m.id)
+        members.append(m)
+    now = utcnow()
+    day.status, day.worker, day.started_at, day.enqueued_at = (AnalysisStatus.RUNNING,
+                                                               f"ensemble of {options.ensemble} member jobs", now, None)
+    repo.s.flush()
+    return members
+
+
+def _end_days_without_running_members(repo: Repo, days: list[Analysis]) -> None:
+    """After a cancel: each ensemble day whose members have all ended now ends (cancelled, or failed when no
+    member was kept); a day whose members all succeeded meanwhile is left to the workers to combine."""
+    for a in days:
+        ensemble_day.finish_day_in(repo.s, a.id, combine=False)
+    repo.s.flush()
 
 
 # ---- reading a study ----
@@ -184,6 +216,8 @@ class StudyView:
     days: list[tuple[StudyDayRow, Analysis]]
     records: dict[str, dict[str, Any] | None]
     refined: dict[str, Analysis] = field(default_factory=dict)
+    #: each ensemble day's member analyses, by member
+    members: dict[str, list[Analysis]] = field(default_factory=dict)
 
     @property
     def analyses(self) -> list[Analysis]:
@@ -241,7 +275,7 @@ def view_of(repo: Repo, study: Study) -> StudyView:
     days = list(repo.study_days(study.id))
     refined = repo.study_refined(study.id) if study.refine_state is not None else {}
     ids = [a.id for _, a in days] + [a.id for a in refined.values()]
-    return StudyView(study, days, repo.study_records(ids), refined)
+    return StudyView(study, days, repo.study_records(ids), refined, repo.study_members(ids))
 
 
 def etag(v: StudyView, *parts: str) -> str | None:
@@ -265,7 +299,11 @@ def study_out(v: StudyView) -> StudyOut:
                                  eta_s=a.eta_s),
             reused=d.reused, error=a.error if a.status != AnalysisStatus.SUCCEEDED else None, attempts=a.attempts,
             refined_analysis_id=v.refined[d.date].id if d.date in v.refined else None,
-            refined_status=day_status(v.refined[d.date]) if d.date in v.refined else None))  # type: ignore[arg-type]
+            refined_status=day_status(v.refined[d.date]) if d.date in v.refined else None,  # type: ignore[arg-type]
+            members=[StudyMemberOut(member=i, analysis_id=m.id, url=f"/api/v1/analyses/{m.id}",
+                                    status=day_status(m), attempts=m.attempts,  # type: ignore[arg-type]
+                                    error=m.error if m.status != AnalysisStatus.SUCCEEDED else None)
+                     for i, m in enumerate(v.members.get(a.id, []))]))
     summary = json.loads(json.dumps(v.summary(), default=float)) if v.ended else None
     status = status_of(counts)
     if not v.ended and status not in ("queued", "running"):  # every screen ended: the refined days run next
@@ -285,11 +323,23 @@ def own_analyses(repo: Repo, v: StudyView) -> list[Analysis]:
     return [a for a in v.analyses if repo.studies_of_analysis(a.id) == [v.study.id]]
 
 
+def _cancel_members(repo: Repo, days: list[Analysis]) -> None:
+    """Cancel the ensemble members of ``days`` (queued ones at once, running ones at their next window or
+    after their fit), then end each day whose members have all ended."""
+    members = repo.study_members([a.id for a in days])
+    deletion.cancel_all(repo, [m for ms in members.values() for m in ms])
+    _end_days_without_running_members(repo, [a for a in days if a.id in members])
+    for a in days:
+        repo.s.refresh(a)
+
+
 def cancel(repo: Repo, study_id: str) -> None:
     v = view(repo, study_id)
     if v.ended:
         raise ApiError(409, f"every day of study '{study_id}' has ended; there is nothing to cancel", "study_id")
-    deletion.cancel_all(repo, own_analyses(repo, v))
+    own = own_analyses(repo, v)
+    deletion.cancel_all(repo, own)
+    _cancel_members(repo, own)
     if v.study.refine_state == SCREENING:  # cancelled before its refinement: no day is refined
         v.study.refine_state = NOT_REFINED
     repo.s.commit()
@@ -311,10 +361,21 @@ def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
                        "retried", "date")
     if not repo.retry_analysis(a.id):
         raise ApiError(409, f"day {day} of study '{study_id}' changed meanwhile; read the study again", "date")
+    members = repo.study_members([a.id]).get(a.id, [])
+    again = []
+    for m in members:  # the members that ended without a result run again
+        if m.status in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED) and repo.retry_analysis(m.id):
+            again.append(m)
+    if members:  # an ensemble day: its failed or cancelled members run again, the others' results stand
+        repo.s.refresh(a)
+        a.status, a.started_at, a.enqueued_at = AnalysisStatus.RUNNING, utcnow(), None
+        repo.s.flush()
     if v.study.callback_url is not None:
 
         v.study.webhook_state = PENDING  # the study ends again: its webhook is sent again
-    enqueue_committed(repo, queue, [a])
+    # an ensemble day none of whose members is to run again (a cancel came after they all succeeded) is
+    # combined by the next reaper pass (ccong.jobs.ensemble_day.finish_ready_days)
+    enqueue_committed(repo, queue, again if members else [a])
 
 
 def delete(repo: Repo, study_id: str) -> None:
@@ -322,8 +383,10 @@ def delete(repo: Repo, study_id: str) -> None:
     ones: cancelled first, 409 with Retry-After until they stop)."""
     v = view(repo, study_id)
     own = own_analyses(repo, v)
-    scenario_ids = {a.scenario_id for a in own}
-    deletion.delete_after_cancel(repo, v.study, "study", study_id, own)
+    scenario_ids = {a.scenario_id for a in own}  # an ensemble's members share their day's scenario
+    _cancel_members(repo, own)
+    members = [m for ms in repo.study_members([a.id for a in own]).values() for m in ms]
+    deletion.delete_after_cancel(repo, v.study, "study", study_id, own + members)
     for scenario_id in scenario_ids:
         scenario = repo.get_scenario(scenario_id)
         if scenario is not None and scenario.source == SOURCE:
