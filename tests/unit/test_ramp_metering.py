@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from ccong.analysis.candidate_plans import ROLLOUT_SUFFIX
 from ccong.analysis.engine import run_analysis, simulate_plan
 from ccong.analysis.options import AnalysisOptions, RampMeteringOptions, SolverLimits
 from ccong.builtin import synthetic_merge
@@ -103,22 +104,31 @@ def test_vsl_and_metering_together_do_at_least_as_well_as_either() -> None:
     assert len(chosen) == 1 and both["plan_from"] == chosen[0]["label"]
 
 
-def test_candidate_plans_none_runs_its_own_mpc_only_and_no_control_wins_over_a_worse_plan() -> None:
+def test_where_the_own_mpc_loses_to_no_control_its_rollout_runs_and_never_loses() -> None:
     """With ``candidate_plans = "none"`` only the analysis's own MPC runs, beside the no-control plan. Here
-    (40 steps, Np 10) the VSL+RM MPC's myopic plan re-simulates 8e-5 worse than no control; the result is
-    no control: CC exactly 0, not negative, and the result says so (issue 29)."""
+    (40 steps, Np 10) the VSL+RM MPC's myopic plan re-simulates worse than no control, so the same MPC runs
+    again as a rollout (a window's plan applied only where it, then no control, beats no control to the
+    period's end), which by construction spends no more than no control; the result is the better of the
+    two and never below zero, and says which (issue 29)."""
     s = synthetic_merge(steps=40)
     summary = run_analysis(s, AnalysisOptions(np=10, nc=5, interventions=["vsl", "rm"],
                                               candidate_plans="none")).summary
-    own, none = summary["candidates"]
-    assert (own["label"], none["label"]) == ("vsl,rm / tts", "no-control")
+    own, rollout, none = summary["candidates"]
+    assert (own["label"], rollout["label"], none["label"]) == (
+        "vsl,rm / tts", f"vsl,rm / tts{ROLLOUT_SUFFIX}", "no-control")
     assert summary["congested"] and own["controllable"]["tts"] < 0.0
-    assert none["chosen"] and not own["chosen"] and summary["no_control_won"]
-    assert summary["plan_from"] == "no-control"
-    assert summary["controllable_congestion"] == 0.0
-    assert summary["controlled_tts_veh_h"] == summary["uncontrolled_tts_veh_h"]
-    assert any("no control beat every MPC" in w for w in summary["warnings"])
-    assert summary["windows"] == len(range(0, 40, 5))  # the windows reported are the own MPC's
+    assert rollout["objective_value"] <= none["objective_value"]  # the rollout's guarantee
+    assert summary["controllable_congestion"] >= 0.0
+    chosen = [c for c in summary["candidates"] if c["chosen"]]
+    assert len(chosen) == 1 and summary["plan_from"] == chosen[0]["label"]
+    if rollout["objective_value"] < none["objective_value"]:
+        assert rollout["chosen"] and not summary["no_control_won"]
+        assert any("ran again as a rollout" in w for w in summary["warnings"])
+    else:
+        assert none["chosen"] and summary["no_control_won"] and summary["controllable_congestion"] == 0.0
+        assert summary["controlled_tts_veh_h"] == summary["uncontrolled_tts_veh_h"]
+        assert any("no control beat every MPC" in w for w in summary["warnings"])
+    assert summary["windows"] == len(range(0, 40, 5))
 
 
 def test_a_maximum_ramp_queue_is_kept() -> None:

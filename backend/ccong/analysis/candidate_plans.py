@@ -21,6 +21,15 @@ hold, spatial, temporal and minimum-rate rule) is the last candidate of every an
 ``candidate_plans`` says: it costs no solve (its run is the uncontrolled run) and it wins only where every
 MPC's re-simulated plan is strictly worse, so the reported controllable share of the objective is never
 below zero. ``plan_from`` then reads ``"no-control"``.
+
+Where no control beats every MPC, the analysis's own MPC runs once more as a rollout
+(``run_mpc(rollout=True)``: a window's plan is applied only if its applied steps, then no control to the
+period's end, spend no more than no control from the same state), whatever ``candidate_plans`` says. Its
+closed loop spends no more than no control (TTS, no rule holding a limit down), and it keeps what control
+pays: on I-24 11/30 with a 1-minute hold (Np 12) the plain MPC's windows each won inside their 2 minutes
+but left a state that jammed for the rest of the day (1388 veh-h against 552.9 without control) on a 1e-12
+change of the demand, where the unchanged demand gave 64.3 % (docs/results/speed-floor.md). Its label is
+the own MPC's with ``ROLLOUT_SUFFIX``; it is chosen only where it is strictly better than no control.
 """
 
 from __future__ import annotations
@@ -44,6 +53,8 @@ from ccong.scenario import Scenario
 
 #: the label (``plan_from``) of the no-control candidate
 NO_CONTROL = "no-control"
+#: the label suffix of the rollout candidate (see the module doc)
+ROLLOUT_SUFFIX = " (rollout)"
 
 
 @dataclass(frozen=True)
@@ -53,12 +64,13 @@ class CandidateSpec:
 
     interventions: tuple[str, ...]
     measure: str
+    rollout: bool = False  # the MPC with the rollout check (see the module doc)
 
     @property
     def label(self) -> str:
         if not self.interventions:
             return NO_CONTROL
-        return f"{','.join(self.interventions)} / {self.measure}"
+        return f"{','.join(self.interventions)} / {self.measure}" + (ROLLOUT_SUFFIX if self.rollout else "")
 
 
 @dataclass
@@ -95,7 +107,8 @@ def run_candidates(
 ) -> tuple[Candidate, list[Candidate], list[str]]:
     """Run every candidate MPC, re-simulate its plan, and return (the best by the objective, all of them
     with the no-control candidate last, the labels of those the time budget left out). Ties go to the
-    earlier candidate (the analysis's own MPC first, no control last). When ``deadline`` passes after the
+    earlier candidate (the analysis's own MPC first, no control last), except that the rollout (run only where
+    no control beat every MPC, placed after them) is chosen only where it beats no control. When ``deadline`` passes after the
     analysis's own MPC finished, the remaining candidates are skipped rather than the analysis failed.
     Progress counts the windows of all runs together; ``make_solver(formulation)`` builds a window solver;
     ``uncontrolled`` is the plant without control (simulated here when not given)."""
@@ -107,12 +120,15 @@ def run_candidates(
     objective = MEASURES[options.measure]
     out: list[Candidate] = []
     skipped: list[str] = []
-    for index, spec in enumerate(specs):
+    nothing = no_control_candidate(scenario, options, uncontrolled)
+    index = 0
+    while index < len(specs):
+        spec = specs[index]
         run_options = options.model_copy(update={"interventions": list(spec.interventions), "measure": spec.measure})
 
-        def run_progress(p: Progress, done_before: int = index * per_run) -> None:
+        def run_progress(p: Progress, done_before: int = index * per_run, windows: int = total) -> None:
             if progress is not None:
-                progress(Progress(done_before + p.windows_done, total, time.perf_counter() - started))
+                progress(Progress(done_before + p.windows_done, windows, time.perf_counter() - started))
 
         t0 = time.perf_counter()
         try:
@@ -123,6 +139,7 @@ def run_candidates(
                 limits=SolverLimits(max_iter=options.max_iter, max_cpu_s=options.max_cpu_s),
                 progress=run_progress, should_cancel=should_cancel, deadline=deadline,
                 relaxed_solver=make_solver("cap-inequality") if options.relaxed_start else None,
+                rollout=spec.rollout,
             )
         except BudgetExceeded:
             if not out:  # the analysis's own MPC did not finish: nothing to report
@@ -133,9 +150,15 @@ def run_candidates(
         traj = simulate_plan(scenario, plan)
         value = float(objective.value(EXACT, scenario.params, traj))
         out.append(Candidate(spec, run, plan, traj, value, time.perf_counter() - t0))
+        index += 1
+        if index == len(specs) and not any(c.value <= nothing.value for c in out) and not spec.rollout:
+            specs.append(CandidateSpec(specs[0].interventions, specs[0].measure, rollout=True))
+            total += per_run
     skipped += [spec.label for spec in specs[len(out) + len(skipped):]]
-    out.append(no_control_candidate(scenario, options, uncontrolled))
+    out.append(nothing)
     best = min(out, key=lambda c: c.value)  # min keeps the first of equal values
+    if best.spec.rollout and not best.value < nothing.value:
+        best = nothing  # the rollout only counts where it beats no control
     return best, out, skipped
 
 

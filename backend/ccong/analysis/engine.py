@@ -106,6 +106,10 @@ def run_analysis(
                      f"{best_mpc.spec.label}, reached {best_mpc.value:.6g} against {chosen.value:.6g} "
                      f"{MEASURES[options.measure].unit} without control): the result is no control, and its "
                      "controllable share is 0 (plan_from: no-control)")
+    if chosen.spec.rollout:
+        notes.append(f"the plain MPC's plan re-simulated worse than no control, so the MPC ran again as a rollout "
+                     f"(a window's plan applied only where it, then no control, beat no control to the period's end): "
+                     f"its plan is the result (plan_from: {chosen.spec.label})")
     if skipped:
         notes.append(f"the time budget (max_total_s) ran out before the candidate MPCs {', '.join(skipped)}; "
                      "the result is the best of those that ran (raise max_total_s for all)")

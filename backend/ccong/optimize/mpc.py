@@ -48,6 +48,8 @@ CONTROL_GAIN_MIN = 1e-6
 #: a queue (veh) at or below this is none, for the free-flow screen
 FREE_FLOW_QUEUE_VEH = 1e-6
 FREE_FLOW_STATUS = "free flow under no control"
+#: the label a window's record gets where the rollout check (``run_mpc(rollout=True)``) kept no control
+ROLLOUT_KEPT = "the plan, then no control, lost to no control to the period's end"
 
 
 @dataclass
@@ -135,12 +137,22 @@ def run_mpc(
     deadline: float | None = None,
     first_start_hook: Callable[[WindowStart], WindowStart] | None = None,
     relaxed_solver: WindowSolver | None = None,
+    rollout: bool = False,
 ) -> MpcRun:
     """Run the receding-horizon MPC over ``exo.steps`` steps and return the applied plan.
 
     With ``relaxed_solver`` (a cap-inequality solver) and hold, spatial or temporal constraints on the
     speed limits, each window's cascade begins with the relaxed optimum made feasible
-    (``optimize.relaxed_start``)."""
+    (``optimize.relaxed_start``).
+
+    With ``rollout``, a window's controlled plan is applied only if its first Nc steps followed by no control
+    to the end of the period spend no more (exact model, the window's measure) than the least-control plan's
+    first Nc steps followed by no control: a rollout with no control as its base policy. For an additive
+    measure (TTS) and windows whose least-control plan is no control (no rule holds a limit down), the
+    closed loop then never spends more than no control, by induction over the windows (each window's cost
+    to the end is at most that of no control from the state it measured). It costs two simulations of the
+    rest of the period per solved window; ``analysis.candidate_plans`` runs it where the plain MPC lost to
+    no control."""
     if relaxed_solver is not None and not needs_relaxed_start(options.constraints):
         relaxed_solver = None
     limits = limits or SolverLimits()
@@ -161,8 +173,9 @@ def run_mpc(
                 f"stopped after {index} of {len(schedule)} windows: the time budget (max_total_s) is spent; "
                 "raise max_total_s, or shorten the period or the prediction horizon")
         problem = WindowProblem(p, state, exo.window(t_k, k), t_k, before, options)
+        rest = exo.window(t_k, steps - t_k) if rollout else None
         plan, record = _solve_window(problem, solver, previous, n_c, starts, limits, index, first_start_hook,
-                                     deadline, relaxed_solver)
+                                     deadline, relaxed_solver, rest)
         n_apply = min(n_c, k)
         now = {name: values[:n_apply] for name, values in plan.items()}
         for name, values in now.items():
@@ -188,8 +201,10 @@ def _solve_window(
     first_start_hook: Callable[[WindowStart], WindowStart] | None,
     deadline: float | None,
     relaxed_solver: WindowSolver | None = None,
+    rest: Exogenous | None = None,
 ) -> tuple[Plan, WindowRecord]:
-    """Solve one window down the cascade; return the plan to apply and the window's record."""
+    """Solve one window down the cascade; return the plan to apply and the window's record. ``rest``: the
+    series from the window's start to the period's end, for the rollout check (``run_mpc(rollout=True)``)."""
     if screens_free_flow(solver, problem):
         screened = _free_flow_record(problem, index)
         if screened is not None:
@@ -229,6 +244,8 @@ def _solve_window(
         if deadline is not None and time.monotonic() > deadline:
             break
     best = _prefer_least_control(candidates, start_plans, best)
+    if rest is not None:
+        best = _rollout_check(problem, candidates, start_plans, best, rest, n_c)
     if best.plan is None:
         _no_plan(problem, index, start_plans)
     assert best.plan is not None
@@ -340,6 +357,28 @@ def _prefer_least_control(candidates: list[WindowStart], start_plans: dict[str, 
     least_value = start_plans[least.name][0]
     if best.value > least_value * (1 - CONTROL_GAIN_MIN):
         return _Best(least.plan, least_value, f"{least.name} (control gains < {CONTROL_GAIN_MIN:g})")
+    return best
+
+
+def _rollout_check(problem: WindowProblem, candidates: list[WindowStart], start_plans: dict[str, tuple[float, bool]],
+                   best: _Best, rest: Exogenous, n_c: int) -> _Best:
+    """The least-control plan where the chosen controlled plan's first Nc steps, then no control to the
+    period's end, spend more than the least-control plan's first Nc steps, then no control (exact model)."""
+    least = next((s for s in candidates if s.name in (LEAST_CONTROL_START, NO_CONTROL_START)), None)
+    if least is None or best.plan is None or best.plan is least.plan or not start_plans[least.name][1]:
+        return best
+    n_apply = min(n_c, problem.steps)
+    tail = problem.no_control(rest.steps - n_apply)
+    measure = objective_of(problem)
+
+    def cost_to_end(plan: Plan) -> float:
+        then = {name: np.vstack([values[:n_apply], tail[name]]) for name, values in plan.items()}
+        return float(measure.value(EXACT, problem.params, simulate(problem.params, problem.start, then, rest)))
+
+    with np.errstate(all="ignore"):  # a plan may drive the rest of the period to divergence: it then loses
+        controlled, uncontrolled = cost_to_end(best.plan), cost_to_end(least.plan)
+    if np.isfinite(uncontrolled) and not controlled <= uncontrolled:
+        return _Best(least.plan, start_plans[least.name][0], f"{least.name} ({ROLLOUT_KEPT})")
     return best
 
 
