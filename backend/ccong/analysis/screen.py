@@ -5,7 +5,7 @@ Nc 30 by default: 24 windows where the full MPC solves 144), so a sixth of the w
 as long (:func:`screen_options`). Its plan is applied and re-simulated on the exact model by the engine as
 every plan is, so a screened controllable congestion is achievable, only possibly lower than the full
 MPC's; the summary says ``fidelity`` and carries the screen's stated error (``screen_error_points``, the
-largest absolute error of the 29-peak table in ``docs/results/screen.md``).
+largest absolute error of the rows in ``docs/results/screen.md``).
 
 The other levers of issue 30 were measured against the full MPC (``bench/bench_screen.py``,
 ``docs/results/screen.md``). One is kept here because the benchmark measures it: a coarse grid
@@ -34,14 +34,18 @@ from ccong.model.simulate import Plan
 from ccong.scenario import Scenario
 
 #: the screen's largest absolute error of controllable congestion against the full MPC, percentage points, over
-#: the rows measured: the 29 synthetic peaks 5100..6500 (0.22 at most), synthetic-merge VSL + RM (0.07) and the
-#: minimum speed 60 km/h (0.36) (``docs/results/screen.md``, measured by ``bench/bench_screen.py``)
-SCREEN_ERROR_POINTS = 0.36
+#: the rows measured (``docs/results/screen.md``, tables 1, 4 and 5, by ``bench/bench_screen.py``): the 29
+#: synthetic peaks 5100..6500 (0.22 at most), synthetic-merge VSL + RM (0.07), the minimum speed 60 km/h (0.36),
+#: I-24 11/30 (0.04), a hold of 10 steps (1.72), S_spat 5 km/h (1.83) and S_temp 2 km/h per step (54.04: the screen
+#: above the full MPC, whose Np of 40 steps is shorter than the ~45 steps a limit needs to ramp down at that rate)
+SCREEN_ERROR_POINTS = 54.04
 #: where that figure comes from (the summary carries it beside the number)
 SCREEN_ERROR_BASIS = ("largest |screen - full| CC over the rows of docs/results/screen.md: 29 synthetic-bottleneck peaks "
                       "5100..6500 veh/h (0.18-0.22 points, the screen above the full MPC on each), synthetic-merge VSL + RM "
-                      "(+0.07) and a minimum limit of 60 km/h (+0.36); I-24 and the spatial, temporal and hold "
-                      "constraints not yet measured")
+                      "(+0.07), a minimum limit of 60 km/h (+0.36), I-24 11/30 (+0.04), a hold of 10 steps (+1.72), "
+                      "S_spat 5 km/h (-1.83) and S_temp 2 km/h per step (+54.04: the screen 54.11 % against the full "
+                      "MPC's 0.07 %, whose prediction horizon is shorter than the limits' ramp time; both plans "
+                      "re-simulated on the exact model); below the full MPC the screen was 1.83 points at most")
 
 
 #: the screen's prediction horizon over the analysis's (Np 40 -> 60), and its control horizon over its own
