@@ -142,3 +142,6 @@ def test_condensed_blocks_are_whole_hold_blocks_that_divide_the_control_horizon(
     assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=6)), 30) == 6
     assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=4)), 32) == 8
     assert block_steps_for(AnalysisOptions(), 25) == 5
+    # a temporal bound limits each change: blocks of one hold block, or of one step
+    assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=2.0)), 30) == 1
+    assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=2.0, hold_steps=6)), 30) == 6

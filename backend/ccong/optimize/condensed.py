@@ -55,9 +55,14 @@ LBFGS_HISTORY = 20
 def block_steps_for(options: AnalysisOptions, n_c: int) -> int:
     """The control block: ``BLOCK_STEPS``, rounded to a whole number of hold blocks (a hold of H steps
     posts at multiples of H; a block of kH steps changes only there), and dividing the control horizon so
-    that every window starts on a block boundary."""
-    holds = [kind.rules(options).hold_steps for kind in interventions_of(options.interventions)]
-    hold = max([h for h in holds if h] or [1])
+    that every window starts on a block boundary. With a temporal bound (S per step) a block is one hold
+    block (or one step): a longer block could change only once per block, by S, and its limits would ramp
+    k times slower than the rule allows (at S = 2 km/h per step, blocks of 10 steps left CC 1.1 % where
+    one-step blocks reached 54.0 %, peak 5500)."""
+    rules = [kind.rules(options) for kind in interventions_of(options.interventions)]
+    hold = max([r.hold_steps for r in rules if r.hold_steps] or [1])
+    if any(r.max_temporal_step is not None for r in rules):
+        return hold if n_c % hold == 0 else 1
     block = max(hold, BLOCK_STEPS // hold * hold)
     while n_c % block and block > hold:
         block -= hold
