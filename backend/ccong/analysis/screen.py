@@ -40,18 +40,16 @@ from ccong.optimize.window import WindowSolver
 from ccong.scenario import Scenario
 
 #: the screen's largest absolute error of controllable congestion against the full MPC, percentage points, over
-#: the rows measured (``docs/results/screen.md``, tables 1, 4 and 5, by ``bench/bench_screen.py``): the 29
-#: synthetic peaks 5100..6500 (0.22 at most), synthetic-merge VSL + RM (0.07), the minimum speed 60 km/h (0.36),
-#: I-24 11/30 (0.04), a hold of 10 steps (1.72), S_spat 5 km/h (1.83) and S_temp 2 km/h per step (54.04: the screen
-#: above the full MPC, whose Np of 40 steps is shorter than the ~45 steps a limit needs to ramp down at that rate)
-SCREEN_ERROR_POINTS = 54.04
+#: the 35 rows of docs/results/screen.md, table 1 (bench/bench_screen.py, one run): I-24 11/30 (-1.61) is the
+#: largest; the 29 peaks are within -0.07..+0.20
+SCREEN_ERROR_POINTS = 1.61
 #: where that figure comes from (the summary carries it beside the number)
-SCREEN_ERROR_BASIS = ("largest |screen - full| CC over the rows of docs/results/screen.md: 29 synthetic-bottleneck peaks "
-                      "5100..6500 veh/h (0.18-0.22 points, the screen above the full MPC on each), synthetic-merge VSL + RM "
-                      "(+0.07), a minimum limit of 60 km/h (+0.36), I-24 11/30 (+0.04), a hold of 10 steps (+1.72), "
-                      "S_spat 5 km/h (-1.83) and S_temp 2 km/h per step (+54.04: the screen 54.11 % against the full "
-                      "MPC's 0.07 %, whose prediction horizon is shorter than the limits' ramp time; both plans "
-                      "re-simulated on the exact model); below the full MPC the screen was 1.83 points at most")
+SCREEN_ERROR_BASIS = ("largest |screen - full| CC over the 35 rows of docs/results/screen.md, table 1 (one run): 29 "
+                      "synthetic-bottleneck peaks 5100..6500 veh/h (-0.07..+0.20 points), I-24 11/30 (-1.61), "
+                      "synthetic-merge VSL + RM (+0.05), a minimum limit of 60 km/h (-1.29), S_spat 5 km/h (-0.37), a hold "
+                      "of 10 steps (+1.02); with S_temp 2 km/h per step the screen (54.02 %) is -0.57 from a full MPC "
+                      "whose horizon covers the limits' ramp time (Np 60: 54.59 %) and +53.95 above the engine's Np 40 "
+                      "one (0.07 %), which that horizon leaves uncontrolled; every plan re-simulated on the exact model")
 
 
 #: the screen's prediction horizon over the analysis's (Np 40 -> 60), and its control horizon over its own
