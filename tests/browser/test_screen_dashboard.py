@@ -60,9 +60,13 @@ def test_a_screened_analysis_is_labelled_on_its_page_and_on_the_decision_chart(p
         const at = t.customdata.indexOf(id);
         return { name: t.name, symbol: t.marker.symbol, up: t.error_y.array[at], down: t.error_y.arrayminus[at] };
     }""", analysis_id)
-    assert trace == {"name": "screen", "symbol": "circle-open", "up": error, "down": error}, trace
+    # "screen", or "<group>, screen" where the portfolio holds analyses of several groups (the other browser
+    # tests' analyses share this database)
+    name = trace.pop("name")
+    assert name == "screen" or name.endswith(", screen"), name
+    assert trace == {"symbol": "circle-open", "up": error, "down": error}, trace
     legend = page.locator("[data-figure=decision-chart] .legend text.legendtext")
-    assert "screen" in legend.all_text_contents(), legend.all_text_contents()  # SVG text: no inner text
+    assert name in legend.all_text_contents(), legend.all_text_contents()  # SVG text: no inner text
     row = page.locator(f"tr:has(a[href='#/analyses/{analysis_id}'])")
     assert row.locator("[data-testid=screen-badge]").inner_text() == f"screen ± {error:g} points"
     shot(page, "portfolio-screen")
