@@ -156,10 +156,18 @@ def run_candidates(
             total += per_run
     skipped += [spec.label for spec in specs[len(out) + len(skipped):]]
     out.append(nothing)
-    best = min(out, key=lambda c: c.value)  # min keeps the first of equal values
+    return chosen_candidate(out), out, skipped
+
+
+def chosen_candidate(candidates: list[Candidate]) -> Candidate:
+    """The best of ``candidates`` (the no-control one last) by the objective: ties go to the earlier one, and
+    the rollout counts only where it is strictly better than no control, so a rollout that equals no control
+    leaves the result at no control (CC 0, ``plan_from: no-control``), never below it."""
+    nothing = candidates[-1]
+    best = min(candidates, key=lambda c: c.value)  # min keeps the first of equal values
     if best.spec.rollout and not best.value < nothing.value:
-        best = nothing  # the rollout only counts where it beats no control
-    return best, out, skipped
+        best = nothing
+    return best
 
 
 def no_control_candidate(scenario: Scenario, options: AnalysisOptions,
