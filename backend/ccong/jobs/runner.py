@@ -17,7 +17,7 @@ import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -159,6 +159,25 @@ class _Attempt:
             return self.end(AnalysisStatus.FAILED, f"the analysis failed: {msg}")
         return self.store_result(result, inputs.scenario, progress.windows_total)
 
+    def guarded(self, work: Callable[[], Any], what: str, failed: str) -> tuple[Any, str | None]:
+        """``work()``'s value and None, or None and how the job ended: cancelled, failed (the budget, or any
+        error: ``failed`` and the error), superseded (the claim lost); a time limit propagates."""
+        try:
+            return work(), None
+        except Cancelled:
+            return None, self.end(AnalysisStatus.CANCELLED, None)
+        except BudgetExceeded as e:
+            return None, self.end(AnalysisStatus.FAILED, str(e))
+        except store.LostClaim:
+            return None, SUPERSEDED
+        except self.time_limit_errors:
+            raise
+        except Exception as e:  # noqa: BLE001 - the job ends failed with why; the worker goes on
+            if self.beat.lost:
+                return None, SUPERSEDED
+            log.error("%s %s failed: %s\n%s", what, self.claim.analysis_id, e, traceback.format_exc())
+            return None, self.end(AnalysisStatus.FAILED, f"{failed}: {type(e).__name__}: {e}")
+
     def run_study_day(self, job: store.StudyJob) -> str:
         """A study's day: the study's per-day engine call (``ccong.study.run.compute_day``: calibrate or take
         the given parameters, the fit report and its flag, the analysis or CC 0 without congestion), its
@@ -182,27 +201,20 @@ class _Attempt:
         except Exception as e:  # noqa: BLE001 - stored inputs that cannot be read: the day fails, with why
             return self.end(AnalysisStatus.FAILED, f"the stored study day cannot be read ({type(e).__name__}: {e})")
         progress = ProgressReporter(self.url, self.claim, self.started, options.analysis.max_total_s)
-        try:
+
+        def work() -> Any:
             with tempfile.TemporaryDirectory(prefix="ccong-study-day-") as tmp:
                 params_path = None
                 if job.params is not None:
                     params_path = str(Path(tmp) / "given-params.json")
                     Path(params_path).write_bytes(job.params)
-                day = compute_day(obs, params_path, options, Path(tmp) / "work", progress=progress.report,
-                                  should_cancel=progress.should_cancel)
-        except Cancelled:
-            return self.end(AnalysisStatus.CANCELLED, None)
-        except BudgetExceeded as e:
-            return self.end(AnalysisStatus.FAILED, str(e))
-        except store.LostClaim:
-            return SUPERSEDED
-        except self.time_limit_errors:
-            raise
-        except Exception as e:  # a failed day does not fail the study: its row says why
-            if self.beat.lost:
-                return SUPERSEDED
-            log.error("study day %s failed: %s\n%s", self.claim.analysis_id, e, traceback.format_exc())
-            return self.end(AnalysisStatus.FAILED, f"the study day failed: {type(e).__name__}: {e}")
+                return compute_day(obs, params_path, options, Path(tmp) / "work", progress=progress.report,
+                                   should_cancel=progress.should_cancel)
+
+        # a failed day does not fail the study: its row says why
+        day, ended = self.guarded(work, "study day", "the study day failed")
+        if ended is not None:
+            return ended
         result = day.result
         data, npz = result.to_dict(), result.fields_npz()
         observed = result.observed or {}
@@ -234,23 +246,17 @@ class _Attempt:
         except Exception as e:  # noqa: BLE001 - stored inputs that cannot be read: the member fails, with why
             return self.end(AnalysisStatus.FAILED, f"the stored study day cannot be read ({type(e).__name__}: {e})")
         progress = ProgressReporter(self.url, self.claim, self.started, options.analysis.max_total_s)
-        try:
+        member_index = job.member
+
+        def work() -> Any:
             with tempfile.TemporaryDirectory(prefix="ccong-study-member-") as tmp:
-                member = compute_member(obs, options, job.member, Path(tmp), progress=progress.report,
-                                        should_cancel=progress.should_cancel)
-        except Cancelled:
-            return self.end(AnalysisStatus.CANCELLED, None)
-        except BudgetExceeded as e:
-            return self.end(AnalysisStatus.FAILED, str(e))
-        except store.LostClaim:
-            return SUPERSEDED
-        except self.time_limit_errors:
-            raise
-        except Exception as e:  # noqa: BLE001 - the member's row says why; the day goes on with the others
-            if self.beat.lost:
-                return SUPERSEDED
-            log.error("ensemble member %s failed: %s\n%s", self.claim.analysis_id, e, traceback.format_exc())
-            return self.end(AnalysisStatus.FAILED, f"ensemble member {job.member} failed: {type(e).__name__}: {e}")
+                return compute_member(obs, options, member_index, Path(tmp), progress=progress.report,
+                                      should_cancel=progress.should_cancel)
+
+        # the member's row says why; the day goes on with the others
+        member, ended = self.guarded(work, "ensemble member", f"ensemble member {job.member} failed")
+        if ended is not None:
+            return ended
         record = member.record()
         if member.day is None:
             row = member.row
