@@ -145,3 +145,27 @@ def test_condensed_blocks_are_whole_hold_blocks_that_divide_the_control_horizon(
     # a temporal bound limits each change: blocks of one hold block, or of one step
     assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=2.0)), 30) == 1
     assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=2.0, hold_steps=6)), 30) == 6
+
+
+def test_the_condensed_window_runs_metanets_step_and_its_cost_is_the_total_time_spent() -> None:
+    """The condensed window's states are METANET's smoothed ``step`` run forward (the same equations as every
+    engine) and its objective is ``total_time_spent`` of them, to rounding, under a blocked plan."""
+    from ccong.model.ops import Ops
+    from ccong.model.simulate import simulate, total_time_spent
+    from ccong.optimize.condensed import CONDENSED_EPS, _build
+
+    scenario = synthetic_bottleneck(5500, STEPS)
+    p, k, block = scenario.params, 60, 10
+    built = _build(p, AnalysisOptions(), k, block, CONDENSED_EPS, 5)
+    start = simulate(p, scenario.initial_model_state, None, scenario.exogenous.window(0, 120)).state(120)
+    exo = scenario.exogenous.window(120, k)
+    z = np.linspace(40.0, 120.0, p.n_controlled * built.blocks).reshape(p.n_controlled, built.blocks)
+    x0 = np.concatenate([start.rho, start.v, [start.w], np.asarray(start.ramp_queue, dtype=float)])
+    e = np.column_stack([exo.demand, exo.rho_downstream, exo.ramp_inflow, exo.split_ratio, exo.ramp_demand]).T
+    plan = {SPEED_LIMIT: np.repeat(z.T, block, axis=0)[:k]}
+    traj = simulate(p, start, plan, exo, Ops(smooth=True, eps=CONDENSED_EPS))
+    states = np.asarray(built.states(x0, z, e))
+    assert np.allclose(states[:p.n].T, traj.rho[1:], rtol=1e-10, atol=1e-9)
+    assert np.allclose(states[p.n:2 * p.n].T, traj.v[1:], rtol=1e-10, atol=1e-9)
+    cost = float(built.cost(x0, z, e))
+    assert cost == pytest.approx(float(total_time_spent(Ops(), p, traj)), rel=1e-10)

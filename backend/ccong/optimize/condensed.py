@@ -78,7 +78,7 @@ class _Built:
     block: int
     solver: Any
     states: ca.Function  # (x0, decisions, exogenous) -> states of steps 1..K
-    n_g_rules: int
+    cost: ca.Function  # (x0, decisions, exogenous) -> the window's TTS, veh-h
     queue_rows: bool
 
 
@@ -106,10 +106,11 @@ def _build(p: Params, options: AnalysisOptions, k: int, block: int, eps: float, 
     x0, ex = ca.MX.sym("x0", nx), ca.MX.sym("E", ne, k)
     states = one.mapaccum("window", k)(x0, ca.mtimes(z, ca.DM(expand)), ex)  # (nx, K): steps 1..K
     rho, w, wr = states[:n, :], states[2 * n, :], states[2 * n + 1:, :]
+    # model.simulate.total_time_spent over the window's (column-per-step) states: the same sum, written on MX
+    # matrices (tests/unit/test_screen.py checks the two equal)
     seg = ca.DM(p.length_km * p.lanes).T
     cost = p.step_h * (ca.sum2(ca.mtimes(seg, rho)) + ca.sum2(w) + (ca.sum1(ca.sum2(wr)) if r else 0))
     g: list[ca.MX] = []
-    rules_rows = 0
     prev = ca.MX.sym("prev", sum(sizes))
     at = 0
     for c, size in zip(controls, sizes, strict=True):
@@ -118,22 +119,21 @@ def _build(p: Params, options: AnalysisOptions, k: int, block: int, eps: float, 
         rules = _block_rules(c.rules)
         if rules.temporal_rows:
             g.append(ca.vec(zc - ca.horzcat(pc, zc[:, :-1])))
-            rules_rows += size * blocks
         if rules.spatial_rows and size > 1:
             g.append(ca.vec(zc[:-1, :] - zc[1:, :]))
-            rules_rows += (size - 1) * blocks
     queue_rows = bool(r) and bool(np.isfinite(max_ramp_queue(p, options)).any())
     if queue_rows:
         g.append(ca.vec(wr))
     nlp: dict[str, Any] = {"x": ca.vec(z), "p": ca.vertcat(x0, ca.vec(ex), prev), "f": cost,
-           "g": ca.vertcat(*g) if g else ca.MX(0, 1)}
-    opts: dict[str, Any] = {"ipopt.hessian_approximation": "limited-memory", "ipopt.limited_memory_max_history": LBFGS_HISTORY,
-            "ipopt.tol": TOL, "ipopt.acceptable_tol": ACCEPTABLE_TOL, "ipopt.acceptable_iter": ACCEPTABLE_ITER,
-            "ipopt.max_iter": max_iter, "ipopt.print_level": 0, "ipopt.sb": "yes",
-            "ipopt.linear_solver": "mumps", "print_time": False, "error_on_fail": False}
+                           "g": ca.vertcat(*g) if g else ca.MX(0, 1)}
+    opts: dict[str, Any] = {
+        "ipopt.hessian_approximation": "limited-memory", "ipopt.limited_memory_max_history": LBFGS_HISTORY,
+        "ipopt.tol": TOL, "ipopt.acceptable_tol": ACCEPTABLE_TOL, "ipopt.acceptable_iter": ACCEPTABLE_ITER,
+        "ipopt.max_iter": max_iter, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
+        "print_time": False, "error_on_fail": False}
     solver = ca.nlpsol("condensed_window", "ipopt", nlp, opts)
-    return _Built(controls, blocks, block, solver, ca.Function("states", [x0, z, ex], [states]), rules_rows,
-                  queue_rows)
+    return _Built(controls, blocks, block, solver, ca.Function("states", [x0, z, ex], [states]),
+                  ca.Function("cost", [x0, z, ex], [cost]), queue_rows)
 
 
 def _block_rules(rules: DifferenceRules) -> DifferenceRules:
