@@ -192,10 +192,6 @@ class CondensedWindowSolver:
         out = solver(x0=np.clip(np.vstack(z0).ravel(order="F"), lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
                      p=np.concatenate([x0, ex.ravel(order="F"), *prev_parts]))
         stats = dict(solver.stats())
-        if str(stats.get("return_status")) == "Maximum_Iterations_Exceeded":
-            # the screen's stopping rule is its iteration budget: its point is judged like any plan, on
-            # the exact model against the window's start plans, by the MPC driver
-            stats["return_status"] = "Solved_To_Acceptable_Level (iteration budget of the screen)"
         seconds = time.perf_counter() - t0
         z = np.asarray(out["x"]).reshape((-1, b.blocks), order="F")
         states = np.asarray(b.states(x0, z, ex))  # (nx, K)
@@ -206,7 +202,13 @@ class CondensedWindowSolver:
             at += c.size
             plan[c.kind.input] = c.entry.plan_from_decision(c, per_step)
         st = (states[:n].T, states[n:2 * n].T, states[2 * n], states[2 * n + 1:].T.reshape(k, r))
-        return ipopt_solution(problem, stats, float(out["f"]), seconds, st, plan)
+        solution = ipopt_solution(problem, stats, float(out["f"]), seconds, st, plan)
+        if solution.status == "Maximum_Iterations_Exceeded":
+            # the screen's stopping rule is its iteration budget, so its point counts as converged (the status
+            # keeps IPOPT's words); the MPC driver judges it like any plan, on the exact model against the
+            # window's start plans
+            solution.outcome = "acceptable"
+        return solution
 
     def _row_bounds(self, problem: WindowProblem, b: _Built) -> tuple[np.ndarray, np.ndarray]:
         lbg: list[np.ndarray] = []
