@@ -156,7 +156,7 @@ def test_the_condensed_window_runs_metanets_step_and_its_cost_is_the_total_time_
 
     scenario = synthetic_bottleneck(5500, STEPS)
     p, k, block = scenario.params, 60, 10
-    built = _build(p, AnalysisOptions(), k, block, CONDENSED_EPS, 5)
+    built = _build(p, AnalysisOptions(), k, block, CONDENSED_EPS, 5, "lbfgsb")
     start = simulate(p, scenario.initial_model_state, None, scenario.exogenous.window(0, 120)).state(120)
     exo = scenario.exogenous.window(120, k)
     z = np.linspace(40.0, 120.0, p.n_controlled * built.blocks).reshape(p.n_controlled, built.blocks)
@@ -169,3 +169,7 @@ def test_the_condensed_window_runs_metanets_step_and_its_cost_is_the_total_time_
     assert np.allclose(states[p.n:2 * p.n].T, traj.v[1:], rtol=1e-10, atol=1e-9)
     cost = float(built.cost(x0, z, e))
     assert cost == pytest.approx(float(total_time_spent(Ops(), p, traj)), rel=1e-10)
+    # the bound-only window's L-BFGS-B reads the compiled value and gradient: the same TTS
+    assert built.value_and_gradient is not None
+    value, _ = built.value_and_gradient(np.ravel(z, order="F"), x0, e)
+    assert float(value) == pytest.approx(cost, rel=1e-13)

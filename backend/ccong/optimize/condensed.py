@@ -23,12 +23,15 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import Bounds, minimize
+from threadpoolctl import threadpool_limits
 
 from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.interventions import interventions_of
 from ccong.interventions.base import DifferenceRules
 from ccong.model.metanet import Params
 from ccong.optimize.casadi_backend import _params_key, one_step_function, set_blas_threads
+from ccong.optimize.compiled import compiled
 from ccong.optimize.constraints import difference_bounds
 from ccong.optimize.formulation import free_speed
 from ccong.optimize.window import WindowProblem, WindowSolution, WindowStart, ipopt_solution
@@ -50,6 +53,14 @@ ACCEPTABLE_ITER = 15
 CONDENSED_EPS = 1.0
 #: L-BFGS memory (IPOPT's default 6 converged slower on the jam windows of peak 6000)
 LBFGS_HISTORY = 20
+#: the window optimizer where a window has bounds only (no rule rows, no queue rows): "lbfgsb" = scipy's
+#: L-BFGS-B on the compiled value and gradient (its iterations cost ~0.05 ms besides the function, IPOPT's
+#: limited-memory iterations ~1 ms here); "ipopt" = the windows before (kept selectable, the baseline)
+OPTIMIZERS = ("lbfgsb", "ipopt")
+WINDOW_OPTIMIZER = "lbfgsb"
+LBFGSB_ITER = 50
+LBFGSB_FTOL = 1e-12
+LBFGSB_STOPPED = "Stopped_By_Budget_Or_Line_Search"
 
 
 def block_steps_for(options: AnalysisOptions, n_c: int) -> int:
@@ -80,6 +91,8 @@ class _Built:
     states: ca.Function  # (x0, decisions, exogenous) -> states of steps 1..K
     cost: ca.Function  # (x0, decisions, exogenous) -> the window's TTS, veh-h
     queue_rows: bool
+    #: (vec(decisions), x0, exogenous) -> (TTS, its gradient), compiled: the bound-only windows' L-BFGS-B
+    value_and_gradient: ca.Function | None = None
 
 
 def _exogenous_matrix(problem: WindowProblem) -> np.ndarray:
@@ -87,7 +100,8 @@ def _exogenous_matrix(problem: WindowProblem) -> np.ndarray:
     return np.column_stack([exo.demand, exo.rho_downstream, exo.ramp_inflow, exo.split_ratio, exo.ramp_demand]).T
 
 
-def _build(p: Params, options: AnalysisOptions, k: int, block: int, eps: float, max_iter: int) -> _Built:
+def _build(p: Params, options: AnalysisOptions, k: int, block: int, eps: float, max_iter: int,
+           optimizer: str) -> _Built:
     controls = window_controls(interventions_of(options.interventions), p, options, "smooth")
     f_step, _, _, _ = one_step_function(p, options, eps, "smooth", controls)
     n, r = p.n, p.n_ramps
@@ -132,8 +146,43 @@ def _build(p: Params, options: AnalysisOptions, k: int, block: int, eps: float, 
         "ipopt.max_iter": max_iter, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.linear_solver": "mumps",
         "print_time": False, "error_on_fail": False}
     solver = ca.nlpsol("condensed_window", "ipopt", nlp, opts)
+    fg = None
+    if optimizer == "lbfgsb" and not g:
+        zv = ca.vec(z)
+        fg = compiled(ca.Function(f"condensed_fg_{k}", [zv, x0, ex], [cost, ca.gradient(cost, zv)]))
     return _Built(controls, blocks, block, solver, ca.Function("states", [x0, z, ex], [states]),
-                  ca.Function("cost", [x0, z, ex], [cost]), queue_rows)
+                  ca.Function("cost", [x0, z, ex], [cost]), queue_rows, fg)
+
+
+_BLAS_LIMITED: list[Any] = []
+
+
+def _one_blas_thread() -> None:
+    """scipy's and numpy's BLAS on one thread in this process, once: L-BFGS-B's vector operations are tiny,
+    and OpenBLAS's threads only spun another core and changed the summation order (CC 54.2923 % against
+    54.2856 % on one thread at peak 5500), so a result must not depend on the machine's core count."""
+    if not _BLAS_LIMITED:
+        _BLAS_LIMITED.append(threadpool_limits(limits=1, user_api="blas"))
+
+
+def _lbfgsb(fg: ca.Function, z0: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray, ex: np.ndarray,
+            max_iter: int) -> tuple[np.ndarray, float, dict[str, Any]]:
+    """A bound-only window by scipy's L-BFGS-B on the compiled value and gradient. Returns the point, its
+    (smoothed) TTS and IPOPT-like stats. L-BFGS-B never returns a point worse than its start; a stop by its
+    iteration budget or in a line search is ``LBFGSB_STOPPED`` (judged like any plan by the MPC driver)."""
+    _one_blas_thread()
+
+    def value_and_gradient(z: np.ndarray) -> tuple[float, np.ndarray]:
+        f, g = fg(z, x0, ex)
+        return float(f), np.asarray(g).ravel()
+
+    res = minimize(value_and_gradient, z0, jac=True, method="L-BFGS-B", bounds=Bounds(lo, hi),
+                   options={"maxiter": max_iter, "maxcor": LBFGS_HISTORY, "ftol": LBFGSB_FTOL, "gtol": TOL})
+    status = "Solve_Succeeded" if res.success else LBFGSB_STOPPED
+    if not np.all(np.isfinite(res.x)) or not np.isfinite(res.fun):
+        status = "Invalid_Number_Detected"
+    return np.asarray(res.x, dtype=float), float(res.fun), {
+        "return_status": status, "iter_count": int(res.nit), "message": str(res.message)}
 
 
 def _block_rules(rules: DifferenceRules) -> DifferenceRules:
@@ -152,20 +201,26 @@ class CondensedWindowSolver:
     name = "casadi-condensed"
     profile = "fast"  # the free-flow screen of the MPC driver applies (``optimize.ipopt.SCREENS_FREE_FLOW``)
 
-    def __init__(self, block_steps: int = BLOCK_STEPS, eps: float = CONDENSED_EPS, max_iter: int = MAX_ITER) -> None:
+    def __init__(self, block_steps: int = BLOCK_STEPS, eps: float = CONDENSED_EPS, max_iter: int = MAX_ITER,
+                 optimizer: str = WINDOW_OPTIMIZER, lbfgsb_iter: int = LBFGSB_ITER) -> None:
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer {optimizer!r}: use one of {', '.join(OPTIMIZERS)}")
         self.block_steps = block_steps
         self.eps = eps
         self.max_iter = max_iter
+        self.optimizer = optimizer
+        self.lbfgsb_iter = lbfgsb_iter
 
     def _built(self, problem: WindowProblem) -> _Built:
         opts = problem.options
         key = (_params_key(problem.params), opts.model_dump_json(exclude={"np", "nc", "fidelity"}), problem.steps,
-               self.block_steps, self.eps, self.max_iter)
+               self.block_steps, self.eps, self.max_iter, self.optimizer)
         built = _CACHE.get(key)
         if built is None:
             if len(_CACHE) >= _CACHE_SIZE:
                 _CACHE.pop(next(iter(_CACHE)))
-            built = _CACHE[key] = _build(problem.params, opts, problem.steps, self.block_steps, self.eps, self.max_iter)
+            built = _CACHE[key] = _build(problem.params, opts, problem.steps, self.block_steps, self.eps, self.max_iter,
+                                         self.optimizer)
         return built
 
     def solve(self, problem: WindowProblem, start: WindowStart, limits: SolverLimits) -> WindowSolution:
@@ -186,14 +241,18 @@ class CondensedWindowSolver:
             z0.append(values.T)
         lbx, ubx = np.vstack(lo).ravel(order="F"), np.vstack(hi).ravel(order="F")
         lbg, ubg = self._row_bounds(problem, b)
-        set_blas_threads(1)
+        z_start = np.clip(np.vstack(z0).ravel(order="F"), lbx, ubx)
         t0 = time.perf_counter()
-        solver = b.solver
-        out = solver(x0=np.clip(np.vstack(z0).ravel(order="F"), lbx, ubx), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
-                     p=np.concatenate([x0, ex.ravel(order="F"), *prev_parts]))
-        stats = dict(solver.stats())
+        if b.value_and_gradient is not None:
+            z_vec, objective, stats = _lbfgsb(b.value_and_gradient, z_start, lbx, ubx, x0, ex, self.lbfgsb_iter)
+        else:
+            set_blas_threads(1)
+            out = b.solver(x0=z_start, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
+                           p=np.concatenate([x0, ex.ravel(order="F"), *prev_parts]))
+            stats = dict(b.solver.stats())
+            z_vec, objective = np.asarray(out["x"]).ravel(), float(out["f"])
         seconds = time.perf_counter() - t0
-        z = np.asarray(out["x"]).reshape((-1, b.blocks), order="F")
+        z = z_vec.reshape((-1, b.blocks), order="F")
         states = np.asarray(b.states(x0, z, ex))  # (nx, K)
         n, r = p.n, p.n_ramps
         plan, at = {}, 0
@@ -202,8 +261,8 @@ class CondensedWindowSolver:
             at += c.size
             plan[c.kind.input] = c.entry.plan_from_decision(c, per_step)
         st = (states[:n].T, states[n:2 * n].T, states[2 * n], states[2 * n + 1:].T.reshape(k, r))
-        solution = ipopt_solution(problem, stats, float(out["f"]), seconds, st, plan)
-        if solution.status == "Maximum_Iterations_Exceeded":
+        solution = ipopt_solution(problem, stats, objective, seconds, st, plan)
+        if solution.status in ("Maximum_Iterations_Exceeded", LBFGSB_STOPPED):
             # the screen's stopping rule is its iteration budget, so its point counts as converged (the status
             # keeps IPOPT's words); the MPC driver judges it like any plan, on the exact model against the
             # window's start plans

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -68,13 +69,27 @@ class WindowProblem:
         return {c.input: c.no_control(self.params, k) for c in self.controls}
 
 
-@dataclass
 class WindowStart:
-    """A consistent initial point: a plan and the smoothed-model states it produces."""
+    """A consistent initial point: a plan and the smoothed-model states it produces, simulated when first
+    read (``traj``): a single-shooting solver (the screen's condensed windows) reads the plan only, and the
+    driver tries one or two of a window's six or seven starts."""
 
-    name: str
-    plan: dict[str, np.ndarray]  # control input -> (K, size)
-    traj: Trajectory | None  # None = cold start (solver's default point)
+    def __init__(self, name: str, plan: dict[str, np.ndarray], traj: Trajectory | None = None,
+                 simulate_states: Callable[[], Trajectory] | None = None) -> None:
+        self.name = name
+        self.plan = plan  # control input -> (K, size)
+        self._traj = traj
+        self._simulate_states = simulate_states
+
+    @property
+    def traj(self) -> Trajectory | None:
+        """The plan's smoothed-model states; None = a cold start (the solver's default point)."""
+        if self._traj is None and self._simulate_states is not None:
+            self._traj, self._simulate_states = self._simulate_states(), None
+        return self._traj
+
+    def __repr__(self) -> str:
+        return f"WindowStart(name={self.name!r}, inputs={sorted(self.plan)})"
 
     @property
     def u(self) -> np.ndarray:
@@ -118,9 +133,10 @@ class WindowSolver(Protocol):
 
 
 def make_start(problem: WindowProblem, name: str, plan: dict[str, np.ndarray]) -> WindowStart:
-    """Forward-simulate a plan on the smoothed model so every variable starts consistent."""
-    traj = simulate(problem.params, problem.start, plan, problem.exo, ops=SMOOTH)
-    return WindowStart(name=name, plan=plan, traj=traj)
+    """A start whose states are the plan forward-simulated on the smoothed model (when first read), so every
+    variable starts consistent."""
+    return WindowStart(name=name, plan=plan,
+                       simulate_states=lambda: simulate(problem.params, problem.start, plan, problem.exo, ops=SMOOTH))
 
 
 def window_objective_exact(problem: WindowProblem, plan: dict[str, np.ndarray]) -> float:
