@@ -76,10 +76,11 @@ def screen_horizons(options: AnalysisOptions) -> tuple[int, int]:
 #: another measure is screened by the multiple-shooting windows
 SCREEN_WINDOWS = "condensed"
 WINDOW_METHODS = ("condensed", "multiple-shooting")
-#: the condensed windows keep the better of two successful starts (the MPC driver's ``starts``): with a minimum
-#: limit of 60 km/h one start reached CC 16.1 % against the full MPC's 21.0 %, two 19.7 % (peak 5500); at peak
-#: 6500 two cost 1.7x one for +0.25 points (docs/results/screen.md)
-CONDENSED_STARTS = 2
+#: the condensed windows solve from one start, the start plan that spends least on the exact model (the MPC
+#: driver orders a screen's starts so). Measured with the L-BFGS-B windows (2026-12-24): one start against two,
+#: I-24 11/30 68.49 % both, peaks 5100/5500/6500 -0.02/-0.39/+0.00 points, 1.5-1.7x cheaper; with IPOPT's
+#: windows and the cascade's order, one start had lost 4.9 points at U_min 60 (docs/results/screen.md)
+CONDENSED_STARTS = 1
 
 
 def screen_windows(options: AnalysisOptions, method: str | None = None) -> str:

@@ -224,6 +224,9 @@ def _solve_window(
     start_plans = {s.name: (window_objective_exact(problem, s.plan), not plan_violates(problem, s.plan)) for s in candidates}
     best = _best_start(candidates, start_plans)
     bar = best.value
+    if problem.options.fidelity == "screen":
+        # the screen solves from one or two starts: the ones whose plans already spend least (exact model)
+        candidates.sort(key=lambda s: (not start_plans[s.name][1], start_plans[s.name][0]))
     successes = 0
     best_converged = np.inf  # the exact value of the best plan a converged solve gave
     for start in candidates:
