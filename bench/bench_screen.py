@@ -27,6 +27,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from timing import cpu_seconds, fresh_compile_cache
+
 ROOT = Path(__file__).resolve().parents[1]
 I24 = ROOT.parent / "shared" / "data" / "i24-westbound-2022-11-30"
 I24_PARAMS = ROOT / "examples" / "i24-2022-11-30-params.json"
@@ -84,20 +86,20 @@ def lever_cc(scenario: Any, options: Any, lever: str) -> float:
 
 
 def measure(task: tuple[str, dict[str, Any], str]) -> dict[str, Any]:
-    """One case on one side, timed in this process: CC (percent), wall and CPU seconds."""
+    """One case on one side, timed in this process: CC (percent), wall and CPU seconds (with the compiler's)."""
     label, case, side = task
     from ccong.analysis.engine import run_analysis
     from ccong.analysis.options import AnalysisOptions
 
     scenario = scenario_of(case)
     options = AnalysisOptions.model_validate(case.get("options", {}))
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     if side in ("full", "screen"):
         cc = float(run_analysis(scenario, options.model_copy(update={"fidelity": side})).summary["controllable_congestion"])
     else:
         cc = lever_cc(scenario, options, side)
     return {"case": label, "side": side, "cc_percent": 100.0 * cc,
-            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+            "wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0}
 
 
 def tasks_of(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
@@ -122,7 +124,10 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--save", default=None, help="write the rows (both sides) to this JSON")
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    ap.add_argument("--keep-compile-cache", action="store_true",
+                    help="reuse the compiled window functions kept on disk (default: an empty cache, compiles paid)")
     args = ap.parse_args()
+    print(f"compiled window functions: {fresh_compile_cache(args.keep_compile_cache)}", flush=True)
     cases = tasks_of(args)
     rows: dict[tuple[str, str], dict[str, Any]] = {}
     if args.baseline != "full":
