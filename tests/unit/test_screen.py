@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ccong.analysis.engine import run_analysis
-from ccong.analysis.options import AnalysisOptions, ConstraintOptions
+from ccong.analysis.options import AnalysisOptions, ConstraintOptions, SolverLimits
 from ccong.analysis.plant import metrics_of, simulate_plan
 from ccong.analysis.screen import SCREEN_ERROR_POINTS, coarse_grid, screen_horizons
 from ccong.builtin import synthetic_bottleneck, synthetic_merge
@@ -173,3 +173,46 @@ def test_the_condensed_window_runs_metanets_step_and_its_cost_is_the_total_time_
     assert built.value_and_gradient is not None
     value, _ = built.value_and_gradient(np.ravel(z, order="F"), x0, e)
     assert float(value) == pytest.approx(cost, rel=1e-13)
+
+
+def test_a_screen_window_solves_from_the_start_that_spends_least_and_a_full_one_keeps_the_cascade_order() -> None:
+    """The screen solves each window from one start: the start plan whose exact window TTS is least (the
+    driver orders a screen's starts so); the full MPC keeps the paper's cascade order (previous plan first)."""
+    from ccong.analysis.screen import screen_options, screen_solver
+    from ccong.model.simulate import simulate
+    from ccong.optimize.mpc import _solve_window
+    from ccong.optimize.starts import cascade
+    from ccong.optimize.window import WindowProblem, window_objective_exact
+
+    scenario = synthetic_bottleneck(5800, STEPS)
+    p, k, t0 = scenario.params, 60, 150
+    start = simulate(p, scenario.initial_model_state, None, scenario.exogenous.window(0, t0)).state(t0)
+    # the previous window posted 60 km/h everywhere: in this jam the shifted plan is not the best start
+    previous = {SPEED_LIMIT: np.full((k, p.n_controlled), 60.0)}
+    for fidelity in ("screen", "full"):
+        options = AnalysisOptions(fidelity=fidelity)
+        options = screen_options(options) if fidelity == "screen" else options
+        problem = WindowProblem(p, start, scenario.exogenous.window(t0, k), t0, {SPEED_LIMIT: previous[SPEED_LIMIT][-1]}, options)
+        values = {s.name: window_objective_exact(problem, s.plan) for s in cascade(problem, previous, 30)}
+        solver = screen_solver(options)("smooth") if fidelity == "screen" else None
+        if solver is None:
+            from ccong.analysis.engine import make_solver
+
+            solver = make_solver(options.backend, options.resolved_formulation)
+        tried: list[str] = []
+
+        class Recording:
+            """The real solver, noting which start each solve begins from."""
+
+            name, profile = solver.name, getattr(solver, "profile", None)
+
+            def solve(self, problem, start, limits):  # type: ignore[no-untyped-def]
+                tried.append(start.name)
+                return solver.solve(problem, start, limits)
+
+        _, record = _solve_window(problem, Recording(), previous, 30, options.starts, SolverLimits(), 0, None, None)
+        assert record.succeeded
+        if fidelity == "screen":
+            assert tried == [min(values, key=values.__getitem__)] and tried[0] != "previous"
+        else:
+            assert tried[0] == "previous"
