@@ -235,10 +235,8 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
                 marker={"size": 12, "color": members[0]["_colour"], "symbol": "circle-open" if screen else "circle",
                         "line": {"width": 2.5 if screen else 0}},
                 error_y=_range_bars(shown),
-                hovertext=[f"screen: a faster estimate, stated error ± {_screen_error(p):g} points" for p in shown]
-                if screen else None,
-                hovertemplate="%{text}<br>delay %{x:.2f} min/veh<br>CC %{y:.1f} %" + ("<br>%{hovertext}" if screen else "")
-                + "<extra>" + name + "</extra>",
+                hovertext=[_hover_note(p) for p in shown],
+                hovertemplate="%{text}<br>delay %{x:.2f} min/veh<br>CC %{y:.1f} % %{hovertext}<extra>" + name + "</extra>",
                 name=name, legendgroup=group))
     realized = _realized_traces(fig, points)
     y_min = min([y_min, *(y - 5.0 for y in realized if y < 0)])
@@ -259,6 +257,19 @@ def decision_chart(points: list[dict[str, Any]], units: str = "metric",
 def screen_trace_name(group: str) -> str:
     """The legend entry of a group's screened points: "screen" beside the lone group "analyses"."""
     return "screen" if group == "analyses" else f"{group}, screen"
+
+
+def _hover_note(point: dict[str, Any]) -> str:
+    """The line under a point's CC in its hover: a screen's stated error; a refined study day's (drawn once, as
+    its full MPC) screened CC, which the chart no longer draws (issue 30); nothing otherwise."""
+    if point.get("fidelity") == "screen":
+        return f"<br>screen: a faster estimate, stated error ± {_screen_error(point):g} points"
+    screened = point.get("screen_controllable_congestion")
+    if screened is None:
+        return ""
+    error = point.get("refined_screen_error_points")
+    return (f"<br>refined: the full MPC; its screen gave {100 * screened:.1f} %"
+            + (f" (± {error:g} points)" if error is not None else ""))
 
 
 def _screen_error(point: dict[str, Any]) -> float:

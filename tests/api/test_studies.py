@@ -594,6 +594,8 @@ def test_a_screened_study_refines_its_top_day_with_one_more_job(
     assert waiting["status"] == "running" and waiting["summary"] is None and waiting["table"] is None
     refined = [d for d in waiting["days"] if d["refined_analysis_id"]]
     assert len(refined) == 1 and refined[0]["refined_status"] == "queued"
+    screens = {d["analysis_id"] for d in waiting["days"]}
+    assert screens <= set(_chart_points(client)), "until its full MPC has run, a refined day's screen stands"
     full = client.get(f"/api/v1/analyses/{refined[0]['refined_analysis_id']}").json()
     assert full["options"]["fidelity"] == "full" and full["options"]["np"] == OPTIONS["analysis"]["np"]
     assert run_job(refined[0]["refined_analysis_id"], api_settings.database_url, 1.0) == "succeeded"
@@ -606,6 +608,25 @@ def test_a_screened_study_refines_its_top_day_with_one_more_job(
     assert row["refined"] and row["fidelity"] == "full" and not other["refined"] and other["fidelity"] == "screen"
     assert row["screen_controllable_congestion"] >= other["controllable_congestion"]  # top:1 took the higher
     assert done["summary"]["refine"]["rule"] == "top:1" and done["summary"]["refine"]["refined_days"] == 1
+    # the decision chart draws the refined day once, as its full MPC, the screened CC in its hover; the other
+    # day stays a screen, in the same group's screen trace
+    points = _chart_points(client)
+    full_id = refined[0]["refined_analysis_id"]
+    assert refined[0]["analysis_id"] not in points and full_id in points, points
+    other_id = next(d["analysis_id"] for d in done["days"] if d["date"] != refined[0]["date"])
+    full, screen = points[full_id], points[other_id]
+    assert screen["symbol"] == "circle-open" and full["symbol"] == "circle"
+    assert screen["name"] == f"{full['name']}, screen" and full["name"].startswith("study days: ")
+    assert full["y"] == pytest.approx(100 * row["controllable_congestion"])
+    assert f"its screen gave {100 * row['screen_controllable_congestion']:.1f} %" in full["hovertext"]
+    assert f"± {other['screen_error_points']:g} points" in full["hovertext"], full["hovertext"]
+    assert "stated error" in screen["hovertext"]
+    # the pair's diagrams are the days' own analyses (the refined day's full MPC), a screen titled as one
+    pair = done["summary"]["pair"]
+    for i, day in enumerate(pair["dates"]):
+        title = client.get(f"/api/v1/studies/{study['id']}/figures/pair-{i + 1}").json()["layout"]["title"]["text"]
+        assert f"{100 * pair['controllable_congestion'][i]:.0f} %" in title, title
+        assert ("screen ±" in title) == (rows[day]["fidelity"] == "screen"), title
 
     # the same days through `ccong study --screen --refine top:1`'s engine: the same rows, to the digit
     from ccong.study.refine import parse_refine, run_refined_study
@@ -622,6 +643,19 @@ def test_a_screened_study_refines_its_top_day_with_one_more_job(
     # deleting the study deletes its refined day's analysis too
     assert client.delete(f"/api/v1/studies/{study['id']}").status_code == 204
     assert client.get(f"/api/v1/analyses/{refined[0]['refined_analysis_id']}").status_code == 404
+
+
+def _chart_points(client: TestClient) -> dict[str, dict[str, Any]]:
+    """The agency's decision-chart points by analysis id: their trace's name and marker, y and hover text."""
+    out = {}
+    for t in client.get("/api/v1/decision-chart").json()["data"]:
+        if t.get("mode") != "markers+text":
+            continue
+        for i, analysis_id in enumerate(t.get("customdata") or []):
+            assert analysis_id not in out, f"{analysis_id} is drawn twice"
+            out[analysis_id] = {"name": t["name"], "symbol": t["marker"]["symbol"], "y": t["y"][i],
+                                "hovertext": (t.get("hovertext") or [""] * (i + 1))[i]}
+    return out
 
 
 @pytest.mark.parametrize(("options", "words"), [

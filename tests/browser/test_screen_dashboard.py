@@ -2,7 +2,8 @@
 form offers Full MPC (default) or the screen with its stated error from GET /meta; a short screened analysis
 shows the "screen ± N points" badge on its headline with the basis as its title and a note, and the decision
 chart draws it as an open marker under the legend entry "screen" with ± N as its error bar; a study run from the
-form as a screen badges its screened days in the day table."""
+form as a screen badges its screened days in the day table and the pair's sentence; a screened sweep's table badges
+each value's CC."""
 
 from __future__ import annotations
 
@@ -99,4 +100,32 @@ def test_a_screened_study_marks_its_screened_days(page: Any, server: Server, tmp
             assert "screen" in row.inner_text().split("screen ±")[1]  # the flags column too
         else:
             assert badges.count() == 0
+    # the pair of days of equal delay and different CC: each screened CC of it badged as in the day table
+    pair = httpx.get(f"{server.base}/api/v1/studies/{study_id}", timeout=30).json()["summary"]["pair"]
+    assert pair, "the study's two congested days make a pair"
+    sentence = page.locator("[data-testid=pair-sentence]")
+    by_date = {r["date"]: r for r in table}
+    expected = [f"screen ± {by_date[d]['screen_error_points']:g} points" for d in pair["dates"]
+                if by_date[d]["fidelity"] == "screen"]
+    assert expected and sentence.locator("[data-testid=screen-badge]").all_inner_texts() == expected
+    assert all(d in sentence.inner_text() for d in pair["dates"]), sentence.inner_text()
     shot(page, "study-screen")
+
+
+def test_a_screened_sweep_badges_each_screened_value(page: Any, server: Server) -> None:
+    """The sweep's table badges each screened value's CC, as the analyses list does."""
+    r = httpx.post(f"{server.base}/api/v1/sweeps", timeout=30, json={
+        "builtin": "synthetic-bottleneck", "steps": 40, "values": [5000, 5500],
+        "options": {"np": 10, "nc": 5, "fidelity": "screen"}})
+    assert r.status_code == 202, r.text
+    sweep_id = r.json()["id"]
+    page.goto(f"/#/sweeps/{sweep_id}")
+    page.wait_for_selector("h1:has-text('Sweep of peak demand') + .badge.succeeded", timeout=RUN_TIMEOUT_MS)
+    table = httpx.get(f"{server.base}/api/v1/sweeps/{sweep_id}", timeout=30).json()["table"]
+    assert [r["fidelity"] for r in table] == ["screen", "screen"], table
+    for r in table:
+        row = page.locator(f"tr:has(a[href='#/analyses/{r['analysis_id']}'])")
+        badge = row.locator("[data-testid=screen-badge]")
+        assert badge.inner_text() == f"screen ± {r['screen_error_points']:g} points"
+        assert badge.get_attribute("title")  # the stated error's basis
+    shot(page, "sweep-screen")

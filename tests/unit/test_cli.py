@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ccong.analysis.sweeps import ROW_KEYS
+from ccong.analysis.screen import SCREEN_ERROR_POINTS
+from ccong.analysis.sweeps import FIDELITY_KEYS, ROW_KEYS
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 RUN_KEYS = {
@@ -64,20 +65,31 @@ def test_a_bad_plan_names_the_row_and_the_fix(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "60 rows" in proc.stderr
 
 
+def _csv_header(path: Path) -> list[str]:
+    return path.read_text().splitlines()[0].split(",")
+
+
 def test_sweep_and_sensitivity_write_tables_and_figures(tmp_path: Path) -> None:
     proc = ccong("sweep", "synthetic-bottleneck", "--peak-demand", "5500:5600:100", "--steps", "30", "--np", "10",
                  "--workers", "2", "--out", str(tmp_path / "sweep"))
     assert proc.returncode == 0, proc.stderr
     rows = json.loads((tmp_path / "sweep" / "sweep.json").read_text())
     assert [r["peak_demand_veh_h"] for r in rows] == [5500.0, 5600.0]
-    assert list(rows[0]) == ["peak_demand_veh_h", *ROW_KEYS]  # the columns of ccong.analysis.sweeps.SWEEP_COLUMNS
-    assert (tmp_path / "sweep" / "delay-bars.html").exists() and (tmp_path / "sweep" / "sweep.csv").exists()
+    # the columns of ccong.analysis.sweeps.SWEEP_COLUMNS, then each row's fidelity (issue 30), last
+    assert list(rows[0]) == ["peak_demand_veh_h", *ROW_KEYS, *FIDELITY_KEYS]
+    assert all(r["fidelity"] == "full" and r["screen_error_points"] is None for r in rows), rows
+    assert (tmp_path / "sweep" / "delay-bars.html").exists()
+    assert _csv_header(tmp_path / "sweep" / "sweep.csv") == list(rows[0])
     proc = ccong("sensitivity", "synthetic-bottleneck", "--steps", "30", "--np", "10", "--constraint", "min-speed",
-                 "--values", "0,60", "--workers", "2", "--units", "us", "--out", str(tmp_path / "sens"))
+                 "--values", "0,60", "--workers", "2", "--units", "us", "--screen", "--out", str(tmp_path / "sens"))
     assert proc.returncode == 0, proc.stderr
     table = json.loads((tmp_path / "sens" / "sensitivity-min-speed.json").read_text())
     assert [r["value"] for r in table] == [0.0, 60.0]
     assert table[1]["value_display"] == np.float64(60.0 / 1.609344)
+    # the columns it had before issue 30 keep their places: the fidelity ones come after value_display
+    assert list(table[0]) == ["value", *ROW_KEYS, "value_display", *FIDELITY_KEYS]
+    assert _csv_header(tmp_path / "sens" / "sensitivity-min-speed.csv") == list(table[0])
+    assert all(r["fidelity"] == "screen" and r["screen_error_points"] == SCREEN_ERROR_POINTS for r in table), table
     assert "mph" in (tmp_path / "sens" / "sensitivity-min-speed.html").read_text()
 
 

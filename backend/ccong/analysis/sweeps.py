@@ -48,6 +48,9 @@ SWEEP_COLUMNS: tuple[SweepColumn, ...] = (
 )
 #: the summary keys of one CLI sweep row
 ROW_KEYS: tuple[str, ...] = tuple(c.key for c in SWEEP_COLUMNS)
+#: issue 30: each row's fidelity ("full" or "screen") and a screen's stated error (points), as a study's rows
+#: carry them; after every other column of a table, so the columns before them keep their places
+FIDELITY_KEYS: tuple[str, ...] = ("fidelity", "screen_error_points")
 #: the summary keys of one row of the service's sweep table
 SERVICE_COLUMNS: tuple[str, ...] = tuple(c.key for c in SWEEP_COLUMNS if c.in_service_table)
 
@@ -99,7 +102,12 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     scenario = Scenario.model_validate(job["scenario"])
     options = AnalysisOptions.model_validate(job["options"])
     summary = run_analysis(scenario, options).summary
-    return {**job["labels"], **{k: summary[k] for k in ROW_KEYS}}
+    return {**job["labels"], **{k: summary[k] for k in ROW_KEYS}, **fidelity_of(summary)}
+
+
+def fidelity_of(summary: dict[str, Any]) -> dict[str, Any]:
+    """A row's :data:`FIDELITY_KEYS` from its result summary (a summary stored before issue 30 is full)."""
+    return {"fidelity": summary.get("fidelity") or "full", "screen_error_points": summary.get("screen_error_points")}
 
 
 def run_jobs(

@@ -61,6 +61,7 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
     if factor != 1.0:
         for r in rows:
             r["value_display"] = r["value"] * factor
+            r.update({k: r.pop(k) for k in sweeps.FIDELITY_KEYS})  # the fidelity columns stay the last ones
     out = Path(args.out)
     write_table(rows, out, f"sensitivity-{args.constraint}")
     display = [{**r, "value": r.get("value_display", r["value"])} for r in rows]

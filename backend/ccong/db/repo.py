@@ -491,17 +491,33 @@ class Repo:
         it (the stored corridor's name, else the study's name), so that a study's days group by corridor."""
         if not analysis_ids:
             return {}
+        wanted = set(analysis_ids)
         rows = self.s.execute(
-            select(StudyDayRow.analysis_id, Corridor.name, Study.name)
+            select(StudyDayRow.analysis_id, StudyDayRow.refined_analysis_id, Corridor.name, Study.name)
             .join(Study, Study.id == StudyDayRow.study_id)
             .outerjoin(Corridor, Corridor.id == Study.corridor_id)
-            .where(StudyDayRow.agency_id == self.agency_id, StudyDayRow.analysis_id.in_(list(analysis_ids)))
+            .where(StudyDayRow.agency_id == self.agency_id,
+                   or_(StudyDayRow.analysis_id.in_(list(wanted)), StudyDayRow.refined_analysis_id.in_(list(wanted))))
             .order_by(Study.created_at)
         ).all()
         out: dict[str, str] = {}
-        for analysis_id, corridor, study in rows:
-            out.setdefault(analysis_id, corridor or study)
+        for analysis_id, refined_id, corridor, study in rows:
+            for i in (analysis_id, refined_id):  # a refined day's full analysis groups with its screen
+                if i in wanted:
+                    out.setdefault(i, corridor or study)
         return out
+
+    def refined_days(self, analysis_ids: Sequence[str]) -> dict[str, str]:
+        """Screen, then refine: for each of these analyses that is a refined study day's screen, the day's
+        full-fidelity analysis (the decision chart draws the day once, as that one)."""
+        if not analysis_ids:
+            return {}
+        rows = self.s.execute(
+            select(StudyDayRow.analysis_id, StudyDayRow.refined_analysis_id)
+            .where(StudyDayRow.agency_id == self.agency_id, StudyDayRow.refined_analysis_id.is_not(None),
+                   StudyDayRow.analysis_id.in_(list(analysis_ids)))
+        ).all()
+        return {r[0]: r[1] for r in rows if r[1] is not None}
 
     # ---- the agency itself ----
     def lock_agency(self) -> None:

@@ -136,6 +136,8 @@ export async function detail(root, ctx) {
     const bars = h('div.figure.tall', { dataset: { figure: 'delay-bars' } });
     const pairFigs = [h('div.figure', { dataset: { figure: 'pair-1' } }), h('div.figure', { dataset: { figure: 'pair-2' } })];
     const p = s.pair;
+    // each CC of the pair is its day's row's (a refined day's: the full MPC's): badged as in the day table
+    const pairBadge = (i) => screenBadge(rows.get(p.dates[i]));
     const corr = s.correlation_delay_cc;
     resultBox.append(
       h('section.panel', { 'aria-labelledby': 'ss-h', dataset: { testid: 'study-summary' } }, h('h2#ss-h', 'Summary'),
@@ -148,7 +150,8 @@ export async function detail(root, ctx) {
           h('button', { type: 'button', onclick: () => fetchReport(id, 'json') }, 'JSON'))),
       h('section.panel', { 'aria-labelledby': 'sb-h' }, h('h2#sb-h', 'Delay per vehicle by day'), bars),
       h('section.panel', { 'aria-labelledby': 'sp-h', dataset: { testid: 'study-pair' } }, h('h2#sp-h', 'The pair conventional measures cannot tell apart'),
-        p ? h('p', `${p.dates[0]} and ${p.dates[1]}: ${fmt(p.delay_per_vehicle_min[0], 2)} and ${fmt(p.delay_per_vehicle_min[1], 2)} min of delay per vehicle, controllable congestion ${pct(p.controllable_congestion[0])} and ${pct(p.controllable_congestion[1])}${p.within_tolerance ? '' : ' (the closest delays; none within the tolerance)'}.`)
+        p ? h('p', { dataset: { testid: 'pair-sentence' } }, `${p.dates[0]} and ${p.dates[1]}: ${fmt(p.delay_per_vehicle_min[0], 2)} and ${fmt(p.delay_per_vehicle_min[1], 2)} min of delay per vehicle, controllable congestion ${pct(p.controllable_congestion[0])}`,
+          pairBadge(0), ` and ${pct(p.controllable_congestion[1])}`, pairBadge(1), `${p.within_tolerance ? '' : ' (the closest delays; none within the tolerance)'}.`)
           : h('p.muted', 'The pair needs two congested days.'),
         p ? h('div.grid', ...pairFigs) : ''));
     await loadFigure(bars, () => figure(`studies/${id}/figures/delay-bars`, { signal: ctx.signal }), { label: 'Delay per vehicle by day, the controllable part in green, CC above each bar' });

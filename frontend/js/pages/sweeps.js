@@ -9,6 +9,7 @@ import { sortableTable } from '../components/table.js';
 import { items as errItems, markFields, errorBox } from '../components/errors.js';
 import { field, optionsFieldset, readOptions } from '../components/options-form.js';
 import { loadMeta } from '../meta.js';
+import { screenBadge } from '../components/screen.js';
 
 const PARAMS = {
   peak_demand_veh_h: { label: 'Peak demand', kind: null, unitText: 'veh/h', example: [4500, 5000, 5500, 6000] },
@@ -190,7 +191,7 @@ export async function detail(root, ctx) {
         { key: 'value', label: paramLabel(sw.parameter), num: true, header: true, render: (r) => h('a', { href: `#/analyses/${r.analysis_id}` }, fmt(paramValue(sw.parameter, r.value), sw.parameter === 'peak_demand_veh_h' ? 0 : 1)) },
         { key: 'status', label: 'status', render: (r) => badge(r.status) },
         { key: 'delay_per_vehicle_min', label: 'delay per vehicle (min)', num: true, render: (r) => fmt(r.delay_per_vehicle_min, 2) },
-        { key: 'controllable_congestion', label: 'controllable congestion (%)', num: true, render: (r) => (r.controllable_congestion === null || r.controllable_congestion === undefined ? '–' : fmt(r.controllable_congestion * 100, 1)) },
+        { key: 'controllable_congestion', label: 'controllable congestion (%)', num: true, render: (r) => (r.controllable_congestion === null || r.controllable_congestion === undefined ? '–' : h('span', fmt(r.controllable_congestion * 100, 1), screenBadge(r))) },
         { key: 'tt_reduced_per_vehicle_min', label: 'minutes saved per vehicle', num: true, render: (r) => fmt(r.tt_reduced_per_vehicle_min, 2) },
         { key: 'uncontrolled_delay_veh_h', label: 'delay, no control (veh·h)', num: true, render: (r) => fmt(r.uncontrolled_delay_veh_h, 1) },
         { key: 'controlled_delay_veh_h', label: 'delay, with control (veh·h)', num: true, render: (r) => fmt(r.controlled_delay_veh_h, 1) },

@@ -108,6 +108,12 @@ else:  # one analysis of a sweep and, once it succeeded, the service's columns o
         "SweepRow", __base__=_SweepRowBase,
         **{c.key: (float | None, Field(default=None, description=f"{c.key} ({c.unit or 'count'})"))
            for c in SWEEP_COLUMNS if c.in_service_table},
+        # issue 30: as a study's rows, which fidelity the value's analysis ran and a screen's stated error
+        fidelity=(Literal["full", "screen"] | None, Field(
+            default=None, description="full (the MPC) or screen (a screening estimate within screen_error_points "
+            "of the full MPC's CC); null until the analysis succeeded")),
+        screen_error_points=(float | None, Field(
+            default=None, description="a screen's stated error of its CC (points); null for a full MPC's")),
     )
 
 

@@ -140,7 +140,22 @@ def decision_points(repo: Repo) -> list[dict[str, Any]]:
     current = {i: known[i] for i in ids if i in known}
     with _POINTS_LOCK:
         _POINTS[repo.agency_id] = current
-    return [p for p in current.values() if p is not None]
+    return [p for p in _refined_once(repo, current).values() if p is not None]
+
+
+def _refined_once(repo: Repo, points: dict[str, dict[str, Any] | None]) -> dict[str, dict[str, Any] | None]:
+    """Screen, then refine (issue 30): a refined study day is one point, its full MPC's, whose hover names the
+    screened CC; its screen's point is left out once the full one is drawn (until then the screen stands). Read
+    each time: the cached points themselves never change."""
+    out = dict(points)
+    for screen_id, full_id in repo.refined_days([i for i, p in points.items() if p is not None]).items():
+        screen, full = points.get(screen_id), points.get(full_id)
+        if screen is None or full is None or screen_id == full_id:
+            continue
+        out[full_id] = {**full, "screen_controllable_congestion": screen["controllable_congestion"],
+                        "refined_screen_error_points": screen.get("screen_error_points")}
+        out[screen_id] = None
+    return out
 
 
 def decision_chart_tag(repo: Repo, units: str) -> tuple[tuple[str, ...], str]:

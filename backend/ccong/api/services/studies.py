@@ -411,6 +411,7 @@ def pair_figures(repo: Repo, v: StudyView, summary: dict[str, Any], units: str) 
     """The pair's time-space diagrams (observed, without control, with control), as ``ccong study``'s."""
     from ccong import figures
     from ccong.analysis.result import AnalysisResult
+    from ccong.analysis.screen import screen_text
 
     pair = summary.get("pair")
     if not pair:
@@ -419,14 +420,18 @@ def pair_figures(repo: Repo, v: StudyView, summary: dict[str, Any], units: str) 
     out = []
     for day in pair["dates"]:
         d, a = by_date[day]
-        row = repo.get_result(a.id)
+        # a refined day's pair CC is its full MPC's (the day table's row): its diagrams are that analysis's too
+        refined = v.refined.get(day)
+        row = repo.get_result(refined.id if refined is not None and refined.status == AnalysisStatus.SUCCEEDED
+                              else a.id)
         if row is None:
             continue
         fig = figures.time_space(AnalysisResult.from_stored(row.data, row.fields_npz), units)
         tag = " (synthetic day)" if d.synthetic else ""
         cc = float(row.summary.get("controllable_congestion") or 0.0)
         weekday = WEEKDAYS[date.fromisoformat(day).weekday()]
-        fig.update_layout(title=f"{day} ({weekday}){tag}: controllable congestion {100 * cc:.0f} %")
+        fig.update_layout(title=f"{day} ({weekday}){tag}: controllable congestion {100 * cc:.0f} %"
+                          f"{screen_text(row.summary)}")
         out.append(fig)
     return out
 

@@ -8,7 +8,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from ccong.analysis.options import AnalysisOptions
-from ccong.analysis.sweeps import SERVICE_COLUMNS
+from ccong.analysis.sweeps import SERVICE_COLUMNS, fidelity_of
 from ccong.api.http.errors import ApiError
 from ccong.api.schemas.sweeps import CONSTRAINT_PARAMETERS, SweepOut, SweepRow, SweepStatus
 from ccong.db.models import TERMINAL, AnalysisStatus, Sweep
@@ -65,7 +65,7 @@ def sweep_out(repo: Repo, sweep: Sweep) -> SweepOut:
         if sweep.parameter == "peak_demand_veh_h":
             row["peak_demand_veh_h"] = value
         if summ:
-            row.update({k: summ.get(k) for k in SERVICE_COLUMNS})
+            row.update({k: summ.get(k) for k in SERVICE_COLUMNS}, **fidelity_of(summ))
         rows.append(SweepRow(**row))
     return SweepOut(
         id=sweep.id,
