@@ -658,6 +658,58 @@ def _chart_points(client: TestClient) -> dict[str, dict[str, Any]]:
     return out
 
 
+def test_a_refined_days_jobs_count_against_the_agencys_quota(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path]
+) -> None:
+    """The refine pass makes its full-MPC jobs only when they all fit the agency's cap, as a submission's do
+    (else 429 with Retry-After): the study waits, screening, and is refined once enough analyses have ended;
+    its refined jobs then count against the cap as any queued analysis does."""
+    from ccong.api.services.study_refine import QuotaWait, refine_study
+    from ccong.db.repo import Repo
+
+    cap = api_settings.max_active_per_agency
+    options = {"analysis": {**OPTIONS["analysis"], "fidelity": "screen"}, "refine": "top:2"}
+    r = client.post("/api/v1/studies", files=[("days", zipped(days[d])) for d in ("2022-11-30", MILD.date)],
+                    data={"options": json.dumps(options)})
+    assert r.status_code == 202, r.text
+    study = r.json()
+    # the agency's other work: as many queued analyses as its cap, so that none is left once the screens end
+    with session_scope(api_settings.database_url) as s:
+        repo = Repo(s, agency[0])
+        row = repo.add_scenario("other work", "test", synthetic_bottleneck(5500, steps=30).model_dump(mode="json"),
+                                None)
+        others = [repo.add_analysis(row.id, OPTIONS["analysis"], f"other {i}", 1).id for i in range(cap)]
+    run_days(api_settings, study)  # the screens
+
+    def refine() -> list[str] | None:
+        with session_scope(api_settings.database_url) as s:
+            return refine_study(s, api_settings, study["id"], agency[0])
+
+    def cancel(n: int) -> None:
+        for analysis_id in others[:n]:
+            assert client.post(f"/api/v1/analyses/{analysis_id}/cancel").json()["status"] == "cancelled"
+        del others[:n]
+
+    for ended in (0, 1):  # the agency's cap, then one place: not enough for the two refined days' jobs
+        cancel(ended)
+        with pytest.raises(QuotaWait, match=f"the limit is {cap}"):
+            refine()
+        waiting = client.get(f"/api/v1/studies/{study['id']}").json()
+        assert waiting["status"] == "running" and waiting["summary"] is None, waiting
+        assert not any(d["refined_analysis_id"] for d in waiting["days"]), waiting["days"]
+    cancel(1)  # two places: the study is refined (here, or by the app's own pass meanwhile)
+    made = refine()
+    assert made is None or len(made) == 2
+    refined = _wait_refined(client, study["id"])
+    assert all(d["refined_status"] == "queued" for d in refined["days"]), refined["days"]
+    # the refined jobs hold the two places: the agency is at its cap again
+    r = client.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "steps": 30,
+                                              "options": OPTIONS["analysis"]})
+    assert r.status_code == 429 and f"has {cap} analyses queued or running" in r.json()["message"], r.text
+    cancel(len(others))
+    assert client.post(f"/api/v1/studies/{study['id']}/cancel").status_code == 200
+
+
 @pytest.mark.parametrize(("options", "words"), [
     ({"analysis": {"fidelity": "screen"}, "refine": "top:0"}, ["options.refine = 'top:0'", "top:N", "threshold"]),
     ({"analysis": {"fidelity": "screen"}, "refine": "best days"}, ["is not a refine rule", "top:N"]),

@@ -61,7 +61,8 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     reaper = ReaperThread.from_settings(settings, queue)
     reaper.start()
     maker = app.state.sessionmaker  # screen, then refine (issue 30): a study's refined days once its screens end
-    refiner = PeriodicThread("ccong-study-refine", lambda: refine_pass(maker, settings, queue))
+    waiting: dict[str, float] = {}  # studies whose refined days wait for their agency's quota, until when
+    refiner = PeriodicThread("ccong-study-refine", lambda: refine_pass(maker, settings, queue, waiting))
     refiner.start()
     deliveries = WebhookThread(app.state.sessionmaker, app.state.egress)
     app.state.webhooks = deliveries
