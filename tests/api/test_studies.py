@@ -594,6 +594,8 @@ def test_a_screened_study_refines_its_top_day_with_one_more_job(
     assert waiting["status"] == "running" and waiting["summary"] is None and waiting["table"] is None
     refined = [d for d in waiting["days"] if d["refined_analysis_id"]]
     assert len(refined) == 1 and refined[0]["refined_status"] == "queued"
+    screens = {d["analysis_id"] for d in waiting["days"]}
+    assert screens <= set(_chart_points(client)), "until its full MPC has run, a refined day's screen stands"
     full = client.get(f"/api/v1/analyses/{refined[0]['refined_analysis_id']}").json()
     assert full["options"]["fidelity"] == "full" and full["options"]["np"] == OPTIONS["analysis"]["np"]
     assert run_job(refined[0]["refined_analysis_id"], api_settings.database_url, 1.0) == "succeeded"
@@ -606,6 +608,25 @@ def test_a_screened_study_refines_its_top_day_with_one_more_job(
     assert row["refined"] and row["fidelity"] == "full" and not other["refined"] and other["fidelity"] == "screen"
     assert row["screen_controllable_congestion"] >= other["controllable_congestion"]  # top:1 took the higher
     assert done["summary"]["refine"]["rule"] == "top:1" and done["summary"]["refine"]["refined_days"] == 1
+    # the decision chart draws the refined day once, as its full MPC, the screened CC in its hover; the other
+    # day stays a screen, in the same group's screen trace
+    points = _chart_points(client)
+    full_id = refined[0]["refined_analysis_id"]
+    assert refined[0]["analysis_id"] not in points and full_id in points, points
+    other_id = next(d["analysis_id"] for d in done["days"] if d["date"] != refined[0]["date"])
+    full, screen = points[full_id], points[other_id]
+    assert screen["symbol"] == "circle-open" and full["symbol"] == "circle"
+    assert screen["name"] == f"{full['name']}, screen" and full["name"].startswith("study days: ")
+    assert full["y"] == pytest.approx(100 * row["controllable_congestion"])
+    assert f"its screen gave {100 * row['screen_controllable_congestion']:.1f} %" in full["hovertext"]
+    assert f"± {other['screen_error_points']:g} points" in full["hovertext"], full["hovertext"]
+    assert "stated error" in screen["hovertext"]
+    # the pair's diagrams are the days' own analyses (the refined day's full MPC), a screen titled as one
+    pair = done["summary"]["pair"]
+    for i, day in enumerate(pair["dates"]):
+        title = client.get(f"/api/v1/studies/{study['id']}/figures/pair-{i + 1}").json()["layout"]["title"]["text"]
+        assert f"{100 * pair['controllable_congestion'][i]:.0f} %" in title, title
+        assert ("screen ±" in title) == (rows[day]["fidelity"] == "screen"), title
 
     # the same days through `ccong study --screen --refine top:1`'s engine: the same rows, to the digit
     from ccong.study.refine import parse_refine, run_refined_study
@@ -622,6 +643,71 @@ def test_a_screened_study_refines_its_top_day_with_one_more_job(
     # deleting the study deletes its refined day's analysis too
     assert client.delete(f"/api/v1/studies/{study['id']}").status_code == 204
     assert client.get(f"/api/v1/analyses/{refined[0]['refined_analysis_id']}").status_code == 404
+
+
+def _chart_points(client: TestClient) -> dict[str, dict[str, Any]]:
+    """The agency's decision-chart points by analysis id: their trace's name and marker, y and hover text."""
+    out = {}
+    for t in client.get("/api/v1/decision-chart").json()["data"]:
+        if t.get("mode") != "markers+text":
+            continue
+        for i, analysis_id in enumerate(t.get("customdata") or []):
+            assert analysis_id not in out, f"{analysis_id} is drawn twice"
+            out[analysis_id] = {"name": t["name"], "symbol": t["marker"]["symbol"], "y": t["y"][i],
+                                "hovertext": (t.get("hovertext") or [""] * (i + 1))[i]}
+    return out
+
+
+def test_a_refined_days_jobs_count_against_the_agencys_quota(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path]
+) -> None:
+    """The refine pass makes its full-MPC jobs only when they all fit the agency's cap, as a submission's do
+    (else 429 with Retry-After): the study waits, screening, and is refined once enough analyses have ended;
+    its refined jobs then count against the cap as any queued analysis does."""
+    from ccong.api.services.study_refine import QuotaWait, refine_study
+    from ccong.db.repo import Repo
+
+    cap = api_settings.max_active_per_agency
+    options = {"analysis": {**OPTIONS["analysis"], "fidelity": "screen"}, "refine": "top:2"}
+    r = client.post("/api/v1/studies", files=[("days", zipped(days[d])) for d in ("2022-11-30", MILD.date)],
+                    data={"options": json.dumps(options)})
+    assert r.status_code == 202, r.text
+    study = r.json()
+    # the agency's other work: as many queued analyses as its cap, so that none is left once the screens end
+    with session_scope(api_settings.database_url) as s:
+        repo = Repo(s, agency[0])
+        row = repo.add_scenario("other work", "test", synthetic_bottleneck(5500, steps=30).model_dump(mode="json"),
+                                None)
+        others = [repo.add_analysis(row.id, OPTIONS["analysis"], f"other {i}", 1).id for i in range(cap)]
+    run_days(api_settings, study)  # the screens
+
+    def refine() -> list[str] | None:
+        with session_scope(api_settings.database_url) as s:
+            return refine_study(s, api_settings, study["id"], agency[0])
+
+    def cancel(n: int) -> None:
+        for analysis_id in others[:n]:
+            assert client.post(f"/api/v1/analyses/{analysis_id}/cancel").json()["status"] == "cancelled"
+        del others[:n]
+
+    for ended in (0, 1):  # the agency's cap, then one place: not enough for the two refined days' jobs
+        cancel(ended)
+        with pytest.raises(QuotaWait, match=f"the limit is {cap}"):
+            refine()
+        waiting = client.get(f"/api/v1/studies/{study['id']}").json()
+        assert waiting["status"] == "running" and waiting["summary"] is None, waiting
+        assert not any(d["refined_analysis_id"] for d in waiting["days"]), waiting["days"]
+    cancel(1)  # two places: the study is refined (here, or by the app's own pass meanwhile)
+    made = refine()
+    assert made is None or len(made) == 2
+    refined = _wait_refined(client, study["id"])
+    assert all(d["refined_status"] == "queued" for d in refined["days"]), refined["days"]
+    # the refined jobs hold the two places: the agency is at its cap again
+    r = client.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "steps": 30,
+                                              "options": OPTIONS["analysis"]})
+    assert r.status_code == 429 and f"has {cap} analyses queued or running" in r.json()["message"], r.text
+    cancel(len(others))
+    assert client.post(f"/api/v1/studies/{study['id']}/cancel").status_code == 200
 
 
 @pytest.mark.parametrize(("options", "words"), [
