@@ -19,7 +19,7 @@ from ccong.optimize.compiled import compiled, compiler
 def _window_value_and_gradient() -> tuple[ca.Function, list[np.ndarray]]:
     """The condensed window's TTS and its gradient (60 steps of the synthetic bottleneck in a jam), as CasADi
     interprets it, and a point to evaluate it at."""
-    from ccong.optimize.condensed import CONDENSED_EPS, _build
+    from ccong.optimize.condensed import CONDENSED_EPS, _build, fitted_values
 
     scenario = synthetic_bottleneck(5800, 240)
     p, k = scenario.params, 60
@@ -27,14 +27,15 @@ def _window_value_and_gradient() -> tuple[ca.Function, list[np.ndarray]]:
     z = ca.MX.sym("z", p.n_controlled, built.blocks)
     x0 = ca.MX.sym("x0", built.states.size1_in(0))
     ex = ca.MX.sym("E", *built.states.size_in(2))
-    cost = built.cost(x0, z, ex)
-    fn = ca.Function("test_window_fg", [ca.vec(z), x0, ex], [cost, ca.gradient(cost, ca.vec(z))])
+    fit = ca.MX.sym("fit", built.states.size1_in(3))
+    cost = built.cost(x0, z, ex, fit)
+    fn = ca.Function("test_window_fg", [ca.vec(z), x0, ex, fit], [cost, ca.gradient(cost, ca.vec(z))])
     start = simulate(p, scenario.initial_model_state, None, scenario.exogenous.window(0, 150)).state(150)
     exo = scenario.exogenous.window(150, k)
     e = np.column_stack([exo.demand, exo.rho_downstream, exo.ramp_inflow, exo.split_ratio, exo.ramp_demand]).T
     x = np.concatenate([start.rho, start.v, [start.w], np.asarray(start.ramp_queue, dtype=float)])
     zv = np.linspace(30.0, 130.0, p.n_controlled * built.blocks)
-    return fn, [zv, x, e]
+    return fn, [zv, x, e, fitted_values(p)]
 
 
 @pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")

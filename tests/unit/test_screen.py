@@ -152,27 +152,66 @@ def test_the_condensed_window_runs_metanets_step_and_its_cost_is_the_total_time_
     engine) and its objective is ``total_time_spent`` of them, to rounding, under a blocked plan."""
     from ccong.model.ops import Ops
     from ccong.model.simulate import simulate, total_time_spent
-    from ccong.optimize.condensed import CONDENSED_EPS, _build
+    from ccong.optimize.condensed import CONDENSED_EPS, _build, fitted_values
 
     scenario = synthetic_bottleneck(5500, STEPS)
     p, k, block = scenario.params, 60, 10
-    built = _build(p, AnalysisOptions(), k, block, CONDENSED_EPS, 5, "lbfgsb")
+    built = _build(p, AnalysisOptions(), k, block, CONDENSED_EPS, 5, "lbfgsb", k)
     start = simulate(p, scenario.initial_model_state, None, scenario.exogenous.window(0, 120)).state(120)
     exo = scenario.exogenous.window(120, k)
     z = np.linspace(40.0, 120.0, p.n_controlled * built.blocks).reshape(p.n_controlled, built.blocks)
     x0 = np.concatenate([start.rho, start.v, [start.w], np.asarray(start.ramp_queue, dtype=float)])
     e = np.column_stack([exo.demand, exo.rho_downstream, exo.ramp_inflow, exo.split_ratio, exo.ramp_demand]).T
+    fit = fitted_values(p)
     plan = {SPEED_LIMIT: np.repeat(z.T, block, axis=0)[:k]}
     traj = simulate(p, start, plan, exo, Ops(smooth=True, eps=CONDENSED_EPS))
-    states = np.asarray(built.states(x0, z, e))
+    states = np.asarray(built.states(x0, z, e, fit))
     assert np.allclose(states[:p.n].T, traj.rho[1:], rtol=1e-10, atol=1e-9)
     assert np.allclose(states[p.n:2 * p.n].T, traj.v[1:], rtol=1e-10, atol=1e-9)
-    cost = float(built.cost(x0, z, e))
+    cost = float(built.cost(x0, z, e, fit))
     assert cost == pytest.approx(float(total_time_spent(Ops(), p, traj)), rel=1e-10)
     # the bound-only window's L-BFGS-B reads the compiled value and gradient: the same TTS
     assert built.value_and_gradient is not None
-    value, _ = built.value_and_gradient(np.ravel(z, order="F"), x0, e)
+    value, _ = built.value_and_gradient(np.ravel(z, order="F"), x0, e, fit, np.ones(k))
     assert float(value) == pytest.approx(cost, rel=1e-13)
+
+
+def test_one_compiled_window_serves_every_window_length_and_every_calibrated_day_of_a_corridor() -> None:
+    """The fitted parameters are inputs and a shorter window is the horizon's window with its later steps
+    weighted 0: the same function gives each day's and each length's own TTS and gradient."""
+    from ccong.model.ops import Ops
+    from ccong.model.simulate import simulate, total_time_spent
+    from ccong.optimize.condensed import CONDENSED_EPS, _build, fitted_values
+
+    scenario = synthetic_bottleneck(5800, STEPS)
+    p, horizon, block = scenario.params, 60, 10
+    other_day = p.replace(tau_h=p.tau_h * 1.3, kappa=p.kappa * 0.8, rho_cr=np.asarray(p.rho_cr) * 1.05)
+    start = simulate(p, scenario.initial_model_state, None, scenario.exogenous.window(0, 150)).state(150)
+    x0 = np.concatenate([start.rho, start.v, [start.w], np.asarray(start.ramp_queue, dtype=float)])
+    functions, values = set(), []
+    for params in (p, other_day):
+        for k in (60, 22):
+            built = _build(params, AnalysisOptions(), k, block, CONDENSED_EPS, 5, "lbfgsb", horizon)
+            assert built.value_and_gradient is not None and built.horizon_blocks == 6
+            functions.add(id(built.value_and_gradient))
+            exo = scenario.exogenous.window(150, k)
+            e = np.column_stack([exo.demand, exo.rho_downstream, exo.ramp_inflow, exo.split_ratio, exo.ramp_demand]).T
+            z = np.linspace(40.0, 120.0, p.n_controlled * built.blocks).reshape(p.n_controlled, built.blocks)
+            traj = simulate(params, start, {SPEED_LIMIT: np.repeat(z.T, block, axis=0)[:k]}, exo,
+                            Ops(smooth=True, eps=CONDENSED_EPS))
+            # the horizon's window: this window's blocks, then fixed ones; its series held after step k
+            tail = np.tile(z[:, -1:], (1, 6 - built.blocks))
+            e_h = np.hstack([e, np.repeat(e[:, -1:], horizon - k, axis=1)])
+            weights = np.concatenate([np.ones(k), np.zeros(horizon - k)])
+            value, gradient = built.value_and_gradient(np.ravel(np.hstack([z, tail]), order="F"), x0, e_h,
+                                                        fitted_values(params), weights)
+            assert float(value) == pytest.approx(float(total_time_spent(Ops(), params, traj)), rel=1e-10)
+            own = float(built.cost(x0, z, e, fitted_values(params)))
+            assert float(value) == pytest.approx(own, rel=1e-12)
+            assert np.all(np.asarray(gradient).ravel()[z.size:] == 0.0)  # the fixed blocks after the window
+            values.append(float(value))
+    assert len(functions) == 1  # one function (compiled once) for both days and both lengths
+    assert abs(values[0] - values[2]) > 1e-3 * values[0]  # the other day's parameters change the TTS
 
 
 def test_a_screen_window_solves_from_the_start_that_spends_least_and_a_full_one_keeps_the_cascade_order() -> None:
@@ -199,20 +238,25 @@ def test_a_screen_window_solves_from_the_start_that_spends_least_and_a_full_one_
             from ccong.analysis.engine import make_solver
 
             solver = make_solver(options.backend, options.resolved_formulation)
-        tried: list[str] = []
-
-        class Recording:
-            """The real solver, noting which start each solve begins from."""
-
-            name, profile = solver.name, getattr(solver, "profile", None)
-
-            def solve(self, problem, start, limits):  # type: ignore[no-untyped-def]
-                tried.append(start.name)
-                return solver.solve(problem, start, limits)
-
-        _, record = _solve_window(problem, Recording(), previous, 30, options.starts, SolverLimits(), 0, None, None)
+        recording = _Recording(solver)
+        _, record = _solve_window(problem, recording, previous, 30, options.starts, SolverLimits(), 0, None, None)
+        tried = recording.tried
         assert record.succeeded
         if fidelity == "screen":
             assert tried == [min(values, key=values.__getitem__)] and tried[0] != "previous"
         else:
             assert tried[0] == "previous"
+
+
+class _Recording:
+    """A real window solver, noting which start each solve begins from."""
+
+    def __init__(self, solver: object) -> None:
+        self.solver = solver
+        self.name = getattr(solver, "name", "")
+        self.profile = getattr(solver, "profile", None)
+        self.tried: list[str] = []
+
+    def solve(self, problem, start, limits):  # type: ignore[no-untyped-def]
+        self.tried.append(start.name)
+        return self.solver.solve(problem, start, limits)  # type: ignore[attr-defined]

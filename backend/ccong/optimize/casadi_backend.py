@@ -93,12 +93,14 @@ def _objects(x: ca.SX) -> np.ndarray:
 
 
 def one_step_function(
-    params: Params, options: AnalysisOptions, eps: float, formulation: str, controls: list[WindowControl]
+    params: Params, options: AnalysisOptions, eps: float, formulation: str, controls: list[WindowControl],
+    extra_inputs: tuple[ca.SX, ...] = (),
 ) -> tuple[ca.Function, np.ndarray, np.ndarray, int]:
     """METANET's ``step`` traced once into a CasADi function of (state, decisions, pattern, exogenous
     inputs); it returns the next state and the formulation's rows (with their bounds), the speed limits'
     cap rows first (their count is returned for the binding-set multipliers). Windows of any length call
-    it per step, so the Python-level expression building happens once per scenario."""
+    it per step, so the Python-level expression building happens once per scenario. ``extra_inputs``: the
+    symbols of any symbolic entries of ``params`` (the screen's fitted parameters), last inputs."""
     n, r, m = params.n, params.n_ramps, params.n_controlled
     rho, v, w, wr = ca.SX.sym("rho", n), ca.SX.sym("v", n), ca.SX.sym("w"), ca.SX.sym("wr", r)
     decided = [ca.SX.sym(c.kind.key, c.size) for c in controls]
@@ -119,7 +121,7 @@ def one_step_function(
             n_cap = len(mine)
         rows += mine
     f = ca.Function(
-        "metanet_step", [rho, v, w, wr, *decided, bind, d, down, ramp, beta, rd],
+        "metanet_step", [rho, v, w, wr, *decided, bind, d, down, ramp, beta, rd, *extra_inputs],
         [ca.vertcat(*nxt.rho), ca.vertcat(*nxt.v), nxt.w, ca.vertcat(*nxt.ramp_queue) if r else ca.SX(0, 1),
          ca.vertcat(*[row[0] for row in rows]) if rows else ca.SX(0, 1)],
     )
