@@ -9,17 +9,20 @@ The members (``--days N``, default 100) are the 29 synthetic-bottleneck peaks 51
 density scaled and measurement noise (``tests/ccong_testkit/study_days.py``, the studies issue's generator:
 fixtures, never observations, each marked synthetic). With N below 100 the members keep that share: round(0.29 N)
 peaks spread over 5100..6500, the rest days. A day is calibrated, then analysed, as a study's day is
-(``ccong.study.run.compute_day``); a peak is its built-in scenario's analysis.
+(``ccong.study.run.compute_day``); a peak is its built-in scenario's analysis. Each generated day is calibrated
+once, first, on the same workers (its time printed on its own): both portfolios analyse the same calibrated
+models, as a planner's screen and full run of one study would (``ccong study --refine`` today calibrates a
+refined day again; that cost is the calibration's, not the screen's).
 
 Two portfolios run on the same ``--workers`` processes, one after the other:
 
 (a) screen, then refine: every member at ``fidelity: "screen"``, then the full MPC again on the members each
-    ``--refine`` rule chooses (``ccong.study.refine.select_refined``, the rule of ``ccong study --refine``; a
-    refined day is calibrated again, as ``ccong study`` does). The screen runs once; each rule's refinement
-    after it, its time counted with the screen's.
+    ``--refine`` rule chooses (``ccong.study.refine.select_refined``, the rule of ``ccong study --refine``).
+    The screen runs once; each rule's refinement after it, its time counted with the screen's.
 (b) the full MPC on every member.
 
-Printed: the wall and CPU time of each (CPU: the sum over members of their process's CPU seconds), how many
+Printed: the wall and CPU time of each (CPU: the sum over members of their process's CPU seconds, with the C
+compiler's the screen starts: the run begins with an empty cache of compiled window functions), how many
 members each rule refined, the screen's actual error against (b) (largest and mean |screen - full| CC,
 points), and whether any member's decision changed: the side of each CC threshold of the decision chart
 (``ccong.figures.CC_THRESHOLD``) its reported CC is on, under (a) against under (b); also its quadrant
@@ -41,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from timing import cpu_seconds, fresh_compile_cache
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -59,6 +63,7 @@ class Member:
     kind: str  # peak | day
     peak: float | None = None
     folder: str | None = None
+    params: str | None = None  # the day's calibrated parameters (phase 0)
 
 
 def members(n: int, steps: int | None, work: Path, seed: int) -> list[Member]:
@@ -90,7 +95,7 @@ def run_member(member: Member, fidelity: str, peak_steps: int, mpc: dict[str, An
     from ccong.analysis.options import AnalysisOptions
 
     options = AnalysisOptions(fidelity=fidelity, **mpc)  # type: ignore[arg-type]
-    wall0, cpu0 = time.perf_counter(), time.process_time()
+    wall0, cpu0 = time.perf_counter(), cpu_seconds()
     if member.kind == "peak":
         from ccong.analysis.engine import run_analysis
         from ccong.builtin import builtin_scenario
@@ -102,14 +107,44 @@ def run_member(member: Member, fidelity: str, peak_steps: int, mpc: dict[str, An
 
         assert member.folder is not None
         with tempfile.TemporaryDirectory(prefix="bench-portfolio-") as tmp:
-            summary = compute_day(load_observed(Path(member.folder)), None, StudyOptions(analysis=options),
+            summary = compute_day(load_observed(Path(member.folder)), member.params, StudyOptions(analysis=options),
                                   Path(tmp)).result.summary
     return {"label": member.label, "date": member.label, "fidelity": fidelity,
             "controllable_congestion": float(summary["controllable_congestion"]),
             "delay_per_vehicle_min": float(summary["delay_per_vehicle_min"]),
             "congested": bool(summary.get("congested")), "flags": [],
             "screen_error_points": summary.get("screen_error_points"),
-            "wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0}
+            "wall_s": time.perf_counter() - wall0, "cpu_s": cpu_seconds() - cpu0}
+
+
+def calibrate_member(member: Member) -> tuple[Member, float, float]:
+    """A generated day calibrated (the study's default calibration), its parameters saved beside it."""
+    import dataclasses
+
+    from ccong.calibration.fit import calibrate
+    from ccong.io.observed import load_observed
+    from ccong.io.params import save_params
+    from ccong.study.run import StudyOptions
+
+    assert member.folder is not None
+    wall0, cpu0 = time.perf_counter(), cpu_seconds()
+    fitted = calibrate(load_observed(Path(member.folder)), StudyOptions().calibration)
+    path = Path(member.folder) / "params.json"
+    save_params(fitted.params, path)
+    return dataclasses.replace(member, params=str(path)), time.perf_counter() - wall0, cpu_seconds() - cpu0
+
+
+def calibrate_all(portfolio: list[Member], workers: int) -> tuple[list[Member], float, float]:
+    """Phase 0: every generated day calibrated once on ``workers`` processes; the members with their
+    parameters, the wall and the CPU seconds."""
+    t0 = time.perf_counter()
+    days = [i for i, m in enumerate(portfolio) if m.kind == "day"]
+    out, cpu = list(portfolio), 0.0
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, (member, wall, c) in zip(days, pool.map(calibrate_member, [portfolio[i] for i in days]), strict=True):
+            out[i], cpu = member, cpu + c
+            print(f"  [calibrate] {member.label:26s} {wall:6.1f} s", file=sys.stderr, flush=True)
+    return out, time.perf_counter() - t0, cpu
 
 
 def run_all(chosen: list[Member], fidelity: str, workers: int, peak_steps: int, mpc: dict[str, Any],
@@ -167,11 +202,13 @@ def main() -> None:
     if args.days < 1 or args.workers < 1:
         raise SystemExit("--days and --workers must be at least 1")
     mpc = {k: v for k, v in (("np", args.np), ("nc", args.nc)) if v is not None}
+    compile_cache = fresh_compile_cache(keep=False)
     with tempfile.TemporaryDirectory(prefix="bench-portfolio-") as scratch:
         portfolio = members(args.days, args.steps, Path(scratch), args.seed)
         print(f"{len(portfolio)} members: {sum(m.kind == 'peak' for m in portfolio)} peaks, "
-              f"{sum(m.kind == 'day' for m in portfolio)} synthetic I-24-like days; {args.workers} workers",
-              file=sys.stderr, flush=True)
+              f"{sum(m.kind == 'day' for m in portfolio)} synthetic I-24-like days; {args.workers} workers; "
+              f"compiled window functions in {compile_cache}", file=sys.stderr, flush=True)
+        portfolio, calibration_wall, calibration_cpu = calibrate_all(portfolio, args.workers)
         screened, screen_wall = run_all(portfolio, "screen", args.workers, args.peak_steps, mpc, "screen")
         error_points = screen_error_of([{"summary": r} for r in screened])
         refinements = []
@@ -190,6 +227,8 @@ def main() -> None:
         "synthetic_days": sum(m.kind == "day" for m in portfolio), "workers": args.workers,
         "day_steps": args.steps, "peak_steps": args.peak_steps, "mpc": mpc or "engine defaults",
         "cpus": os.cpu_count(), "load_before": os.getloadavg()[0],
+        "calibration": {"days": sum(m.kind == "day" for m in portfolio), "wall_s": round(calibration_wall, 1),
+                        "cpu_s": round(calibration_cpu, 1), "note": "once per generated day, shared by (a) and (b)"},
         "screen": {"wall_s": round(screen_wall, 1), "cpu_s": round(cpu(screened), 1),
                    "stated_error_points": error_points,
                    "actual_error_points": {"max": round(max(errors), 3) if errors else None,
@@ -225,6 +264,8 @@ def main() -> None:
         return
     print(f"{out['members']} corridor-days ({out['peaks']} synthetic-bottleneck peaks, {out['synthetic_days']} "
           f"synthetic I-24-like days), {args.workers} workers, {os.cpu_count()} CPUs")
+    print(f"    calibration (shared): wall {calibration_wall:8.1f} s  CPU {calibration_cpu:8.1f} s  "
+          f"({out['calibration']['days']} generated days, once each)")
     print(f"(b) full MPC on all:     wall {out['full']['wall_s']:8.1f} s  CPU {out['full']['cpu_s']:8.1f} s")
     print(f"    screen of all:       wall {out['screen']['wall_s']:8.1f} s  CPU {out['screen']['cpu_s']:8.1f} s  "
           f"screen error vs full: max {out['screen']['actual_error_points']['max']} mean "

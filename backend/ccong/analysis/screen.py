@@ -107,10 +107,41 @@ def screen_solver(options: AnalysisOptions, method: str | None = None) -> Callab
     the analysis's own backend (the multiple-shooting windows)."""
     if screen_windows(options, method) != "condensed":
         return None
-    from ccong.optimize.condensed import CondensedWindowSolver, block_steps_for
+    from ccong.optimize.condensed import CondensedWindowSolver, block_steps_for, one_blas_thread
 
+    one_blas_thread()  # before the analysis's first simulation: no BLAS thread spins beside the screen
     block = block_steps_for(options, options.horizons[1])
     return lambda formulation: CondensedWindowSolver(block)
+
+
+def prepare_screen(scenario: Scenario, options: AnalysisOptions) -> int:
+    """Build the screen's window functions for every candidate MPC of an analysis of ``scenario`` (compiled
+    where a C compiler is at hand, ``ccong.optimize.compiled``), before its first window; returns how many
+    were built. The functions depend on the corridor's structure, not on its fitted parameters or demand,
+    so a worker that prepares a corridor once screens all its days without compiling; the benchmark
+    prepares each corridor apart, to report that one-off cost on its own line."""
+    from ccong.analysis.candidate_plans import candidate_specs
+    from ccong.optimize.window import WindowProblem
+
+    options = options.model_copy(update={"fidelity": "screen"})
+    built = 0
+    for spec in candidate_specs(options):
+        if not spec.interventions:
+            continue
+        run = screen_options(options.model_copy(update={"interventions": list(spec.interventions),
+                                                        "measure": spec.measure}))
+        make = screen_solver(run)
+        if make is None:  # multiple-shooting windows: nothing to compile
+            continue
+        solver = make(run.resolved_formulation)
+        k = min(run.horizons[0], scenario.steps)
+        problem = WindowProblem(scenario.params, scenario.initial_model_state, scenario.exogenous.window(0, k), 0,
+                                None, run)
+        prepare = getattr(solver, "prepare", None)
+        if prepare is not None:
+            prepare(problem)
+            built += 1
+    return built
 
 
 def screen_summary(options: AnalysisOptions, method: str | None = None) -> dict[str, Any]:

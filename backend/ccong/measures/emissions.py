@@ -360,6 +360,19 @@ def freeflow_emissions(p: Params, exo: Exogenous) -> dict[str, float]:
 
 def eco_speed(sp: Species, v_max_kmh: float, resolution_kmh: float = 0.25) -> float:
     """The constant speed in (0, v_max] at which one vehicle emits the least of ``sp`` per km, km/h."""
+    if VT_MICRO.get(sp.key) is sp:
+        return _eco_speed_of(sp.key, float(v_max_kmh), float(resolution_kmh))
+    return _eco_speed_search(sp, v_max_kmh, resolution_kmh)
+
+
+@functools.lru_cache(maxsize=1024)
+def _eco_speed_of(key: str, v_max_kmh: float, resolution_kmh: float) -> float:
+    """``eco_speed`` of a VT-micro species, cached: every analysis asks for it per segment and species
+    (the emission floors of the uncontrolled, controlled and candidate runs), a search over a speed grid."""
+    return _eco_speed_search(VT_MICRO[key], v_max_kmh, resolution_kmh)
+
+
+def _eco_speed_search(sp: Species, v_max_kmh: float, resolution_kmh: float) -> float:
     v = np.arange(resolution_kmh, min(v_max_kmh, V_MAX_KMH) + resolution_kmh / 2, resolution_kmh)
     per_km = np.exp(log_rate(EXACT, sp, v, np.zeros_like(v))) / v
     return float(v[int(np.argmin(per_km))])

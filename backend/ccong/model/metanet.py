@@ -208,11 +208,13 @@ def _with_ramps(ops: Ops, p: Params, direct: Any, served: list[Any]) -> Any:
     """Per-segment on-ramp inflow: the fixed series plus what each queued ramp serves at its segment."""
     if not served:
         return direct
-    parts = [direct[i] for i in range(p.n)]
+    # a copy with the served flows added in place (float or object arrays alike): concatenating n scalar
+    # parts per step was most of the exact plant's time on a corridor with queued ramps
+    out = direct.copy() if isinstance(direct, np.ndarray) else np.array(list(direct), dtype=object)
     for j, flow in enumerate(served):
         seg = int(p.ramp_segment[j])
-        parts[seg] = parts[seg] + flow
-    return ops.concat(*parts)
+        out[seg] = out[seg] + flow
+    return out
 
 
 def step(

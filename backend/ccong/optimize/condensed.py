@@ -217,7 +217,7 @@ def _build(p: Params, options: AnalysisOptions, k: int, block: int, eps: float, 
 _BLAS_LIMITED: list[Any] = []
 
 
-def _one_blas_thread() -> None:
+def one_blas_thread() -> None:
     """scipy's and numpy's BLAS on one thread in this process, once: L-BFGS-B's vector operations are tiny,
     and OpenBLAS's threads only spun another core and changed the summation order (CC 54.2923 % against
     54.2856 % on one thread at peak 5500), so a result must not depend on the machine's core count."""
@@ -230,7 +230,7 @@ def _lbfgsb(fg: Callable[[np.ndarray], tuple[Any, Any]], z0: np.ndarray, lo: np.
     """A bound-only window by scipy's L-BFGS-B on the compiled value and gradient ``fg(z)``. Returns the
     point, its (smoothed) TTS and IPOPT-like stats. L-BFGS-B never returns a point worse than its start; a stop
     by its iteration budget or in a line search is ``LBFGSB_STOPPED`` (judged like any plan by the MPC driver)."""
-    _one_blas_thread()
+    one_blas_thread()
 
     def value_and_gradient(z: np.ndarray) -> tuple[float, np.ndarray]:
         f, g = fg(z)
@@ -270,6 +270,12 @@ class CondensedWindowSolver:
         self.max_iter = max_iter
         self.optimizer = optimizer
         self.lbfgsb_iter = lbfgsb_iter
+        if optimizer == "lbfgsb":
+            one_blas_thread()
+
+    def prepare(self, problem: WindowProblem) -> None:
+        """Build (and compile) the window functions of ``problem``'s corridor and length ahead of a solve."""
+        self._built(problem)
 
     def _built(self, problem: WindowProblem) -> _Built:
         opts = problem.options
