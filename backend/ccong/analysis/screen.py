@@ -3,8 +3,9 @@
 The screen is the same receding-horizon MPC on the same exact model with longer horizons, Np x 1.5 and
 Nc = Np / 2 (Np 60, Nc 30 by default: 24 windows where the full MPC solves 144), and cheaper windows: for the
 delay measure each window is the condensed NLP of :mod:`ccong.optimize.condensed` (single shooting over
-100 s control blocks, a limited-memory Hessian, the smoothed minimum at eps 1 instead of the paper's 1e-4,
-the better of two successful starts), instead of the multiple-shooting NLP with the exact Hessian that the
+100 s control blocks, the smoothed minimum at eps 1 instead of the paper's 1e-4, solved from the one start
+plan that spends least: by L-BFGS-B on the compiled window function where the window has bounds only, by
+IPOPT with a limited-memory Hessian under posting rules or ramp queue limits), instead of the multiple-shooting NLP with the exact Hessian that the
 full MPC solves (``SCREEN_WINDOWS``; "multiple-shooting" is the screen before the condensed one, and the
 screen of other measures). Its plan is applied and re-simulated on the exact model by the engine as every
 plan is, so a screened controllable congestion is achievable, only possibly lower than the full MPC's; the

@@ -3,9 +3,10 @@
 The multiple-shooting NLP of ``casadi_backend`` makes every state of the window a variable, solved with the
 exact Hessian; this one keeps only the controls as variables, held over blocks of ``block_steps`` steps
 aligned to the global step count, and runs METANET's ``step`` (the same one, smoothed by the symbolic ops)
-forward inside the objective, so a window is a problem of a few hundred bounded variables, solved by IPOPT
-with a limited-memory Hessian (L-BFGS). Each evaluation is one forward run of the window (and its adjoint),
-no factorisation of a large KKT matrix.
+forward inside the objective, so a window is a problem of a few hundred bounded variables. Where it has
+bounds only (no posting rule rows, no ramp queue limit) scipy's L-BFGS-B solves it on the window's value and
+gradient compiled to machine code (``ccong.optimize.compiled``); otherwise IPOPT with a limited-memory Hessian.
+Each evaluation is one forward run of the window (and its adjoint), no factorisation of a large KKT matrix.
 
 What it gives up: the blocks post a limit for ``block_steps`` steps at a time (a hold of the screen's own,
 whole multiples of the analysis's hold, so a hold is obeyed by construction), and L-BFGS stops near, not
