@@ -70,3 +70,35 @@ def test_contradictory_setting_is_rejected_before_any_solve() -> None:
     assert proc.returncode == 2
     assert "min_speed_limit_kmh" in proc.stderr and "0..150" in proc.stderr
     assert proc.stdout == ""
+
+
+def test_a_temporal_bound_raises_the_default_prediction_horizon_to_its_ramp() -> None:
+    """A limit needs (150 - U_min) / S_temp steps to come down under a temporal bound; the default Np covers
+    that (at most TEMPORAL_NP_MAX), an explicit np wins with a note, and a bound that ramps within 40 steps
+    keeps the paper's (40, 5)."""
+    from ccong.analysis.options import TEMPORAL_NP_MAX, temporal_ramp_steps
+
+    def opts(np_: int | None = None, **c: float) -> AnalysisOptions:
+        return AnalysisOptions(np=np_, constraints=ConstraintOptions(**c))
+
+    assert temporal_ramp_steps(ConstraintOptions(max_temporal_step_kmh=2.0)) == 75
+    assert temporal_ramp_steps(ConstraintOptions(max_temporal_step_kmh=2.0, min_speed_limit_kmh=30.0)) == 60
+    assert temporal_ramp_steps(ConstraintOptions()) is None
+    assert opts().horizons == (40, 5) and opts().horizon_notes() == []
+    assert opts(max_temporal_step_kmh=5.0).horizons == (40, 5)  # 30 steps: within the paper's horizon
+    raised = opts(max_temporal_step_kmh=2.0)
+    assert raised.horizons == (75, 5) and raised.paper_horizons == (40, 5)
+    assert "75 steps" in raised.horizon_notes()[0]
+    assert opts(max_temporal_step_kmh=0.5).horizons == (TEMPORAL_NP_MAX, 5)
+    assert "capped" in opts(max_temporal_step_kmh=0.5).horizon_notes()[0]
+    # with a hold H the horizon stays whole hold blocks (the paper's default is 2H, H)
+    assert opts(max_temporal_step_kmh=2.0, hold_steps=6).horizons == (78, 6)
+    explicit = opts(40, max_temporal_step_kmh=2.0)
+    assert explicit.horizons == (40, 5) and "shorter than the 75 steps" in explicit.horizon_notes()[0]
+
+
+def test_a_result_says_when_a_temporal_bound_raised_its_horizon(jammed_scenario: Scenario) -> None:
+    result = run_analysis(jammed_scenario, AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=2.0)))
+    assert result.summary["np"] == 75
+    assert any("prediction horizon is 75 steps" in w for w in result.summary["warnings"])
+    assert np.abs(np.diff(result.fields["speed_limits"], axis=0)).max() <= 2.0 + 1e-4

@@ -80,6 +80,7 @@ def run_analysis(
     notes = scenario.stability_warnings()
     for msg in notes:
         warnings.warn(msg, stacklevel=2)
+    notes += options.horizon_notes()
     n_p, n_c = options.horizons
     uncontrolled = simulate_plan(scenario, None)
     deadline = time.monotonic() + options.max_total_s if options.max_total_s else None

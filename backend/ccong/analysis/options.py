@@ -24,6 +24,21 @@ from ccong.interventions.ramp_metering import RampMeteringOptions
 from ccong.interventions.speed_limits import SPEED_LIMIT_MAX_KMH, ConstraintOptions
 from ccong.units import KM_PER_MI
 
+#: the longest prediction horizon a temporal bound raises the default to, steps (20 min of 10 s steps)
+TEMPORAL_NP_MAX = 120
+
+
+def temporal_ramp_steps(c: ConstraintOptions) -> int | None:
+    """Steps a limit needs under the temporal bound (``max_temporal_step_kmh`` per step) to come down from no
+    limit to the minimum limit; None without a temporal bound. A window shorter than this cannot see the gain
+    of starting the ramp: at 2 km/h per step the full MPC with the paper's Np 40 left the synthetic bottleneck
+    at peak 5500 uncontrolled (CC 0.07 %), with Np 60 it reached 54.59 % (docs/results/screen.md)."""
+    step = c.max_temporal_step_kmh
+    if not step:
+        return None
+    return int(np.ceil((SPEED_LIMIT_MAX_KMH - c.min_speed_limit_kmh) / step - 1e-9))
+
+
 #: IPOPT iterations per window (the paper's limit)
 MAX_ITER = 40_000
 #: IPOPT CPU seconds per window
@@ -214,12 +229,42 @@ class _AnalysisOptions(BaseModel):
 
     @property
     def horizons(self) -> tuple[int, int]:
-        """(Np, Nc): explicit values win; with a hold length H they default to (2H, H) as in the paper."""
+        """(Np, Nc): explicit values win; with a hold length H they default to (2H, H) as in the paper; under a
+        temporal bound the default Np covers the limits' ramp (``temporal_ramp_steps``, at most
+        ``TEMPORAL_NP_MAX``), Nc keeps its default."""
+        n_p, n_c = self.paper_horizons
+        if self.np is None:
+            ramp = temporal_ramp_steps(self.constraints)
+            if ramp is not None and ramp > n_p:
+                n_p = min(TEMPORAL_NP_MAX, ramp)
+                if hold := self.constraints.hold_steps:  # whole hold blocks, as 2H is
+                    n_p = max(2 * hold, -(-n_p // hold) * hold)
+        return n_p, n_c
+
+    @property
+    def paper_horizons(self) -> tuple[int, int]:
+        """(Np, Nc) before a temporal bound's ramp raises Np: explicit values, else (2H, H) with a hold length
+        H, else the paper's (40, 5)."""
         hold = self.constraints.hold_steps
         np_default, nc_default = (2 * hold, hold) if hold else (40, 5)
         n_p = self.np if self.np is not None else np_default
         n_c = self.nc if self.nc is not None else min(nc_default, n_p)
         return n_p, n_c
+
+    def horizon_notes(self) -> list[str]:
+        """What a result says about its prediction horizon under a temporal bound."""
+        ramp = temporal_ramp_steps(self.constraints)
+        n_p = self.horizons[0]
+        if ramp is None or ramp <= self.paper_horizons[0]:
+            return []
+        if self.np is None:
+            capped = f" (capped at {TEMPORAL_NP_MAX})" if ramp > TEMPORAL_NP_MAX else ""
+            return [f"the prediction horizon is {n_p} steps, not {self.paper_horizons[0]}: a limit needs {ramp} steps "
+                    f"to ramp from {SPEED_LIMIT_MAX_KMH:g} km/h down to the minimum limit under the temporal bound, "
+                    f"and a shorter horizon cannot see the gain of starting that ramp{capped}"]
+        return [f"np = {n_p} is shorter than the {ramp} steps a limit needs to ramp from {SPEED_LIMIT_MAX_KMH:g} km/h "
+                "down to the minimum limit under the temporal bound: the MPC may not see the gain of starting that "
+                "ramp (leave np unset for a horizon that covers it)"]
 
     @model_validator(mode="after")
     def _horizons(self) -> _AnalysisOptions:

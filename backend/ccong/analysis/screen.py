@@ -60,10 +60,11 @@ SCREEN_NC_SHARE = 0.5
 
 
 def screen_horizons(options: AnalysisOptions) -> tuple[int, int]:
-    """(Np, Nc) of the screen: Np x 1.5 and Nc = max(Nc, that Np / 2); with a hold length H, Nc a multiple of
-    H (a window applies whole hold blocks, as in the full MPC)."""
-    n_p, n_c = options.horizons
-    n_p = min(400, int(round(SCREEN_NP_FACTOR * n_p)))
+    """(Np, Nc) of the screen: Np x 1.5 (at least the full MPC's, which a temporal bound's ramp may raise) and
+    Nc = max(Nc, that Np / 2); with a hold length H, Nc a multiple of H (a window applies whole hold blocks, as in
+    the full MPC)."""
+    n_p, n_c = options.paper_horizons
+    n_p = min(400, max(int(round(SCREEN_NP_FACTOR * n_p)), options.horizons[0]))
     nc = max(n_c, int(SCREEN_NC_SHARE * n_p))
     hold = options.constraints.hold_steps
     if hold:

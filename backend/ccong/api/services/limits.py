@@ -50,9 +50,14 @@ def check_options(settings: Settings, options: AnalysisOptions, prefix: str = "o
     hold = options.constraints.hold_steps
     np_field = f"{prefix}.np" if options.np is not None or hold is None else f"{prefix}.constraints.hold_steps"
     nc_field = f"{prefix}.nc" if options.nc is not None or hold is None else f"{prefix}.constraints.hold_steps"
+    ramp_raised = options.np is None and n_p > options.paper_horizons[0]
+    if ramp_raised:  # the default Np covers the temporal bound's ramp
+        np_field = f"{prefix}.constraints.max_temporal_step_kmh"
     if n_p > settings.max_np:
+        hint = (" (the temporal bound's ramp sets it: give a larger max_temporal_step_kmh, or np explicitly)"
+                if ramp_raised else "")
         raise ApiError(422, f"{np_field}: the prediction horizon is {n_p} steps; the limit is {settings.max_np} "
-                       "(CCONG_MAX_NP)", np_field)
+                       f"(CCONG_MAX_NP){hint}", np_field)
     if n_c > settings.max_nc:
         raise ApiError(422, f"{nc_field}: the control horizon is {n_c} steps; the limit is {settings.max_nc} "
                        "(CCONG_MAX_NC)", nc_field)
