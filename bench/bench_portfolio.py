@@ -195,6 +195,8 @@ def main() -> None:
     ap.add_argument("--nc", type=int, default=None, help="MPC control horizon (default: the engine's)")
     ap.add_argument("--seed", type=int, default=30, help="the generated days' seed")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--save", default=None, help="write every member's screened and full row to this JSON")
+    ap.add_argument("--keep", default=None, help="keep the generated days and their parameters in this folder")
     args = ap.parse_args()
     from ccong.study.refine import parse_refine, screen_error_of, select_refined
 
@@ -203,7 +205,8 @@ def main() -> None:
         raise SystemExit("--days and --workers must be at least 1")
     mpc = {k: v for k, v in (("np", args.np), ("nc", args.nc)) if v is not None}
     compile_cache = fresh_compile_cache(keep=False)
-    with tempfile.TemporaryDirectory(prefix="bench-portfolio-") as scratch:
+    with tempfile.TemporaryDirectory(prefix="bench-portfolio-") as tmp:
+        scratch = args.keep or tmp
         portfolio = members(args.days, args.steps, Path(scratch), args.seed)
         print(f"{len(portfolio)} members: {sum(m.kind == 'peak' for m in portfolio)} peaks, "
               f"{sum(m.kind == 'day' for m in portfolio)} synthetic I-24-like days; {args.workers} workers; "
@@ -259,6 +262,10 @@ def main() -> None:
             "speedup_cpu": round(cpu(full) / total_cpu, 2) if total_cpu > 0 else None,
             "decisions_changed": len(changed_side), "changed": changed_side,
             "quadrants_changed": len(changed_quadrant)})
+    if args.save:
+        Path(args.save).write_text(json.dumps([
+            {"member": m.label, "folder": m.folder, "params": m.params, "screen": s, "full": f}
+            for m, s, f in zip(portfolio, screened, full, strict=True)], indent=1, default=float))
     if args.json:
         print(json.dumps(out, default=float))
         return

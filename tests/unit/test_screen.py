@@ -138,10 +138,11 @@ def test_the_condensed_lever_controls_a_short_jam_and_obeys_the_posting_rules() 
 def test_condensed_blocks_are_whole_hold_blocks_that_divide_the_control_horizon() -> None:
     from ccong.optimize.condensed import block_steps_for
 
-    assert block_steps_for(AnalysisOptions(), 30) == 10
+    assert block_steps_for(AnalysisOptions(), 30) == 5
+    assert block_steps_for(AnalysisOptions(), 32) == 4  # the largest block up to 5 that divides Nc
     assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=6)), 30) == 6
-    assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=4)), 32) == 8
-    assert block_steps_for(AnalysisOptions(), 25) == 5
+    assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=4)), 32) == 4
+    assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(hold_steps=10)), 30) == 10
     # a temporal bound limits each change: blocks of one hold block, or of one step
     assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=2.0)), 30) == 1
     assert block_steps_for(AnalysisOptions(constraints=ConstraintOptions(max_temporal_step_kmh=2.0, hold_steps=6)), 30) == 6

@@ -45,10 +45,13 @@ from ccong.optimize.formulation import free_speed
 from ccong.optimize.window import WindowProblem, WindowSolution, WindowStart, ipopt_solution
 from ccong.optimize.window_controls import WindowControl, max_ramp_queue, window_controls
 
-#: the screen's control block, steps (100 s at 10 s steps): measured on the synthetic bottleneck at peak
-#: 5500 with Np 60 / Nc 30, blocks of 10 steps reached CC 54.10 % against 53.66 % with blocks of 5 in
-#: the same iteration budget (fewer, better-scaled variables for L-BFGS); docs/results/screen.md
-BLOCK_STEPS = 10
+#: the screen's control block, steps (50 s at 10 s steps). Measured with the L-BFGS-B windows (2026-12-24, Np 60 /
+#: Nc 30), CC against the full MPC: blocks of 5 on I-24 11/30 -0.77 points (10: -1.44, 2: -0.40), on the three
+#: generated I-24-like days the screen missed most with 10 (-2.49, -2.36, -2.27) -1.89, -1.60, -0.98 (2: -0.84,
+#: -1.27, -1.66), the peaks 5100/5500/6000/6500 +0.17/+0.05/+0.08/-0.33 (10: +0.14/-0.08/-0.09/+0.09), at about
+#: the cost of 10 (2: 15-20 % more). With IPOPT's limited-memory windows 10 had been better (peak 5500: 54.10
+#: against 53.66 % with 5); docs/results/screen.md
+BLOCK_STEPS = 5
 #: L-BFGS iterations per window solve (measured at peaks 5100 and 6500: 50 kept CC within 0.1 points of
 #: 100 iterations; 30 lost 47 points at 6500); the window's point at the budget is judged like any plan
 MAX_ITER = 50
