@@ -21,7 +21,7 @@ from ccong.analysis.result import BudgetExceeded, Cancelled, Progress
 from ccong.interventions import interventions_of
 from ccong.model.metanet import SPEED_LIMIT, Params, State
 from ccong.model.ops import EXACT
-from ccong.model.simulate import Exogenous, simulate
+from ccong.model.simulate import Exogenous, Trajectory, simulate
 from ccong.optimize.feasibility import Plan, feasible_plan, plan_violates
 from ccong.optimize.formulation import free_speed
 from ccong.optimize.ipopt import SCREENS_FREE_FLOW, solver_profile
@@ -33,7 +33,6 @@ from ccong.optimize.window import (
     WindowSolver,
     WindowStart,
     objective_of,
-    window_objective_exact,
 )
 
 #: a solved plan counts as a success when its exact window objective is within this share of the best
@@ -174,13 +173,15 @@ def run_mpc(
                 "raise max_total_s, or shorten the period or the prediction horizon")
         problem = WindowProblem(p, state, exo.window(t_k, k), t_k, before, options)
         rest = exo.window(t_k, steps - t_k) if rollout else None
+        exact = _ExactValues(problem)
         plan, record = _solve_window(problem, solver, previous, n_c, starts, limits, index, first_start_hook,
-                                     deadline, relaxed_solver, rest)
+                                     deadline, relaxed_solver, rest, exact)
         n_apply = min(n_c, k)
         now = {name: values[:n_apply] for name, values in plan.items()}
         for name, values in now.items():
             applied[name][t_k : t_k + n_apply] = values
-        plant = simulate(p, state, now, exo.window(t_k, n_apply))
+        judged = exact.trajectory(plan)  # the plan's steps from this state, simulated when it was judged
+        plant = _head(judged, n_apply) if judged is not None else simulate(p, state, now, exo.window(t_k, n_apply))
         record.active_share = _active_share(p, plant.rho[:-1], now)
         state = plant.state(n_apply)
         previous, before = plan, {name: values[n_apply - 1] for name, values in plan.items()}
@@ -202,11 +203,14 @@ def _solve_window(
     deadline: float | None,
     relaxed_solver: WindowSolver | None = None,
     rest: Exogenous | None = None,
+    exact: _ExactValues | None = None,
 ) -> tuple[Plan, WindowRecord]:
     """Solve one window down the cascade; return the plan to apply and the window's record. ``rest``: the
-    series from the window's start to the period's end, for the rollout check (``run_mpc(rollout=True)``)."""
+    series from the window's start to the period's end, for the rollout check (``run_mpc(rollout=True)``);
+    ``exact``: where the window's plans are judged on the exact model (its trajectories kept)."""
+    exact = exact if exact is not None else _ExactValues(problem)
     if screens_free_flow(solver, problem):
-        screened = _free_flow_record(problem, index)
+        screened = _free_flow_record(problem, index, exact)
         if screened is not None:
             return screened
     candidates = list(cascade(problem, previous, n_c))
@@ -221,7 +225,7 @@ def _solve_window(
     # every start is itself a plan the plant could follow (no limits among them): a solution counts as
     # a success only if it beats the best of them, so a solver resting in the flat no-control region
     # or in a worse local optimum never passes for an answer
-    start_plans = {s.name: (window_objective_exact(problem, s.plan), not plan_violates(problem, s.plan)) for s in candidates}
+    start_plans = {s.name: (exact(s.plan), not plan_violates(problem, s.plan)) for s in candidates}
     best = _best_start(candidates, start_plans)
     bar = best.value
     if problem.options.fidelity == "screen":
@@ -231,7 +235,7 @@ def _solve_window(
     best_converged = np.inf  # the exact value of the best plan a converged solve gave
     for start in candidates:
         sol = solver.solve(problem, start, limits)
-        value = window_objective_exact(problem, sol.plan) if sol.finite else np.inf
+        value = exact(sol.plan) if sol.finite else np.inf
         feasible = bool(np.isfinite(value)) and not plan_violates(problem, sol.plan)
         success = sol.converged and feasible and value <= bar * (1 + TTS_RELATIVE_TOLERANCE)
         if sol.converged and feasible:
@@ -315,13 +319,54 @@ def free_flow_window(problem: WindowProblem, plan: Plan) -> tuple[bool, float, f
     return ratio < 1.0 and queues <= FREE_FLOW_QUEUE_VEH and bool(np.isfinite(tts)), ratio, tts
 
 
-def _free_flow_record(problem: WindowProblem, index: int) -> tuple[Plan, WindowRecord] | None:
-    """The least-control plan and its record, without a solve, when the window stays in free flow under it."""
+def _head(traj: Trajectory, steps: int) -> Trajectory:
+    """The first ``steps`` steps of a trajectory (states 0..steps)."""
+    return Trajectory(rho=traj.rho[:steps + 1], v=traj.v[:steps + 1], w=traj.w[:steps + 1], q=traj.q[:steps],
+                      q_origin=traj.q_origin[:steps], ramp_queue=traj.ramp_queue[:steps + 1], q_ramp=traj.q_ramp[:steps])
+
+
+class _ExactValues:
+    """A window's objective on the exact model per plan, each distinct plan simulated once: the cascade's cold
+    start is its least-control start again, and the free-flow check has simulated that plan already."""
+
+    def __init__(self, problem: WindowProblem) -> None:
+        self.problem = problem
+        self._seen: dict[tuple[Any, ...], tuple[float, Trajectory | None]] = {}
+
+    @staticmethod
+    def _key(plan: Plan) -> tuple[Any, ...]:
+        return tuple((name, values.shape, np.ascontiguousarray(values, dtype=float).tobytes())
+                     for name, values in sorted(plan.items()))
+
+    def __call__(self, plan: Plan) -> float:
+        """``window_objective_exact(problem, plan)``, simulated once per distinct plan."""
+        key = self._key(plan)
+        if key not in self._seen:
+            p = self.problem
+            traj = simulate(p.params, p.start, plan, p.exo)
+            self._seen[key] = (float(objective_of(p).value(EXACT, p.params, traj)), traj)
+        return self._seen[key][0]
+
+    def remember(self, plan: Plan, value: float) -> None:
+        self._seen.setdefault(self._key(plan), (value, None))
+
+    def trajectory(self, plan: Plan) -> Trajectory | None:
+        """The exact trajectory of a plan judged here (None where it was not simulated here)."""
+        seen = self._seen.get(self._key(plan))
+        return seen[1] if seen is not None else None
+
+
+def _free_flow_record(problem: WindowProblem, index: int,
+                      exact: _ExactValues | None = None) -> tuple[Plan, WindowRecord] | None:
+    """The least-control plan and its record, without a solve, when the window stays in free flow under it
+    (``exact`` keeps the plan's exact value for the window's starts when it does not)."""
     t0 = time.perf_counter()
     plan = feasible_plan(problem, problem.no_control())
     if rules_shape_least_control(problem, plan):
         return None
     free, ratio, tts = free_flow_window(problem, plan)
+    if exact is not None:
+        exact.remember(plan, tts)
     if not free:
         return None
     seconds = time.perf_counter() - t0
