@@ -41,16 +41,15 @@ from ccong.optimize.window import WindowSolver
 from ccong.scenario import Scenario
 
 #: the screen's largest absolute error of controllable congestion against the full MPC, percentage points, over
-#: the 35 rows of docs/results/screen.md, table 1 (bench/bench_screen.py, one run): I-24 11/30 (-1.44) is the
-#: largest; the 29 peaks are within -0.48..+0.20
-SCREEN_ERROR_POINTS = 1.44
+#: the 35 rows of docs/results/screen.md, table 1 (bench/bench_screen.py, one run): peak 6200 (-0.92) is the
+#: largest; I-24 11/30 -0.78
+SCREEN_ERROR_POINTS = 0.92
 #: where that figure comes from (the summary carries it beside the number)
 SCREEN_ERROR_BASIS = ("largest |screen - full| CC over the 35 rows of docs/results/screen.md, table 1 (one run): 29 "
-                      "synthetic-bottleneck peaks 5100..6500 veh/h (-0.48..+0.20 points), I-24 11/30 (-1.44), "
-                      "synthetic-merge VSL + RM (-0.95), a minimum limit of 60 km/h (+0.01), S_spat 5 km/h (-0.77), a hold "
-                      "of 10 steps (+0.78); with S_temp 2 km/h per step the screen (54.03 %) is -0.56 from a full MPC "
-                      "whose horizon covers the limits' ramp time (Np 60: 54.59 %) and +53.96 above the engine's Np 40 "
-                      "one (0.07 %), which that horizon leaves uncontrolled; every plan re-simulated on the exact model")
+                      "synthetic-bottleneck peaks 5100..6500 veh/h (-0.92..+0.21 points), I-24 11/30 (-0.78), "
+                      "synthetic-merge VSL + RM (-0.91), a minimum limit of 60 km/h (+0.06), S_spat 5 km/h (-0.81), "
+                      "S_temp 2 km/h per step (-0.17), a hold of 10 steps (+0.78); every plan re-simulated on the "
+                      "exact model")
 
 
 #: the screen's prediction horizon over the analysis's (Np 40 -> 60), and its control horizon over its own
