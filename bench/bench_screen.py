@@ -6,6 +6,8 @@
     python bench/bench_screen.py --lever nc:40:10                  # another lever (Np:Nc on the fine grid)
     python bench/bench_screen.py --lever coarse:2:2:20:10          # coarse grid SF:TF, its MPC Np:Nc (coarse steps)
     python bench/bench_screen.py --lever condensed:60:30:10        # condensed windows Np:Nc, control blocks of 10 steps
+    python bench/bench_screen.py --lever warm:50 --cases ""        # full MPC warm-started from the peak 50 veh/h lower
+    python bench/bench_screen.py --lever rounds:1 --peaks "" --cases spatial5,hold10  # fewer binding-set rounds
     python bench/bench_screen.py --baseline rows.json              # against a previous run's rows (--save rows.json)
 
 Every case runs twice, the baseline (``--baseline full``: the full MPC, the engine's defaults) and the lever
@@ -58,7 +60,35 @@ def scenario_of(case: dict[str, Any]) -> Any:
     return BUILTINS[name](case.get("peak", DEFAULT_PEAK_VEH_H[name]), case.get("steps", 720))
 
 
-def lever_cc(scenario: Any, options: Any, lever: str) -> float:
+def warm_started_cc(case: dict[str, Any], scenario: Any, options: Any, delta: float) -> float:
+    """The full MPC with each window's first start the applied plan of the same corridor at the peak ``delta``
+    veh/h lower (a neighbouring peak analysed before: its run is not timed here, see ``measure``)."""
+    import numpy as np
+
+    import ccong.optimize.mpc as mpc
+    from ccong.analysis.engine import run_analysis
+    from ccong.model.metanet import SPEED_LIMIT
+    from ccong.optimize.feasibility import feasible_plan
+    from ccong.optimize.window import make_start
+
+    neighbour = case["_neighbour_plan"]
+    plain = mpc.cascade
+
+    def with_neighbour(problem: Any, previous: Any, nc: int) -> Any:
+        t, k = problem.t_start, problem.steps
+        rows = neighbour[t:t + k]
+        if len(rows) == k:
+            yield make_start(problem, "neighbour", feasible_plan(problem, {SPEED_LIMIT: np.asarray(rows, float)}))
+        yield from plain(problem, previous, nc)
+
+    mpc.cascade = with_neighbour
+    try:
+        return float(run_analysis(scenario, options.model_copy(update={"fidelity": "full"})).summary["controllable_congestion"])
+    finally:
+        mpc.cascade = plain
+
+
+def lever_cc(scenario: Any, options: Any, lever: str, case: dict[str, Any] | None = None) -> float:
     """The CC of a lever other than the engine's screen, its plan re-simulated on the exact (fine) model."""
     from ccong.analysis.candidate_plans import run_candidates
     from ccong.analysis.engine import make_solver, run_analysis
@@ -66,6 +96,18 @@ def lever_cc(scenario: Any, options: Any, lever: str) -> float:
     from ccong.analysis.screen import coarse_grid
 
     kind, *nums = lever.split(":")
+    if kind == "warm":  # a warm start from a neighbouring peak of the same corridor
+        assert case is not None
+        return warm_started_cc(case, scenario, options, float(nums[0]))
+    if kind == "rounds":  # fewer binding-set rounds (constrained runs): the full MPC otherwise
+        import ccong.optimize.formulation as formulation
+
+        kept = formulation.BINDING_ROUNDS
+        formulation.BINDING_ROUNDS = int(nums[0])
+        try:
+            return float(run_analysis(scenario, options.model_copy(update={"fidelity": "full"})).summary["controllable_congestion"])
+        finally:
+            formulation.BINDING_ROUNDS = kept
     if kind == "nc":
         opts = options.model_copy(update={"np": int(nums[0]), "nc": int(nums[1])})
         return float(run_analysis(scenario, opts).summary["controllable_congestion"])
@@ -85,7 +127,8 @@ def lever_cc(scenario: Any, options: Any, lever: str) -> float:
         best, _, _ = run_candidates(scenario, opts, lambda f: CondensedWindowSolver(block, **eps))
         unc = simulate_plan(scenario, None)
         return float(metrics_of(scenario, unc, best.trajectory).controllable_congestion)
-    raise SystemExit(f"--lever {lever!r}: use screen, nc:NP:NC, coarse:SF:TF:NP:NC or condensed:NP:NC:BLOCK[:EPS]")
+    raise SystemExit(f"--lever {lever!r}: use screen, nc:NP:NC, coarse:SF:TF:NP:NC, condensed:NP:NC:BLOCK[:EPS], "
+                     "warm:DELTA or rounds:N")
 
 
 def measure(task: tuple[str, dict[str, Any], str]) -> dict[str, Any]:
@@ -97,6 +140,14 @@ def measure(task: tuple[str, dict[str, Any], str]) -> dict[str, Any]:
     scenario = scenario_of(case)
     options = AnalysisOptions.model_validate(case.get("options", {}))
     prepare_wall, prepare_cpu = 0.0, 0.0
+    if side.startswith("warm:"):  # the neighbouring peak's full MPC, run before and not timed (its plan is reused)
+        from ccong.builtin import BUILTINS
+
+        if case.get("scenario") != "synthetic-bottleneck" or "peak" not in case:
+            raise SystemExit(f"--lever {side}: a warm start from a neighbouring peak needs the synthetic peaks (--cases '')")
+        lower = BUILTINS["synthetic-bottleneck"](case["peak"] - float(side.split(":")[1]), case.get("steps", 720))
+        neighbour = run_analysis(lower, options.model_copy(update={"fidelity": "full"}))
+        case = {**case, "_neighbour_plan": neighbour.fields["speed_limits"]}
     if side == "screen":  # the corridor's window functions (compiled once per corridor), timed on their own
         from ccong.analysis.screen import prepare_screen
 
@@ -107,7 +158,7 @@ def measure(task: tuple[str, dict[str, Any], str]) -> dict[str, Any]:
     if side in ("full", "screen"):
         cc = float(run_analysis(scenario, options.model_copy(update={"fidelity": side})).summary["controllable_congestion"])
     else:
-        cc = lever_cc(scenario, options, side)
+        cc = lever_cc(scenario, options, side, case)
     return {"case": label, "side": side, "cc_percent": 100.0 * cc,
             "wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0,
             "prepare_wall_s": prepare_wall, "prepare_cpu_s": prepare_cpu}
@@ -138,7 +189,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--peaks", default="5100:6500:50", help="synthetic-bottleneck peaks, A:B:STEP or a list ('' for none)")
     ap.add_argument("--cases", default="", help=f"named cases too: {', '.join(CASES)}")
-    ap.add_argument("--lever", default="screen", help="screen (options.fidelity), nc:NP:NC, coarse:SF:TF:NP:NC or condensed:NP:NC:BLOCK[:EPS]")
+    ap.add_argument("--lever", default="screen", help="screen (options.fidelity), nc:NP:NC, coarse:SF:TF:NP:NC, "
+                    "condensed:NP:NC:BLOCK[:EPS], warm:DELTA (peaks only) or rounds:N")
     ap.add_argument("--baseline", default="full", help="full (the full MPC in this run) or a --save JSON of an earlier run")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--save", default=None, help="write the rows (both sides) to this JSON")

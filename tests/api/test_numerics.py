@@ -77,10 +77,11 @@ def test_demand_the_corridor_can_never_serve_runs_with_a_warning(client: TestCli
 
 
 def test_the_total_budget_ends_a_long_run_failed_with_the_reason(client: TestClient, api_settings: Settings) -> None:
-    r = client.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "steps": 200,
-                                              "options": SHORT | {"max_total_s": 0.5}})
+    # the whole peak (its jam's windows take seconds, 2.3 s here) against 0.3 s
+    r = client.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "steps": 720,
+                                              "options": SHORT | {"max_total_s": 0.3}})
     aid = r.json()["id"]
     assert run_job(aid, api_settings.database_url, 1.0) == "failed"
     a = client.get(f"/api/v1/analyses/{aid}").json()
-    assert a["status"] == "failed" and "max_total_s = 0.5 s" in a["error"], a["error"]
+    assert a["status"] == "failed" and "max_total_s = 0.3 s" in a["error"], a["error"]
     assert a["progress"]["windows_done"] < a["progress"]["windows_total"]

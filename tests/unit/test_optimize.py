@@ -106,9 +106,9 @@ def test_applied_limits_stay_in_bounds() -> None:
 def test_the_time_budget_stops_the_run_between_windows() -> None:
     from ccong.analysis.result import BudgetExceeded
 
-    s = synthetic_bottleneck(5500, steps=200)
+    s = synthetic_bottleneck(5500)  # the whole peak: its jam's windows take seconds (2.3 s here), against 0.3 s
     with pytest.raises(BudgetExceeded, match="max_total_s"):
-        run_analysis(s, AnalysisOptions(np=10, nc=5, max_total_s=0.5))
+        run_analysis(s, AnalysisOptions(np=10, nc=5, max_total_s=0.3))
 
 
 def test_the_full_horizon_optimum_is_never_worse_than_its_mpc_start(jammed_scenario: Scenario) -> None:

@@ -208,9 +208,10 @@ def _with_ramps(ops: Ops, p: Params, direct: Any, served: list[Any]) -> Any:
     """Per-segment on-ramp inflow: the fixed series plus what each queued ramp serves at its segment."""
     if not served:
         return direct
-    # a copy with the served flows added in place (float or object arrays alike): concatenating n scalar
-    # parts per step was most of the exact plant's time on a corridor with queued ramps
-    out = direct.copy() if isinstance(direct, np.ndarray) else np.array(list(direct), dtype=object)
+    # a copy with the served flows added in place (concatenating n scalar parts per step was most of the exact
+    # plant's time on a corridor with queued ramps); a symbolic engine's flows need an object array, also where
+    # the fixed series are numbers (Pyomo's windows)
+    out = np.array(list(direct), dtype=object) if ops.symbolic else np.array(direct, dtype=float)
     for j, flow in enumerate(served):
         seg = int(p.ramp_segment[j])
         out[seg] = out[seg] + flow
