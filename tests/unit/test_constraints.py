@@ -102,3 +102,13 @@ def test_a_result_says_when_a_temporal_bound_raised_its_horizon(jammed_scenario:
     assert result.summary["np"] == 75
     assert any("prediction horizon is 75 steps" in w for w in result.summary["warnings"])
     assert np.abs(np.diff(result.fields["speed_limits"], axis=0)).max() <= 2.0 + 1e-4
+
+
+def test_a_screen_under_a_slow_temporal_bound_says_the_horizon_of_the_analysis(jammed_scenario: Scenario) -> None:
+    """The screen sets its own np (at least the full MPC's): its result's note is the analysis's horizon, never
+    'np = ... is shorter' about a horizon the user did not give."""
+    slow = AnalysisOptions(fidelity="screen", constraints=ConstraintOptions(max_temporal_step_kmh=1.0))
+    result = run_analysis(jammed_scenario, slow)
+    assert result.summary["np"] == 120  # the capped ramp: 150 steps wanted
+    notes = [w for w in result.summary["warnings"] if "horizon" in w or "np =" in w]
+    assert len(notes) == 1 and "capped at 120" in notes[0] and "shorter than" not in notes[0], notes

@@ -70,6 +70,7 @@ def run_analysis(
 ) -> AnalysisResult:
     """Controllable congestion of one scenario: uncontrolled plant, MPC, controlled plant re-simulated."""
     options = options or AnalysisOptions()
+    horizon_notes = options.horizon_notes()  # of the horizons asked for (a screen sets its own np)
     solver_for: Callable[[str], WindowSolver] | None = None
     if options.fidelity == "screen":  # issue 30: the screen's horizons and windows (ccong.analysis.screen)
         options = screen_options(options)
@@ -80,7 +81,7 @@ def run_analysis(
     notes = scenario.stability_warnings()
     for msg in notes:
         warnings.warn(msg, stacklevel=2)
-    notes += options.horizon_notes()
+    notes += horizon_notes
     n_p, n_c = options.horizons
     uncontrolled = simulate_plan(scenario, None)
     deadline = time.monotonic() + options.max_total_s if options.max_total_s else None
