@@ -66,6 +66,10 @@ class CandidateSpec:
     measure: str
     rollout: bool = False  # the MPC with the rollout check (see the module doc)
 
+    def options_for(self, options: AnalysisOptions) -> AnalysisOptions:
+        """The analysis's options for this candidate's MPC: its interventions and measure."""
+        return options.model_copy(update={"interventions": list(self.interventions), "measure": self.measure})
+
     @property
     def label(self) -> str:
         if not self.interventions:
@@ -124,7 +128,7 @@ def run_candidates(
     index = 0
     while index < len(specs):
         spec = specs[index]
-        run_options = options.model_copy(update={"interventions": list(spec.interventions), "measure": spec.measure})
+        run_options = spec.options_for(options)
 
         def run_progress(p: Progress, done_before: int = index * per_run, windows: int = total) -> None:
             if progress is not None:

@@ -131,8 +131,7 @@ def prepare_screen(scenario: Scenario, options: AnalysisOptions) -> int:
     for spec in candidate_specs(options):
         if not spec.interventions:
             continue
-        run = screen_options(options.model_copy(update={"interventions": list(spec.interventions),
-                                                        "measure": spec.measure}))
+        run = screen_options(spec.options_for(options))
         make = screen_solver(run)
         if make is None:  # multiple-shooting windows: nothing to compile
             continue

@@ -24,7 +24,6 @@ with its later steps weighted 0: so one compiled function serves every window of
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -229,15 +228,15 @@ def one_blas_thread() -> None:
         _BLAS_LIMITED.append(threadpool_limits(limits=1, user_api="blas"))
 
 
-def _lbfgsb(fg: Callable[[np.ndarray], tuple[Any, Any]], z0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-            max_iter: int) -> tuple[np.ndarray, float, dict[str, Any]]:
-    """A bound-only window by scipy's L-BFGS-B on the compiled value and gradient ``fg(z)``. Returns the
-    point, its (smoothed) TTS and IPOPT-like stats. L-BFGS-B never returns a point worse than its start; a stop
-    by its iteration budget or in a line search is ``LBFGSB_STOPPED`` (judged like any plan by the MPC driver)."""
-    one_blas_thread()
+def _lbfgsb(fg: ca.Function, z0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int,
+            *inputs: np.ndarray) -> tuple[np.ndarray, float, dict[str, Any]]:
+    """A bound-only window by scipy's L-BFGS-B on the compiled value and gradient ``fg(z, *inputs)``. Returns
+    the point, its (smoothed) TTS and IPOPT-like stats. L-BFGS-B never returns a point worse than its start; a
+    stop by its iteration budget or in a line search is ``LBFGSB_STOPPED`` (judged like any plan by the MPC
+    driver). BLAS is on one thread already (``one_blas_thread``, when the solver was made)."""
 
     def value_and_gradient(z: np.ndarray) -> tuple[float, np.ndarray]:
-        f, g = fg(z)
+        f, g = fg(z, *inputs)
         return float(f), np.asarray(g).ravel()
 
     res = minimize(value_and_gradient, z0, jac=True, method="L-BFGS-B", bounds=Bounds(lo, hi),
@@ -355,12 +354,8 @@ class CondensedWindowSolver:
         weights = np.concatenate([np.ones(k), np.zeros(kh - k)])
         tail = np.tile(z_start[-n_dec:], extra)
         z_h, lo_h, hi_h = (np.concatenate([v, tail]) for v in (z_start, lbx, ubx))
-        fg = b.value_and_gradient
-
-        def value_and_gradient(z: np.ndarray) -> tuple[Any, Any]:
-            return fg(z, x0, ex_h, fit, weights)
-
-        z_vec, objective, stats = _lbfgsb(value_and_gradient, z_h, lo_h, hi_h, self.lbfgsb_iter)
+        z_vec, objective, stats = _lbfgsb(b.value_and_gradient, z_h, lo_h, hi_h, self.lbfgsb_iter,
+                                          x0, ex_h, fit, weights)
         return z_vec[:len(z_start)], objective, stats
 
     def _row_bounds(self, problem: WindowProblem, b: _Built) -> tuple[np.ndarray, np.ndarray]:
