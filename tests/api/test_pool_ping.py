@@ -5,12 +5,12 @@ request answers 503 with Retry-After."""
 
 from __future__ import annotations
 
-import time
+import uuid
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import Engine, text
+from sqlalchemy import Engine, make_url, text
 from sqlalchemy.exc import OperationalError
 
 from ccong.db import session as sessions
@@ -50,35 +50,38 @@ def test_a_connection_used_moments_ago_is_not_pinged(pg_url: str, monkeypatch: p
     engine.dispose()
 
 
-def _quiet_background_passes(app: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The app's reaper (a pass every 2 s) and webhook sender (every 0.5 s) share the pool: whichever meets
-    the dropped connection first makes the pool discard every connection, and the request under test would
-    get a fresh one. Their passes are made no-ops, and one longest interval is waited out for a pass under way."""
-    from ccong.jobs import reaper
+def _app_of_its_own(settings: Settings, agency_key: str) -> tuple[TestClient, str, Any]:
+    """The app on a pool of its own, told apart by its connections' ``application_name``, and without its
+    lifespan: no reaper, refiner or webhook sender shares that pool, so the request under test is the first
+    to meet the connection dropped under it (the session's app and its background passes, on the other
+    pool, are left alone). Before, the test no-oped the background passes it knew of one by one, and a pass
+    added later (the reaper's ensemble days) met the dropped connection first."""
+    from ccong.api.app import create_app
 
-    monkeypatch.setattr(reaper, "reap", lambda *args, **kwargs: None)
-    monkeypatch.setattr(reaper, "reconcile", lambda *args, **kwargs: None)
-    monkeypatch.setattr(app.state.webhooks.dispatcher, "run_once", lambda: None)
-    time.sleep(2.5)
+    name = f"ccong-pool-test-{uuid.uuid4().hex[:8]}"
+    url = make_url(settings.database_url).update_query_dict({"application_name": name})
+    app = create_app(settings.model_copy(update={"database_url": url.render_as_string(hide_password=False)}))
+    return TestClient(app, headers={"Authorization": f"Bearer {agency_key}"}), name, app
 
 
 def test_a_request_that_meets_a_dropped_connection_answers_503_and_the_next_one_works(
-        app: Any, client: TestClient, api_settings: Settings, monkeypatch: pytest.MonkeyPatch) -> None:
+        api_settings: Settings, agency: tuple[str, str], monkeypatch: pytest.MonkeyPatch) -> None:
     """Within the idle limit nothing pings: a request on a connection the server has just dropped answers
     503 with Retry-After (never a 500), and the request sent again is served on a new connection."""
     monkeypatch.setattr(sessions, "PING_AFTER_IDLE_S", 3600.0)
-    _quiet_background_passes(app, monkeypatch)
+    client, name, app = _app_of_its_own(api_settings, agency[1])
     assert client.get("/api/v1/analyses").status_code == 200  # a pooled connection, used moments ago
     killer = sessions.make_engine(api_settings.database_url)
     with killer.connect() as k:
         dropped = k.execute(text("select count(pg_terminate_backend(pid)) from pg_stat_activity "
-                                 "where datname = current_database() and pid <> pg_backend_pid()")).scalar_one()
+                                 "where application_name = :name"), {"name": name}).scalar_one()
     killer.dispose()
     assert dropped >= 1
     failed = client.get("/api/v1/analyses")
     assert failed.status_code == 503, failed.text
     assert failed.headers["retry-after"] == "2" and failed.json()["errors"][0]["field"] == "database"
     assert client.get("/api/v1/analyses").status_code == 200
+    app.state.engine.dispose()
 
 
 def _connections_and_pings(engine: Engine) -> dict[str, int]:
