@@ -166,8 +166,9 @@ def cancel_study(study_id: str, repo: RepoDep) -> StudyOut:
 
 @router.post("/studies/{study_id}/days/{date}/retry", status_code=202, response_model=StudyOut, responses=ERRORS,
              summary="Run a failed or cancelled day again, alone")
-def retry_study_day(study_id: str, date: str, repo: RepoDep, queue: QueueDep) -> StudyOut:
-    study_service.retry_day(repo, queue, study_id, date)
+def retry_study_day(study_id: str, date: str, response: Response, repo: RepoDep, settings: SettingsDep,
+                    queue: QueueDep) -> StudyOut:
+    response.headers.update(study_service.retry_day(repo, settings, queue, study_id, date))
     return study_service.study_out(study_service.view(repo, study_id))
 
 

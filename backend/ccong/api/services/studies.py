@@ -345,8 +345,9 @@ def cancel(repo: Repo, study_id: str) -> None:
     repo.s.commit()
 
 
-def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
-    """The day's analysis queued again (a failed or cancelled day), alone."""
+def retry_day(repo: Repo, settings: Settings, queue: JobQueue, study_id: str, day: str) -> dict[str, str]:
+    """The day's analysis queued again (a failed or cancelled day), alone; its jobs count against the agency's
+    quota as a submission's do (429 with Retry-After when they do not fit). Returns the quota's headers."""
     v = view(repo, study_id)
     match = [a for d, a in v.days if d.date == day]
     if not match:
@@ -359,23 +360,25 @@ def retry_day(repo: Repo, queue: JobQueue, study_id: str, day: str) -> None:
     if a.status not in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED):
         raise ApiError(409, f"day {day} of study '{study_id}' is {a.status}; only a failed or cancelled day is "
                        "retried", "date")
+    members = repo.study_members([a.id]).get(a.id, [])
+    ended = (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED)
+    quota = check_active(repo, settings, sum(1 for m in members if m.status in ended) if members else 1)
     if not repo.retry_analysis(a.id):
         raise ApiError(409, f"day {day} of study '{study_id}' changed meanwhile; read the study again", "date")
-    members = repo.study_members([a.id]).get(a.id, [])
     again = []
     for m in members:  # the members that ended without a result run again
-        if m.status in (AnalysisStatus.FAILED, AnalysisStatus.CANCELLED) and repo.retry_analysis(m.id):
+        if m.status in ended and repo.retry_analysis(m.id):
             again.append(m)
     if members:  # an ensemble day: its failed or cancelled members run again, the others' results stand
         repo.s.refresh(a)
         a.status, a.started_at, a.enqueued_at = AnalysisStatus.RUNNING, utcnow(), None
         repo.s.flush()
     if v.study.callback_url is not None:
-
         v.study.webhook_state = PENDING  # the study ends again: its webhook is sent again
     # an ensemble day none of whose members is to run again (a cancel came after they all succeeded) is
     # combined by the next reaper pass (ccong.jobs.ensemble_day.finish_ready_days)
     enqueue_committed(repo, queue, again if members else [a])
+    return quota
 
 
 def delete(repo: Repo, study_id: str) -> None:
