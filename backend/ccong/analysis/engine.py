@@ -26,6 +26,7 @@ from ccong.model.simulate import Trajectory
 from ccong.optimize.constraints import violations
 from ccong.optimize.full_horizon import FullHorizonResult, full_horizon_optimum
 from ccong.optimize.mpc import FREE_FLOW_STATUS, MpcRun
+from ccong.optimize.threads import one_blas_thread
 from ccong.optimize.window import WindowSolver
 from ccong.optimize.window_controls import max_ramp_queue
 from ccong.scenario import Scenario, ScenarioError
@@ -70,6 +71,7 @@ def run_analysis(
 ) -> AnalysisResult:
     """Controllable congestion of one scenario: uncontrolled plant, MPC, controlled plant re-simulated."""
     options = options or AnalysisOptions()
+    one_blas_thread()  # before the first simulation, at either fidelity (ccong.optimize.threads)
     horizon_notes = options.horizon_notes()  # of the horizons asked for (a screen sets its own np)
     solver_for: Callable[[str], WindowSolver] | None = None
     if options.fidelity == "screen":  # issue 30: the screen's horizons and windows (ccong.analysis.screen)

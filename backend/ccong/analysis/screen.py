@@ -110,9 +110,8 @@ def screen_solver(options: AnalysisOptions, method: str | None = None) -> Callab
     the analysis's own backend (the multiple-shooting windows)."""
     if screen_windows(options, method) != "condensed":
         return None
-    from ccong.optimize.condensed import CondensedWindowSolver, block_steps_for, one_blas_thread
+    from ccong.optimize.condensed import CondensedWindowSolver, block_steps_for
 
-    one_blas_thread()  # before the analysis's first simulation: no BLAS thread spins beside the screen
     block = block_steps_for(options, options.horizons[1])
     return lambda formulation: CondensedWindowSolver(block)
 

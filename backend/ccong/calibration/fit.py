@@ -49,6 +49,7 @@ from ccong.io.observed_inputs import (
 from ccong.io.observed_scenario import scenario_from_fields, scenario_from_observed
 from ccong.io.params import CalibratedParams
 from ccong.model.simulate import Trajectory
+from ccong.optimize.threads import one_blas_thread
 
 __all__ = [
     "CAPACITY", "CalibrationBounds", "CalibrationNLP", "CalibrationOptions", "CalibrationResult",
@@ -95,6 +96,7 @@ class CalibrationResult:
 def calibrate(obs: ObservedFields, options: CalibrationOptions | None = None) -> CalibrationResult:
     """Fit one day (see the module doc). ``obs`` holds boundary cells first and last."""
     opt = options or CalibrationOptions()
+    one_blas_thread()  # as an analysis does (ccong.optimize.threads): a fit does not depend on the job before it
     t0 = time.perf_counter()
     full = obs
     first = warmup_rows(obs) if opt.first_step == "auto" else int(opt.first_step)

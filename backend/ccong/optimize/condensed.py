@@ -30,7 +30,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 from scipy.optimize import Bounds, minimize
-from threadpoolctl import threadpool_limits
 
 from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.interventions import interventions_of
@@ -41,6 +40,7 @@ from ccong.optimize.casadi_backend import _params_key, one_step_function, set_bl
 from ccong.optimize.compiled import compiled
 from ccong.optimize.constraints import difference_bounds
 from ccong.optimize.formulation import free_speed
+from ccong.optimize.threads import one_blas_thread
 from ccong.optimize.window import WindowProblem, WindowSolution, WindowStart, ipopt_solution
 from ccong.optimize.window_controls import WindowControl, max_ramp_queue, window_controls
 
@@ -217,23 +217,12 @@ def _build(p: Params, options: AnalysisOptions, k: int, block: int, eps: float, 
                   ca.Function("cost", [x0, z, ex, fit], [cost]), queue_rows, fg, horizon_blocks)
 
 
-_BLAS_LIMITED: list[Any] = []
-
-
-def one_blas_thread() -> None:
-    """scipy's and numpy's BLAS on one thread in this process, once: L-BFGS-B's vector operations are tiny,
-    and OpenBLAS's threads only spun another core and changed the summation order (CC 54.2923 % against
-    54.2856 % on one thread at peak 5500), so a result must not depend on the machine's core count."""
-    if not _BLAS_LIMITED:
-        _BLAS_LIMITED.append(threadpool_limits(limits=1, user_api="blas"))
-
-
 def _lbfgsb(fg: ca.Function, z0: np.ndarray, lo: np.ndarray, hi: np.ndarray, max_iter: int,
             *inputs: np.ndarray) -> tuple[np.ndarray, float, dict[str, Any]]:
     """A bound-only window by scipy's L-BFGS-B on the compiled value and gradient ``fg(z, *inputs)``. Returns
     the point, its (smoothed) TTS and IPOPT-like stats. L-BFGS-B never returns a point worse than its start; a
     stop by its iteration budget or in a line search is ``LBFGSB_STOPPED`` (judged like any plan by the MPC
-    driver). BLAS is on one thread already (``one_blas_thread``, when the solver was made)."""
+    driver). BLAS is on one thread already (``ccong.optimize.threads``, when the solver was made)."""
 
     def value_and_gradient(z: np.ndarray) -> tuple[float, np.ndarray]:
         f, g = fg(z, *inputs)
