@@ -203,6 +203,82 @@ def test_a_failed_day_does_not_fail_the_study_and_is_retried_alone(
     assert client.get(f"/api/v1/studies/{study['id']}/report").status_code == 409
 
 
+def test_the_retry_of_a_failed_day_counts_against_the_agencys_quota(
+    client: TestClient, api_settings: Settings, agency: tuple[str, str], days: dict[str, Path], tmp_path: Path
+) -> None:
+    """A retried day's job is a new job for the agency's cap, as a submitted one is: at the cap the retry answers
+    429 with Retry-After and queues nothing; with a place free it is queued and the answer says what is left."""
+    from ccong.db.repo import Repo
+
+    bad = tmp_path / "2022-12-01"
+    shutil.copytree(days["2022-11-30"], bad)
+    p = json.loads((bad / "params.json").read_text())
+    p["segments"] = p["segments"][:3]  # the day's job fails
+    (bad / "params.json").write_text(json.dumps(p))
+    study = post(client, [("days", zipped(bad))]).json()
+    run_days(api_settings, study)
+    assert client.get(f"/api/v1/studies/{study['id']}").json()["days"][0]["status"] == "failed"
+    cap = api_settings.max_active_per_agency
+    with session_scope(api_settings.database_url) as s:
+        repo = Repo(s, agency[0])
+        row = repo.add_scenario("other work", "test", synthetic_bottleneck(5500, steps=30).model_dump(mode="json"),
+                                None)
+        others = [repo.add_analysis(row.id, OPTIONS["analysis"], f"other {i}", 1).id for i in range(cap)]
+    url = f"/api/v1/studies/{study['id']}/days/2022-12-01/retry"
+    refused = client.post(url)
+    assert refused.status_code == 429 and refused.headers["retry-after"] == str(api_settings.retry_after_s)
+    assert refused.json()["errors"][0]["field"] == "analyses" and f"the limit is {cap}" in refused.json()["message"]
+    assert client.get(f"/api/v1/studies/{study['id']}").json()["days"][0]["status"] == "failed"  # nothing queued
+    assert client.post(f"/api/v1/analyses/{others.pop()}/cancel").status_code == 200
+    retried = client.post(url)
+    assert retried.status_code == 202, retried.text
+    assert retried.json()["days"][0]["status"] == "queued" and retried.headers["ratelimit-remaining"] == "0"
+    for analysis_id in others:
+        assert client.post(f"/api/v1/analyses/{analysis_id}/cancel").status_code == 200
+    assert client.post(f"/api/v1/studies/{study['id']}/cancel").status_code == 200
+
+
+def test_a_calibrated_days_fit_is_kept_and_taken_by_the_agencys_next_run_of_the_day(
+    client: TestClient, other_client: TestClient, api_settings: Settings, days: dict[str, Path], tmp_path: Path
+) -> None:
+    """A day calibrated by its job keeps its fit with its inputs; the agency's next study of the same day under
+    other analysis options takes it instead of calibrating again (the same parameters and scenario), while
+    another agency's study of the same day calibrates its own, and finds the same parameters."""
+    day = tmp_path / "2022-11-30"
+    shutil.copytree(days["2022-11-30"], day)
+    (day / "params.json").unlink()  # calibrated by the job
+    first = post(client, [("days", zipped(day))]).json()
+    run_days(api_settings, first)
+    second = client.post("/api/v1/studies", files=[("days", zipped(day))],
+                         data={"options": json.dumps({"analysis": {"np": 12, "nc": 6}})}).json()
+    assert not second["days"][0]["reused"]  # other analysis options: a new job
+    run_days(api_settings, second)
+    other = post(other_client, [("days", zipped(day))]).json()
+    run_days(api_settings, other)
+    stored_rows = []
+    with session_scope(api_settings.database_url) as s:
+        for study in (first, second, other):
+            assert client_status(study, client if study is not other else other_client) == "succeeded"
+            stored_rows.append(s.execute(
+                select(StudyDayInput.record, StudyDayInput.fitted_params, StudyDayInput.calibration_key,
+                       ScenarioRow.body)
+                .join(Analysis, Analysis.id == StudyDayInput.analysis_id)
+                .join(ScenarioRow, ScenarioRow.id == Analysis.scenario_id)
+                .where(StudyDayInput.analysis_id == study["days"][0]["analysis_id"])).one())
+    made, taken, own = stored_rows
+    assert made.record["calibration"]["params"] == "calibrated" and "reused" not in made.record["calibration"]
+    assert taken.record["calibration"] == {**made.record["calibration"], "reused": True}
+    assert taken.fitted_params == made.fitted_params and taken.calibration_key == made.calibration_key
+    assert taken.body == made.body  # the day's calibrated scenario, as the first study ran it
+    assert "reused" not in own.record["calibration"] and own.calibration_key == made.calibration_key
+    fitted = [{k: v for k, v in json.loads(r.fitted_params).items() if k != "fit"} for r in (made, own)]
+    assert fitted[0] == fitted[1]  # "fit" holds the calibration's wall_s
+
+
+def client_status(study: dict[str, Any], client: TestClient) -> str:
+    return str(client.get(f"/api/v1/studies/{study['id']}").json()["status"])
+
+
 def test_cancel_and_delete_a_study(
     client: TestClient, other_client: TestClient, api_settings: Settings, agency: tuple[str, str],
     days: dict[str, Path]

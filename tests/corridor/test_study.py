@@ -105,6 +105,41 @@ def test_a_study_of_real_and_synthetic_days_and_its_resubmission(
     assert row["controllable_congestion"] > 0 and "uncongested" not in row["flags"]
 
 
+def test_a_days_fit_is_kept_and_taken_by_the_next_study_of_the_same_day(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A calibrated day's fit is kept in the study cache under its calibration key (fields, calibration options,
+    code): the screen, then --refine's full MPC of the same day take it instead of calibrating again, and the
+    refined day's figures are those of a study that calibrates afresh."""
+    real = real_day(tmp_path / "days", STEPS)
+    cache = tmp_path / "cache"
+    _study(capsys, [real], tmp_path / "screen", cache, "--screen")
+    made = json.loads((tmp_path / "screen" / "days" / "2022-11-30" / "day.json").read_text())["calibration"]
+    assert made["params"] == "calibrated" and "reused" not in made and made["iterations"] > 0
+    assert len(list((cache / "fits").iterdir())) == 1
+
+    refined = _study(capsys, [real], tmp_path / "refined", cache, "--screen", "--refine", "top:1")
+    (row,) = refined["days"]
+    assert row["refined"] and row["fidelity"] == "full" and row["params"] == "calibrated"
+    folder = tmp_path / "refined" / "days" / "2022-11-30"
+    taken = json.loads((folder / "day.json").read_text())["calibration"]
+    assert taken == {**made, "reused": True}  # the screen's calibration, not a new one
+    assert (folder / "params.json").read_bytes() == (tmp_path / "screen" / "days" / "2022-11-30" /
+                                                       "params.json").read_bytes()
+    assert len(list((cache / "fits").iterdir())) == 1
+
+    # a full study that calibrates the day again (a new cache) finds the same parameters and figures
+    anew = _study(capsys, [real], tmp_path / "anew", tmp_path / "cache-anew")
+    (fresh,) = anew["days"]
+    assert not fresh["reused"]
+    skip = ("reused", "wall_s", "refined", "screen_controllable_congestion")
+    assert {k: v for k, v in fresh.items() if k not in skip} == {k: v for k, v in row.items() if k not in skip}
+    params = [json.loads((tmp_path / out / "days" / "2022-11-30" / "params.json").read_text())
+              for out in ("refined", "anew")]
+    fitted = [{k: v for k, v in p.items() if k != "fit"} for p in params]  # "fit" holds the calibration's wall_s
+    assert fitted[0] == fitted[1]
+
+
 def test_a_failed_day_does_not_fail_the_study_and_is_tried_again(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -290,11 +290,12 @@ class StudyDayRow(Base):
 class StudyDayInput(Base):
     """What a study day's job reads (one row per such analysis): the day's observed fields
     (``ccong.study.run.observed_bytes``), its given parameters (or None: calibrated by the job), the study's
-    options and the content key; and, once the job ended, the day's record (calibration, fit)."""
+    options and the content key; and, once the job ended, the day's record (calibration, fit) and its fitted parameters."""
 
     __tablename__ = "study_day_inputs"
     __table_args__ = (UniqueConstraint("analysis_id", name="uq_study_day_inputs_analysis_id"),
-                      Index("ix_study_day_inputs_agency_key", "agency_id", "content_key"))
+                      Index("ix_study_day_inputs_agency_key", "agency_id", "content_key"),
+                      Index("ix_study_day_inputs_agency_calibration", "agency_id", "calibration_key"))
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
     agency_id: Mapped[str] = mapped_column(ForeignKey("agencies.id", ondelete="CASCADE"))
     analysis_id: Mapped[str] = mapped_column(ForeignKey("analyses.id", ondelete="CASCADE"))
@@ -304,6 +305,11 @@ class StudyDayInput(Base):
     options: Mapped[dict[str, Any]] = mapped_column(JSON)
     #: day.json of ``ccong study``: {format, calibration, fit, summary, wall_s}; written with the result
     record: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
+    #: the day's calibrated fit (its params.json) and the key of what it depends on
+    #: (``ccong.study.run.calibration_key_of``): the next run of the same day takes it (``ccong.study.fits``);
+    #: written with the result, None for given parameters and ensembles
+    calibration_key: Mapped[str | None] = mapped_column(String(64), default=None)
+    fitted_params: Mapped[bytes | None] = mapped_column(LargeBinary, default=None)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 

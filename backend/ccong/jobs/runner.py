@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
+from sqlalchemy.exc import SQLAlchemyError
 
 from ccong.analysis.options import AnalysisOptions
 from ccong.analysis.result import BudgetExceeded, Cancelled, Progress, arrays_from_npz
@@ -192,7 +193,8 @@ class _Attempt:
 
         try:
             from ccong.analysis.result import arrays_npz
-            from ccong.study.run import StudyOptions, compute_day, observed_from_bytes
+            from ccong.study.fits import REUSED, DayFit
+            from ccong.study.run import StudyOptions, calibration_key_of, compute_day, observed_from_bytes, reuses_fits
         except ImportError as e:
             return self.end(AnalysisStatus.FAILED, f"the engine could not be loaded on worker {worker_name()}: {e}")
         try:
@@ -201,6 +203,14 @@ class _Attempt:
         except Exception as e:  # noqa: BLE001 - stored inputs that cannot be read: the day fails, with why
             return self.end(AnalysisStatus.FAILED, f"the stored study day cannot be read ({type(e).__name__}: {e})")
         progress = ProgressReporter(self.url, self.claim, self.started, options.analysis.max_total_s)
+        # the day's fit, if a run of the same day (its screen, a study under other analysis options) kept one
+        key = calibration_key_of(obs, options) if job.params is None and reuses_fits(None, options) else None
+        try:
+            stored = store.stored_fit(self.url, self.claim.agency_id, key) if key else None
+        except SQLAlchemyError:  # the database is away for a moment: calibrate (the result's write retries)
+            log.warning("analysis %s: could not read a kept fit; the day is calibrated", self.claim.analysis_id)
+            stored = None
+        fit = DayFit(stored[0], {k: v for k, v in stored[1].items() if k != REUSED}) if stored else None
 
         def work() -> Any:
             with tempfile.TemporaryDirectory(prefix="ccong-study-day-") as tmp:
@@ -209,7 +219,7 @@ class _Attempt:
                     params_path = str(Path(tmp) / "given-params.json")
                     Path(params_path).write_bytes(job.params)
                 return compute_day(obs, params_path, options, Path(tmp) / "work", progress=progress.report,
-                                   should_cancel=progress.should_cancel)
+                                   should_cancel=progress.should_cancel, fit=fit)
 
         # a failed day does not fail the study: its row says why
         day, ended = self.guarded(work, "study day", "the study day failed")
@@ -222,7 +232,8 @@ class _Attempt:
         outcome = store.StudyOutcome(record=json.loads(json.dumps(day.record(), default=float)),
                                      scenario=day.scenario.model_dump(mode="json"),
                                      observed_npz=arrays_npz(observed) if observed else b"", observed_rows=rows,
-                                     n_segments=day.scenario.n_segments)
+                                     n_segments=day.scenario.n_segments, calibration_key=key,
+                                     fitted_params=day.day_fit.params if key and day.day_fit else None)
         windows = int(result.summary.get("windows") or 0)
         ok = store.store_result(self.url, self.claim, dict(result.summary), data, npz, windows, self.elapsed_s(),
                                 study_figures(data, npz), study=outcome)

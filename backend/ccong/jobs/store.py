@@ -114,6 +114,9 @@ class StudyOutcome:
     observed_npz: bytes
     observed_rows: int
     n_segments: int
+    #: the day's calibrated fit (``ccong.study.fits``), kept for the next run of the same day, and its key
+    calibration_key: str | None = None
+    fitted_params: bytes | None = None
 
 
 def _rowcount(res: Any) -> int:
@@ -310,13 +313,28 @@ def _store_study_day(s: Session, c: Claim, study: StudyOutcome) -> None:
     """A study day's record, its scenario as run (calibrated) and its observed fields, in the result's
     transaction."""
     s.execute(update(StudyDayInput).where(StudyDayInput.analysis_id == c.analysis_id)
-              .values(record=finite_json(study.record)))
+              .values(record=finite_json(study.record), calibration_key=study.calibration_key,
+                      fitted_params=study.fitted_params))
     scenario_id = s.scalar(select(Analysis.scenario_id).where(Analysis.id == c.analysis_id))
     s.execute(update(ScenarioRow).where(ScenarioRow.id == scenario_id)
               .values(body=study.scenario, name=str(study.scenario.get("name", "study day"))[:200]))
     s.execute(delete(ScenarioObserved).where(ScenarioObserved.scenario_id == scenario_id))
     s.add(ScenarioObserved(scenario_id=scenario_id, agency_id=c.agency_id, steps=study.observed_rows,
                            n_segments=study.n_segments, fields_npz=study.observed_npz, meta={"study_day": True}))
+
+
+@retrying
+def stored_fit(url: str, agency_id: str, calibration_key: str) -> tuple[bytes, dict[str, Any]] | None:
+    """A fit the agency's studies computed for a day with this calibration key (``ccong.study.fits``): its
+    parameter file and calibration record; None when no day of the agency has one."""
+    with session_scope(url) as s:
+        row = s.execute(select(StudyDayInput.fitted_params, StudyDayInput.record)
+                        .where(StudyDayInput.agency_id == agency_id, StudyDayInput.calibration_key == calibration_key,
+                               StudyDayInput.fitted_params.is_not(None))
+                        .order_by(StudyDayInput.created_at).limit(1)).one_or_none()
+    if row is None or row[0] is None:
+        return None
+    return bytes(row[0]), dict((row[1] or {}).get("calibration") or {})
 
 
 def fail_unsent(s: Session, analysis_id: str, error: str) -> bool:

@@ -35,6 +35,7 @@ from ccong.io.observed import ObservedFields, save_observed
 from ccong.io.params import CalibratedParams
 from ccong.scenario import Scenario
 from ccong.study.days import StudyDay
+from ccong.study.fits import DayFit, FitFolder
 
 #: the fit quality bar: a day whose calibrated model misses the observed total time spent by more than this
 #: share is flagged ``poor-fit`` (kept in the table and the means, never dropped). TTS is the quantity CC is
@@ -46,6 +47,10 @@ FIT_TTS_ERROR_BAR = 0.05
 NO_CONGESTION_DELAY_MIN_PER_VEH = UNCONGESTED_DELAY_MIN_PER_VEH
 #: what a cached day's folder holds; a change of it is a change of the key
 CACHE_FORMAT = "ccong-study-day/1"
+#: the same for a day's kept fit (``ccong.study.fits``)
+FIT_FORMAT = "ccong-day-fit/1"
+#: the folder of the study cache that keeps the days' fits, by calibration key
+FITS_FOLDER = "fits"
 NO_CONGESTION_REASON = "uncongested: delay per vehicle below {threshold:g} min, no delay to remove (no MPC run)"
 #: the share of a day each ensemble member's parameters are fitted on before its hold-out errors are taken
 #: (``ccong calibrate --holdout``'s default; the same for the day's ensemble in one process and as member jobs)
@@ -119,8 +124,24 @@ def content_key(day: StudyDay, options: StudyOptions) -> str:
 def content_key_of(o: ObservedFields, params: bytes | None, options: StudyOptions) -> str:
     """:func:`content_key` from the day's fields and its parameter file's bytes (None: calibrated), as the
     service keeps them (no folder)."""
+    h = _fields_hash(CACHE_FORMAT, o)
+    if params is not None:
+        h.update(params)
+    h.update(json.dumps(options.as_dict(), sort_keys=True, default=str).encode())
+    return h.hexdigest()[:24]
+
+
+def calibration_key_of(o: ObservedFields, options: StudyOptions) -> str:
+    """The hash of what a day's calibration depends on (``ccong.study.fits``): its fields, the calibration
+    options and the engine's code; not the analysis options, which a screen and its refined day differ in."""
+    h = _fields_hash(FIT_FORMAT, o)
+    h.update(json.dumps(dataclasses.asdict(options.calibration), sort_keys=True, default=str).encode())
+    return h.hexdigest()[:24]
+
+
+def _fields_hash(kind: str, o: ObservedFields) -> Any:
     h = hashlib.sha256()
-    h.update(f"{CACHE_FORMAT} ccong {ccong.__version__} {code_fingerprint()}\n".encode())
+    h.update(f"{kind} ccong {ccong.__version__} {code_fingerprint()}\n".encode())
     for arr in (o.flow_veh_h, o.density_veh_km, o.speed_kmh, o.lanes, o.on_ramp, o.off_ramp):
         a = np.ascontiguousarray(arr, dtype=float)
         h.update(str(a.shape).encode())
@@ -128,10 +149,7 @@ def content_key_of(o: ObservedFields, params: bytes | None, options: StudyOption
     meta = {k: v for k, v in o.meta.items() if k != "date"}
     h.update(json.dumps({"cell_km": o.cell_km, "step_s": o.step_s, "meta": meta}, sort_keys=True,
                         default=str).encode())
-    if params is not None:
-        h.update(params)
-    h.update(json.dumps(options.as_dict(), sort_keys=True, default=str).encode())
-    return h.hexdigest()[:24]
+    return h
 
 
 def observed_bytes(o: ObservedFields) -> bytes:
@@ -161,6 +179,12 @@ def _day_job(day: StudyDay, options: StudyOptions, key: str, cache: Path) -> dic
             "params_path": day.params_path, "options": options}
 
 
+def reuses_fits(params_path: str | None, options: StudyOptions) -> bool:
+    """Whether a day's calibration is one fit that can be kept and taken again: not given parameters (no
+    calibration) and not an ensemble (its K fits are the members')."""
+    return params_path is None and options.ensemble <= 1
+
+
 def run_day(job: dict[str, Any]) -> dict[str, Any]:
     """Calibrate (or read the given parameters), report the fit, flag it, run the analysis (or CC 0 without
     congestion) and write the day's folder into the cache. Errors are returned, not raised."""
@@ -168,7 +192,7 @@ def run_day(job: dict[str, Any]) -> dict[str, Any]:
     key, cache = job["key"], Path(job["cache"])
     try:
         _compute_day(job["observed"], job["params_path"], job["options"], cache / f".{key}.tmp-{os.getpid()}",
-                     cache / key)
+                     cache / key, FitFolder(cache / FITS_FOLDER))
     except Exception as exc:  # a failed day does not fail the study: its row says why
         return {"key": key, "label": job["label"], "status": "failed", "error": f"{type(exc).__name__}: {exc}",
                 "wall_s": time.perf_counter() - started}
@@ -185,6 +209,8 @@ class ComputedDay:
     result: AnalysisResult
     scenario: Scenario
     wall_s: float
+    #: the day's one calibrated fit, computed or taken (None: given parameters, or an ensemble)
+    day_fit: DayFit | None = None
 
     def record(self) -> dict[str, Any]:
         """The day's ``day.json`` (the study's cache; the service stores the same)."""
@@ -194,8 +220,9 @@ class ComputedDay:
 
 def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, work: Path,
                 progress: Callable[..., None] | None = None,
-                should_cancel: Callable[[], bool] | None = None) -> ComputedDay:
-    """Calibrate (or read the given parameters), report the fit, flag it, run the analysis (or CC 0 without
+                should_cancel: Callable[[], bool] | None = None, fit: DayFit | None = None) -> ComputedDay:
+    """Calibrate (or read the given parameters, or take ``fit``, this day's calibration kept by an earlier
+    run under the same calibration key), report the fit, flag it, run the analysis (or CC 0 without
     congestion). ``work`` receives ``params.json``; ``progress`` and ``should_cancel`` go to the MPC (the
     service's job reports each window and stops at a cancel). The one engine call of a study's day, for
     ``ccong study`` and the service's jobs alike."""
@@ -212,10 +239,14 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
         calibration, members = _calibrate_members(obs, options, work)
     elif params_path:
         shutil.copyfile(params_path, work / "params.json")
+    elif fit is not None:
+        (work / "params.json").write_bytes(fit.params)
+        calibration = fit.reused_record()
     else:
         fitted = calibrate(obs, options.calibration)
         save_params(fitted.params, work / "params.json")
         calibration.update(wall_s=fitted.wall_s, solver_status=fitted.solver_status, iterations=fitted.iterations)
+        fit = DayFit((work / "params.json").read_bytes(), dict(calibration))
     # the analysis reads the parameters back from the file, as `ccong run --observed DIR --params P.json` does
     cp = load_params(work / "params.json")
     report, _ = fit_report(obs, cp, params_source="params.json")
@@ -241,11 +272,12 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
     if members:
         result.summary["controllable_congestion_range"] = _member_range(
             obs, members, calibration["members"], result.summary, options)
-    fit = {k: report[k] for k in ("tts_error", "mape_speed", "mape_density", "tts_observed_veh_h",
-                                  "tts_simulated_veh_h", "segment_mape_speed", "segment_mape_density")}
-    fit["poor"] = bool(report["tts_error"] > options.fit_tts_error_bar)
-    fit["bar"] = options.fit_tts_error_bar
-    return ComputedDay(calibration, fit, result, scenario, time.perf_counter() - started)
+    fit_row = {k: report[k] for k in ("tts_error", "mape_speed", "mape_density", "tts_observed_veh_h",
+                                      "tts_simulated_veh_h", "segment_mape_speed", "segment_mape_density")}
+    fit_row["poor"] = bool(report["tts_error"] > options.fit_tts_error_bar)
+    fit_row["bar"] = options.fit_tts_error_bar
+    return ComputedDay(calibration, fit_row, result, scenario, time.perf_counter() - started,
+                       fit if reuses_fits(params_path, options) else None)
 
 
 def _calibrate_members(obs: ObservedFields, options: StudyOptions,
@@ -358,12 +390,15 @@ def range_member(member: int, fit: dict[str, Any], cc: float) -> dict[str, Any]:
 
 
 def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOptions, tmp: Path,
-                 final: Path) -> None:
+                 final: Path, fits: FitFolder) -> None:
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     save_observed(obs, tmp / "observed")
-    day = compute_day(obs, params_path, options, tmp)
+    key = calibration_key_of(obs, options) if reuses_fits(params_path, options) else None
+    day = compute_day(obs, params_path, options, tmp, fit=fits.get(key) if key else None)
+    if key and day.day_fit is not None:
+        fits.put(key, day.day_fit)
     result = day.result
     (tmp / "day.json").write_text(json.dumps(day.record(), indent=1, default=float))
     (tmp / "geometry.json").write_text(json.dumps(result.geometry.__dict__))
