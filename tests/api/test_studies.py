@@ -532,6 +532,22 @@ def test_migration_0009_matches_the_models_and_goes_down_and_up(pg_url: str) -> 
             "id", "agency_id", "day_analysis_id", "member", "analysis_id", "created_at"}
 
 
+def test_migration_0010_matches_the_models_and_goes_down_and_up(pg_url: str) -> None:
+    from alembic import command
+    from ccong_testkit.service import migrated_database
+    from sqlalchemy import inspect
+
+    kept = {"calibration_key", "fitted_params"}
+    with migrated_database("ccong_mig10") as (engine, cfg):
+        assert kept <= {c["name"] for c in inspect(engine).get_columns("study_day_inputs")}
+        command.downgrade(cfg, "0009")
+        assert not kept & {c["name"] for c in inspect(engine).get_columns("study_day_inputs")}
+        assert "ix_study_day_inputs_agency_calibration" not in {
+            i["name"] for i in inspect(engine).get_indexes("study_day_inputs")}
+        command.upgrade(cfg, "head")
+        assert kept <= {c["name"] for c in inspect(engine).get_columns("study_day_inputs")}
+
+
 def test_a_station_file_of_one_date_is_a_day_calibrated_by_its_job(
     client: TestClient, api_settings: Settings, agency: tuple[str, str]
 ) -> None:

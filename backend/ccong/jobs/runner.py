@@ -194,7 +194,13 @@ class _Attempt:
         try:
             from ccong.analysis.result import arrays_npz
             from ccong.study.fits import REUSED, DayFit
-            from ccong.study.run import StudyOptions, calibration_key_of, compute_day, observed_from_bytes, reuses_fits
+            from ccong.study.run import (
+                StudyOptions,
+                calibration_key_of,
+                compute_day,
+                observed_from_bytes,
+                reuses_fits,
+            )
         except ImportError as e:
             return self.end(AnalysisStatus.FAILED, f"the engine could not be loaded on worker {worker_name()}: {e}")
         try:

@@ -1,8 +1,8 @@
 """A day's calibration, kept for the next run of the same day: the calibration depends on the day's observed
 fields, the calibration options and the engine's code, not on the analysis options (fidelity, horizons,
 constraints, interventions). So a refined day (issue 30) takes its screen's fit, and a study of the same days
-under other analysis options takes the fits of the first, instead of calibrating each day again (a 40-step
-day: ~2 s; an I-24 day: ~10 s, against ~1.5 s for its screen).
+under other analysis options takes the fits of the first, instead of calibrating each day again (11/30, the
+whole real day: its calibration is 23.7 s of its screened day's 30.4 s; docs/study.md).
 
 The key (``ccong.study.run.calibration_key_of``) hashes exactly what the fit depends on, so a reused fit is the
 one a new calibration would find. ``ccong study`` keeps fits in its cache folder (:class:`FitFolder`); the
