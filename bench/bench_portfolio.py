@@ -11,8 +11,8 @@ fixtures, never observations, each marked synthetic). With N below 100 the membe
 peaks spread over 5100..6500, the rest days. A day is calibrated, then analysed, as a study's day is
 (``ccong.study.run.compute_day``); a peak is its built-in scenario's analysis. Each generated day is calibrated
 once, first, on the same workers (its time printed on its own): both portfolios analyse the same calibrated
-models, as a planner's screen and full run of one study would (``ccong study --refine`` today calibrates a
-refined day again; that cost is the calibration's, not the screen's).
+models, as a planner's screen and full run of one study would (``ccong study --refine``'s refined day takes
+its screen's kept fit, ``ccong.study.fits``).
 
 Two portfolios run on the same ``--workers`` processes, one after the other:
 
