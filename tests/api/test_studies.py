@@ -548,6 +548,19 @@ def test_migration_0010_matches_the_models_and_goes_down_and_up(pg_url: str) -> 
         assert kept <= {c["name"] for c in inspect(engine).get_columns("study_day_inputs")}
 
 
+def test_migration_0011_matches_the_models_and_goes_down_and_up(pg_url: str) -> None:
+    from alembic import command
+    from ccong_testkit.service import migrated_database
+    from sqlalchemy import inspect
+
+    with migrated_database("ccong_mig11") as (engine, cfg):
+        assert "refine_note" in {c["name"] for c in inspect(engine).get_columns("studies")}
+        command.downgrade(cfg, "0010")
+        assert "refine_note" not in {c["name"] for c in inspect(engine).get_columns("studies")}
+        command.upgrade(cfg, "head")
+        assert "refine_note" in {c["name"] for c in inspect(engine).get_columns("studies")}
+
+
 def test_a_station_file_of_one_date_is_a_day_calibrated_by_its_job(
     client: TestClient, api_settings: Settings, agency: tuple[str, str]
 ) -> None:
@@ -789,11 +802,16 @@ def test_a_refined_days_jobs_count_against_the_agencys_quota(
         waiting = client.get(f"/api/v1/studies/{study['id']}").json()
         assert waiting["status"] == "running" and waiting["summary"] is None, waiting
         assert not any(d["refined_analysis_id"] for d in waiting["days"]), waiting["days"]
+        # the study says why it waits: its refined days and the agency's quota
+        note = waiting["refine_waiting"]
+        assert note and note.startswith("2 refined day(s) wait for the agency's quota") and f"limit is {cap}" in note
+        assert f"every {api_settings.retry_after_s} s" in note
     cancel(1)  # two places: the study is refined (here, or by the app's own pass meanwhile)
     made = refine()
     assert made is None or len(made) == 2
     refined = _wait_refined(client, study["id"])
     assert all(d["refined_status"] == "queued" for d in refined["days"]), refined["days"]
+    assert refined["refine_waiting"] is None  # the refined days are made: nothing waits
     # the refined jobs hold the two places: the agency is at its cap again
     r = client.post("/api/v1/analyses", json={"builtin": "synthetic-bottleneck", "steps": 30,
                                               "options": OPTIONS["analysis"]})

@@ -263,6 +263,9 @@ class Study(Base):
     #: ``screening`` until every day's screen has ended, then ``refining`` once the refined days' analyses are
     #: made (``ccong.api.services.study_refine``)
     refine_state: Mapped[str | None] = mapped_column(String(16), default=None, index=True)
+    #: why a screened study's refined days are not made yet (they wait for the agency's quota), shown while it
+    #: waits; cleared when they are made
+    refine_note: Mapped[str | None] = mapped_column(String(1000), default=None)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 

@@ -22,3 +22,10 @@ def move_refine_state(s: Session, study_id: str, old: str, new: str) -> bool:
     """CAS in the caller's transaction: the study from ``old`` to ``new``; False when it is not in ``old``."""
     res = s.execute(update(Study).where(Study.id == study_id, Study.refine_state == old).values(refine_state=new))
     return bool(getattr(res, "rowcount", 0) == 1)
+
+
+def note_refine_wait(s: Session, study_id: str, state: str, note: str | None) -> None:
+    """In the caller's transaction: why the study's refined days wait (None: they wait no more), if the study
+    is still in ``state`` (a cancel or another process's refinement wins)."""
+    s.execute(update(Study).where(Study.id == study_id, Study.refine_state == state)
+              .values(refine_note=note[:1000] if note else None))

@@ -98,6 +98,9 @@ class StudyOut(Out):
     summary: dict[str, Any] | None
     synthetic_days: int
     created_at: datetime
+    refine_waiting: str | None = Field(default=None, description="screen, then refine: why the study is still "
+                                       "running with every screen ended, when its refined days wait for the "
+                                       "agency's quota (CCONG_MAX_ACTIVE_PER_AGENCY); null otherwise")
 
 
 class StudyList(Page):

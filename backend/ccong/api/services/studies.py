@@ -312,7 +312,8 @@ def study_out(v: StudyView) -> StudyOut:
                     geometry=v.study.geometry, status=status, counts=counts, days=days,  # type: ignore[arg-type]
                     table=summary["days"] if summary else None,
                     summary={k: val for k, val in summary.items() if k != "days"} if summary else None,
-                    synthetic_days=sum(1 for d, _ in v.days if d.synthetic), created_at=v.study.created_at)
+                    synthetic_days=sum(1 for d, _ in v.days if d.synthetic), created_at=v.study.created_at,
+                    refine_waiting=v.study.refine_note if not v.ended and v.study.refine_state == SCREENING else None)
 
 
 # ---- cancel, retry, delete ----

@@ -24,7 +24,7 @@ from ccong.api.services.quota import check_active
 from ccong.api.services.studies import REFINING, SCREENING, new_day_analysis, view_of
 from ccong.db.models import TERMINAL
 from ccong.db.repo import Repo
-from ccong.db.study_refine import move_refine_state, ready_studies
+from ccong.db.study_refine import move_refine_state, note_refine_wait, ready_studies
 from ccong.jobs.queue import JobQueue
 from ccong.settings import Settings
 from ccong.study.refine import full_options, parse_refine, select_refined
@@ -75,7 +75,11 @@ def refine_study(s: Session, settings: Settings, study_id: str, agency_id: str) 
             check_active(repo, settings, jobs)
     except ApiError as e:
         s.rollback()
-        raise QuotaWait(f"study {study_id}: its refined days wait for the agency's quota: {e.message}") from e
+        note = (f"{jobs} refined day(s) wait for the agency's quota: {e.message}; this study tries again every "
+                f"{settings.retry_after_s} s")
+        note_refine_wait(s, study_id, SCREENING, note)  # shown on the study (refine_waiting) until they are made
+        s.commit()
+        raise QuotaWait(f"study {study_id}: {note}") from e
     new: list[str] = []
     for d, screen, inputs, observed, key, found in plans:
         if found is None:
@@ -84,6 +88,7 @@ def refine_study(s: Session, settings: Settings, study_id: str, agency_id: str) 
                                      inputs.observed_npz, inputs.params, options)
             new.append(found.id)
         d.refined_analysis_id = found.id
+    study.refine_note = None
     s.commit()
     log.info("study %s: refining %d of %d day(s) by %s (%d new job(s))", study_id, len(chosen), len(v.days),
              rule.text, len(new))
