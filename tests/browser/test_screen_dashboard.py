@@ -129,3 +129,43 @@ def test_a_screened_sweep_badges_each_screened_value(page: Any, server: Server) 
         assert badge.inner_text() == f"screen ± {r['screen_error_points']:g} points"
         assert badge.get_attribute("title")  # the stated error's basis
     shot(page, "sweep-screen")
+
+
+def test_a_study_refined_from_the_form_shows_its_refined_day(page: Any, server: Server, tmp_path: Path) -> None:
+    """The study form's refine rule goes with the screen (a rule that does not parse is refused on its field);
+    the page follows the study until its refined day has run, then the day table shows that day's full-MPC run
+    beside its screen and its full CC with the screened one, while the other congested day keeps its screen
+    badge."""
+    zips = day_zips(tmp_path)
+    page.goto("/#/studies")
+    page.wait_for_selector(f"{PANEL} h2:has-text('New study')")
+    page.fill(f"{PANEL} input[name=name]", "I-24 westbound, screened then refined")
+    page.set_input_files(f"{PANEL} input[name=days]", zips)
+    page.click(f"{PANEL} summary")
+    page.select_option(f'{PANEL} select[name="options.fidelity"]', "screen")
+    page.fill(f'{PANEL} [name="options.np"]', "10")
+    page.fill(f'{PANEL} [name="options.nc"]', "5")
+    refine = f'{PANEL} [name="options.refine"]'
+    page.fill(refine, "best days")
+    page.click(f"{PANEL} button:has-text('Start study')")
+    page.wait_for_selector(f'{refine}[aria-invalid="true"]')
+    assert "is not a refine rule" in page.locator(f"{PANEL} .field-error[data-for='options.refine']").inner_text()
+    page.fill(refine, "top:1")
+    page.click(f"{PANEL} button:has-text('Start study')")
+    page.wait_for_url(re.compile(r"#/studies/[0-9a-f]+$"))
+    study_id = page.url.rsplit("/", 1)[1]
+    page.wait_for_selector("[data-testid=study-summary]", timeout=RUN_TIMEOUT_MS)
+    body = httpx.get(f"{server.base}/api/v1/studies/{study_id}", timeout=30).json()
+    assert body["options"]["refine"] == "top:1" and body["summary"]["refine"]["refined_days"] == 1
+    (refined,) = [r for r in body["table"] if r["refined"]]
+    row = page.locator(f"[data-testid=study-days] tbody tr:has-text('{refined['date']}')")
+    assert row.locator("[data-testid=refined-status]").inner_text().strip() == "· full MPC succeeded"
+    note = row.locator("[data-testid=refined-note]").inner_text().strip()
+    assert note == f"(full MPC; screen {100 * refined['screen_controllable_congestion']:.1f} %)", note
+    assert row.locator("[data-testid=screen-badge]").count() == 0  # its CC is the full MPC's
+    for r in body["table"]:
+        if r["fidelity"] == "screen":
+            other = page.locator(f"[data-testid=study-days] tbody tr:has-text('{r['date']}')")
+            assert other.locator("[data-testid=screen-badge]").count() == 1
+            assert other.locator("[data-testid=refined-status]").count() == 0
+    shot(page, "study-refined")
