@@ -24,6 +24,7 @@ from ccong.calibration.options import PARAM_NAMES
 from ccong.io.observed import ObservedFields
 from ccong.io.observed_inputs import observed_day, observed_exogenous, observed_params
 from ccong.io.params import CalibratedParams
+from ccong.model.batch import simulate_runs
 from ccong.model.metanet import Params, State
 from ccong.model.simulate import Exogenous, simulate
 
@@ -32,6 +33,9 @@ STABILITY_PERTURBATION = 0.02
 #: the numeric model's field of each fitted parameter (tau and nu are stored per hour there)
 _FIELDS = {"tau_s": "tau_h", "nu_km2_h": "nu_km2_h", "kappa_veh_km_lane": "kappa",
            "rho_cr_veh_km_lane": "rho_cr", "v_free_kmh": "v_free_kmh", "alpha": "alpha"}
+#: the changed runs simulated together (``ccong.model.batch``: 23x less CPU on I-24, the same report); False is
+#: the baseline of one simulation per run, which ``bench/bench_stability.py`` measures against
+RUNS_AT_ONCE = True
 #: the names the report gives the ramp series' perturbations
 ON_RAMP, OFF_RAMP = "on_ramp_inflow", "off_ramp_split"
 
@@ -68,7 +72,7 @@ def _moved(p: Params, exo: Exogenous, change: Perturbation, rel: float) -> tuple
 
 
 def stability(obs: ObservedFields, cp: CalibratedParams, perturbation: float = STABILITY_PERTURBATION,
-              speed_floor: bool = True) -> dict[str, Any]:
+              speed_floor: bool = True, at_once: bool | None = None) -> dict[str, Any]:
     """The stability report of the fit ``cp`` of the day ``obs`` (the whole file, as
     :func:`ccong.calibration.observed_model.simulate_observed` takes it).
 
@@ -78,7 +82,8 @@ def stability(obs: ObservedFields, cp: CalibratedParams, perturbation: float = S
     share). ``diverged_by_parameter`` counts the divergences per parameter; ``diverging`` lists them
     (segment, parameter, sign); ``wall_s`` the check's time. ``speed_floor=False`` runs the paper's METANET
     (no speed floor): how far the fit itself is from the edge the floor now catches (a measurement; the
-    check a fit's report carries is with the floor)."""
+    check a fit's report carries is with the floor). ``at_once`` (default :data:`RUNS_AT_ONCE`): every changed
+    run in one batched simulation (``ccong.model.batch``, the same trajectories); False runs them one by one."""
     started = time.perf_counter()
     exo_day = observed_exogenous(obs, cp)
     day = observed_day(obs, cp)
@@ -95,10 +100,13 @@ def stability(obs: ObservedFields, cp: CalibratedParams, perturbation: float = S
                             sorted({o.segment for o in cp.off_ramps}))
     broke: list[tuple[Perturbation, int, int, float]] = []
     moved_most: tuple[Perturbation, float] | None = None
-    for change in changes:
-        p2, exo2 = _moved(p, exo, change, perturbation)
-        with np.errstate(all="ignore"):  # a diverging run is what is counted, not warned about
-            traj = simulate(p2, start, None, exo2)
+    moved = [_moved(p, exo, change, perturbation) for change in changes]
+    with np.errstate(all="ignore"):  # a diverging run is what is counted, not warned about
+        if RUNS_AT_ONCE if at_once is None else at_once:
+            runs = simulate_runs([m[0] for m in moved], start, [m[1] for m in moved])
+        else:
+            runs = [simulate(p2, start, None, exo2) for p2, exo2 in moved]
+    for change, (p2, _), traj in zip(changes, moved, runs, strict=True):
         where = first_divergence(traj, p2)
         if where is not None:
             broke.append((change, *where, float(traj.rho[where])))
