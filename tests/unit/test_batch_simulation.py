@@ -59,3 +59,37 @@ def test_the_stability_check_at_once_reports_what_one_by_one_does(tmp_path: Path
         assert at_once == one_by_one
         assert at_once["tried"] > 100
     assert at_once["diverged"] > 50 and at_once["worst"]["step"] >= 0  # diverging runs beside finite ones
+
+
+@pytest.mark.parametrize("fidelity", ["screen", "full"])
+def test_an_mpc_judging_its_starts_at_once_gives_the_result_of_judging_them_one_by_one(
+        fidelity: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The window's start plans judged at once (mpc.RUNS_AT_ONCE, the product) or one by one (the baseline):
+    the same windows, plan and CC to the last bit, on the merge (speed limits and a metered ramp)."""
+    import ccong.optimize.mpc as mpc
+    from ccong.analysis.engine import run_analysis
+    from ccong.analysis.options import AnalysisOptions
+
+    scenario = builtin_scenario("synthetic-merge", None, 90)
+    options = AnalysisOptions(np=12, nc=6, fidelity=fidelity, interventions=["vsl", "rm"])
+    batched: list[int] = []
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        batched.append(len(args[0]))
+        return simulate_runs(*args, **kwargs)
+
+    monkeypatch.setattr(mpc, "simulate_runs", counted)
+    results = []
+    for at_once in (True, False):
+        monkeypatch.setattr(mpc, "RUNS_AT_ONCE", at_once)
+        results.append(run_analysis(scenario, options))
+        if at_once:
+            assert batched and max(batched) >= 3, batched  # the windows' starts were judged together
+            judged_at_once = len(batched)
+    assert len(batched) == judged_at_once  # one by one: no batch
+    together, alone = results
+    assert together.summary["controllable_congestion"] == alone.summary["controllable_congestion"] > 0
+    assert [w["window_tts_veh_h"] for w in together.windows] == [w["window_tts_veh_h"] for w in alone.windows]
+    for name in together.fields:
+        assert np.array_equal(together.fields[name], alone.fields[name]), name
+

@@ -1,9 +1,10 @@
 """Many runs of one corridor at once, on the exact plant: the METANET step of :mod:`ccong.model.metanet`
 (written once) on arrays with one column per run, so B runs cost one run's Python work per step, not B.
+The MPC judges a window's start plans this way (``ccong.optimize.mpc``), each on the exact model.
 
 The calibration's stability check (``ccong.calibration.stability``) re-simulates the observed day under 178
 single-parameter changes of a fit; one at a time that was 2.7 of a screened study day's 3.7 CPU seconds (an
-I-24-like day of 352 steps), at once 0.09 s (``bench/bench_stability.py``, docs/engine.md). Each run's trajectory is the one :func:`ccong.model.simulate.simulate` gives it alone:
+I-24-like day of 352 steps), at once 0.09 s (``bench/bench_batch.py``, docs/engine.md). Each run's trajectory is the one :func:`ccong.model.simulate.simulate` gives it alone:
 every operation of the step is elementwise, so a column meets the same IEEE operations as the lone run
 (tests/unit/test_batch_simulation.py compares them to the last bit).
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from ccong.model.metanet import Params, State, StepExogenous, step
 from ccong.model.ops import Ops
-from ccong.model.simulate import Exogenous, Trajectory
+from ccong.model.simulate import Exogenous, Plan, Trajectory
 
 #: the per-segment fields of :class:`Params`, stacked run by run
 PER_SEGMENT = ("length_km", "lanes", "v_free_kmh", "rho_cr", "alpha", "tau_h", "nu_km2_h", "kappa")
@@ -58,11 +59,18 @@ def stacked_params(runs: Sequence[Params]) -> Params:
     return first.replace(**stacked)
 
 
-def simulate_runs(runs: Sequence[Params], start: State, exos: Sequence[Exogenous]) -> list[Trajectory]:
-    """Run each ``runs[b]`` under ``exos[b]`` (the same number of steps) from ``start``, without control, all at
-    once; the trajectory of each, as :func:`ccong.model.simulate.simulate` gives it."""
-    if len(runs) != len(exos) or not runs:
-        raise ValueError(f"give one exogenous series per run ({len(runs)} runs, {len(exos)} series)")
+def simulate_runs(runs: Sequence[Params], start: State, exos: Sequence[Exogenous],
+                  plans: Sequence[Plan] | None = None) -> list[Trajectory]:
+    """Run each ``runs[b]`` under ``exos[b]`` (the same number of steps) from ``start`` and under ``plans[b]``
+    (None: no control; the plans must control the same inputs), all at once; the trajectory of each, as
+    :func:`ccong.model.simulate.simulate` gives it."""
+    if len(runs) != len(exos) or not runs or (plans is not None and len(plans) != len(runs)):
+        raise ValueError(f"give one exogenous series (and plan) per run ({len(runs)} runs, {len(exos)} series)")
+    inputs = sorted(plans[0]) if plans else []
+    if plans and any(sorted(plan) != inputs for plan in plans):
+        raise ValueError("plans simulated at once must control the same inputs")
+    controls = {name: np.stack([np.asarray(plan[name], dtype=float) for plan in plans], axis=-1)
+                for name in inputs} if plans else {}  # (K, size, B)
     b_runs, p = len(runs), stacked_params(runs)
     k_steps, n, r = exos[0].steps, p.n, p.n_ramps
     demand = np.stack([e.demand for e in exos], axis=-1)  # (K, B)
@@ -81,7 +89,7 @@ def simulate_runs(runs: Sequence[Params], start: State, exos: Sequence[Exogenous
     ops = BatchOps(b_runs)
     for k in range(k_steps):
         exo = StepExogenous(demand[k], rho_down[k], ramp_inflow[k], split[k], ramp_demand[k])
-        state, flows = step(ops, p, state, {}, exo)
+        state, flows = step(ops, p, state, {name: values[k] for name, values in controls.items()}, exo)
         rho[:, k + 1], v[:, k + 1], w[:, k + 1] = state.rho.T, state.v.T, state.w
         q[:, k], qo[:, k] = flows.q.T, flows.q_origin
         if r:

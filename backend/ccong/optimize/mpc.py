@@ -19,6 +19,7 @@ import numpy as np
 from ccong.analysis.options import AnalysisOptions, SolverLimits
 from ccong.analysis.result import BudgetExceeded, Cancelled, Progress
 from ccong.interventions import interventions_of
+from ccong.model.batch import simulate_runs
 from ccong.model.metanet import SPEED_LIMIT, Params, State
 from ccong.model.ops import EXACT
 from ccong.model.simulate import Exogenous, Trajectory, simulate
@@ -39,6 +40,9 @@ from ccong.optimize.window import (
 #: start plan's: the NLP optimizes the smoothed model, so a plan optimal there can re-simulate a hair worse
 #: than an equally good start plan (measured differences are ~1e-6 relative)
 TTS_RELATIVE_TOLERANCE = 1e-5
+#: a window's start plans judged on the exact model at once (``_ExactValues.judge_all``, the same values);
+#: False judges them one by one, the baseline ``bench/bench_batch.py`` measures against
+RUNS_AT_ONCE = True
 #: a plan with control is applied only if it beats the least-control start (no control, made feasible) by
 #: this share of the window's objective; below it the two tie within the horizon, and with a myopic horizon
 #: (hold H = 1: Np = 2) picking the tie's controlled side window after window built a jam no window saw
@@ -225,7 +229,9 @@ def _solve_window(
     # every start is itself a plan the plant could follow (no limits among them): a solution counts as
     # a success only if it beats the best of them, so a solver resting in the flat no-control region
     # or in a worse local optimum never passes for an answer
-    start_plans = {s.name: (exact(s.plan), not plan_violates(problem, s.plan)) for s in candidates}
+    values = exact.judge_all([s.plan for s in candidates])
+    start_plans = {s.name: (value, not plan_violates(problem, s.plan)) for s, value in zip(candidates, values,
+                                                                                           strict=True)}
     best = _best_start(candidates, start_plans)
     bar = best.value
     if problem.options.fidelity == "screen":
@@ -346,6 +352,27 @@ class _ExactValues:
             traj = simulate(p.params, p.start, plan, p.exo)
             self._seen[key] = (float(objective_of(p).value(EXACT, p.params, traj)), traj)
         return self._seen[key][0]
+
+    def judge_all(self, plans: list[Plan]) -> list[float]:
+        """:meth:`__call__` of each plan, the ones not judged yet simulated at once (``ccong.model.batch``, each
+        trajectory the lone run's to the last bit): a window's starts cost one simulation's Python work."""
+        if RUNS_AT_ONCE:
+            p = self.problem
+            fresh: dict[tuple[Any, ...], Plan] = {}
+            for plan in plans:
+                key = self._key(plan)
+                if key not in self._seen:
+                    fresh.setdefault(key, plan)
+            groups: dict[tuple[str, ...], list[tuple[tuple[Any, ...], Plan]]] = {}
+            for key, plan in fresh.items():  # runs at once control the same inputs
+                groups.setdefault(tuple(sorted(plan)), []).append((key, plan))
+            for group in groups.values():
+                if len(group) < 2:
+                    continue
+                trajs = simulate_runs([p.params] * len(group), p.start, [p.exo] * len(group), [g[1] for g in group])
+                for (key, _), traj in zip(group, trajs, strict=True):
+                    self._seen[key] = (float(objective_of(p).value(EXACT, p.params, traj)), traj)
+        return [self(plan) for plan in plans]
 
     def remember(self, plan: Plan, value: float) -> None:
         self._seen.setdefault(self._key(plan), (value, None))

@@ -1,14 +1,21 @@
-"""The fit's stability check, its runs one by one against all at once (``ccong.model.batch``), and what that
-changes for a screened study day, in one run on this machine.
+"""Runs of one corridor simulated at once (``ccong.model.batch``) against one by one, where the product does it,
+in one run on this machine: the fit's stability check (and a screened study day around it), and the MPC's
+judging of each window's start plans on the exact model (a screen and a full MPC).
 
-    python bench/bench_stability.py                 # 11/30 (real) and a generated I-24-like day, 3 repeats
-    python bench/bench_stability.py --repeats 5 --json
+    python bench/bench_batch.py                 # both parts, 3 repeats of the stability rows
+    python bench/bench_batch.py --part mpc --peaks 5500,6100
+    python bench/bench_batch.py --repeats 5 --json
 
 Per day: the check's wall and CPU seconds both ways (the best of ``--repeats``), whether the two reports are the
 same (every field but ``wall_s``), and then the day as a screened study day computes it
 (``ccong.study.run.compute_day`` at fidelity screen, given the day's parameters, so no calibration), with the
 check at once and one by one, and the check's share of it. The generated day is calibrated first (printed
 apart, not in the figures). Also without the speed floor on 11/30, where 97 of the 178 changes diverge.
+
+The MPC part (``--part mpc``): each synthetic peak of ``--peaks`` (720 steps) and I-24 11/30 with its shipped
+parameters, at fidelity screen and full, with the starts judged at once (``mpc.RUNS_AT_ONCE``, the product)
+and one by one: the CC of both (they must be equal to the last digit) and the CPU seconds (one run each, the
+compiles of the screen done before).
 """
 
 from __future__ import annotations
@@ -41,10 +48,18 @@ def best_of(repeats: int, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--part", choices=("both", "stability", "mpc"), default="both")
+    ap.add_argument("--repeats", type=int, default=3, help="repeats of each stability row (the best is kept)")
+    ap.add_argument("--peaks", default="5500,6100", help="synthetic peaks of the MPC part, veh/h")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    if args.part in ("both", "stability"):
+        stability_part(args)
+    if args.part in ("both", "mpc"):
+        mpc_part(args)
 
+
+def stability_part(args: argparse.Namespace) -> None:
     from ccong_testkit.observed import I24, I24_PARAMS
     from ccong_testkit.study_days import SyntheticDay, make_day
 
@@ -90,7 +105,11 @@ def main() -> None:
         rows.append(row)
     if args.json:
         print(json.dumps(rows, indent=1))
-        return
+    else:
+        print_stability(rows)
+
+
+def print_stability(rows: list[dict[str, Any]]) -> None:
     print("| day | changes (diverged) | one by one: wall / CPU s | at once: wall / CPU s | CPU ratio | same report | "
           "screened study day, at once / one by one: CPU s | day ratio |")
     print("|---|---|---|---|---|---|---|---|")
@@ -99,6 +118,51 @@ def main() -> None:
                if "day_cpu_ratio" in r else "- | -")
         print(f"| {r['day']} | {r['tried']} ({r['diverged']}) | {r['one_by_one_wall_s']:.3f} / {r['one_by_one_cpu_s']:.3f} | "
               f"{r['at_once_wall_s']:.3f} / {r['at_once_cpu_s']:.3f} | {r['cpu_ratio']:.1f}x | {r['same_report']} | {day} |")
+
+
+
+def mpc_part(args: argparse.Namespace) -> None:
+    from ccong_testkit.observed import I24, I24_PARAMS
+
+    import ccong.optimize.mpc as mpc
+    from ccong.analysis.engine import run_analysis
+    from ccong.analysis.options import AnalysisOptions
+    from ccong.builtin import builtin_scenario
+    from ccong.calibration.fit import scenario_from_fields
+    from ccong.io.observed import load_observed
+    from ccong.io.params import load_params
+
+    cases = [(f"peak {float(p):g}", builtin_scenario("synthetic-bottleneck", float(p), 720))
+             for p in args.peaks.split(",") if p]
+    cases.append(("I-24 11/30", scenario_from_fields(load_observed(I24), load_params(I24_PARAMS))[0]))
+    rows = []
+    for label, scenario in cases:
+        for fidelity in ("screen", "full"):
+            options = AnalysisOptions(fidelity=fidelity)  # type: ignore[arg-type]
+            if fidelity == "screen":
+                run_analysis(scenario, options)  # its compiles, out of the figures
+            row: dict[str, Any] = {"case": label, "fidelity": fidelity}
+            for mode in (True, False):
+                mpc.RUNS_AT_ONCE = mode
+                try:
+                    _, cpu, result = best_of(1, run_analysis, scenario, options)
+                finally:
+                    mpc.RUNS_AT_ONCE = True
+                name = "at_once" if mode else "one_by_one"
+                row[f"{name}_cpu_s"], row[f"{name}_cc"] = cpu, float(result.summary["controllable_congestion"])
+            row["same_cc"] = row["at_once_cc"] == row["one_by_one_cc"]
+            row["cpu_ratio"] = row["one_by_one_cpu_s"] / row["at_once_cpu_s"]
+            rows.append(row)
+            print(f"  {label} {fidelity}: {row['one_by_one_cpu_s']:.1f} -> {row['at_once_cpu_s']:.1f} CPU s",
+                  file=sys.stderr)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return
+    print("\n| case | fidelity | CC at once | CC one by one | same | CPU s one by one | CPU s at once | ratio |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['case']} | {r['fidelity']} | {100 * r['at_once_cc']:.4f} % | {100 * r['one_by_one_cc']:.4f} % | "
+              f"{r['same_cc']} | {r['one_by_one_cpu_s']:.2f} | {r['at_once_cpu_s']:.2f} | {r['cpu_ratio']:.2f}x |")
 
 
 if __name__ == "__main__":
