@@ -9,12 +9,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from threadpoolctl import threadpool_limits
+from threadpoolctl import threadpool_info, threadpool_limits
 
 _LIMITED: list[Any] = []
 
 
 def one_blas_thread() -> None:
-    """numpy's and scipy's BLAS on one thread in this process, from now on (the first call sets it)."""
-    if not _LIMITED:
+    """numpy's and scipy's BLAS on one thread in this process, from now on. A limit reaches only the libraries
+    loaded when it is set, and scipy's own OpenBLAS loads with scipy.optimize, after numpy's: so each call
+    limits any BLAS library not on one thread yet (0.5 ms to look). Limited once at an analysis's start, before
+    the screen had imported scipy.optimize, L-BFGS-B ran on two threads: peak 5500's screen 54.2694 % in 1.74 CPU s
+    against 54.0913 % in 1.06 s."""
+    if any(lib.get("user_api") == "blas" and lib.get("num_threads") != 1 for lib in threadpool_info()):
         _LIMITED.append(threadpool_limits(limits=1, user_api="blas"))
