@@ -14,7 +14,7 @@ from typing import Any
 import httpx
 import pytest
 from ccong_testkit.browser import Server, shot
-from test_study_dashboard import PANEL, day_zips
+from test_study_dashboard import PANEL, day_zips, fill_study_form
 
 pytestmark = pytest.mark.browser
 
@@ -76,15 +76,7 @@ def test_a_screened_analysis_is_labelled_on_its_page_and_on_the_decision_chart(p
 def test_a_screened_study_marks_its_screened_days(page: Any, server: Server, tmp_path: Path) -> None:
     """The study form's fidelity goes to every day; the day table badges the screened days, not the quiet one
     (CC 0 without an MPC is no estimate), and says screen among the flags."""
-    zips = day_zips(tmp_path)
-    page.goto("/#/studies")
-    page.wait_for_selector(f"{PANEL} h2:has-text('New study')")
-    page.fill(f"{PANEL} input[name=name]", "I-24 westbound, screened")
-    page.set_input_files(f"{PANEL} input[name=days]", zips)
-    page.click(f"{PANEL} summary")
-    page.select_option(f'{PANEL} select[name="options.fidelity"]', "screen")
-    page.fill(f'{PANEL} [name="options.np"]', "10")
-    page.fill(f'{PANEL} [name="options.nc"]', "5")
+    fill_study_form(page, "I-24 westbound, screened", day_zips(tmp_path), fidelity="screen")
     page.click(f"{PANEL} button:has-text('Start study')")
     page.wait_for_url(re.compile(r"#/studies/[0-9a-f]+$"))
     study_id = page.url.rsplit("/", 1)[1]
@@ -136,15 +128,7 @@ def test_a_study_refined_from_the_form_shows_its_refined_day(page: Any, server: 
     the page follows the study until its refined day has run, then the day table shows that day's full-MPC run
     beside its screen and its full CC with the screened one, while the other congested day keeps its screen
     badge."""
-    zips = day_zips(tmp_path)
-    page.goto("/#/studies")
-    page.wait_for_selector(f"{PANEL} h2:has-text('New study')")
-    page.fill(f"{PANEL} input[name=name]", "I-24 westbound, screened then refined")
-    page.set_input_files(f"{PANEL} input[name=days]", zips)
-    page.click(f"{PANEL} summary")
-    page.select_option(f'{PANEL} select[name="options.fidelity"]', "screen")
-    page.fill(f'{PANEL} [name="options.np"]', "10")
-    page.fill(f'{PANEL} [name="options.nc"]', "5")
+    fill_study_form(page, "I-24 westbound, screened then refined", day_zips(tmp_path), fidelity="screen")
     refine = f'{PANEL} [name="options.refine"]'
     page.fill(refine, "best days")
     page.click(f"{PANEL} button:has-text('Start study')")

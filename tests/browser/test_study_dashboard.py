@@ -38,15 +38,22 @@ def day_zips(tmp_path: Path) -> list[str]:
     return out
 
 
-def test_a_study_page_shows_the_table_the_chart_and_the_pair(page: Any, server: Server, tmp_path: Path) -> None:
-    zips = day_zips(tmp_path)
+def fill_study_form(page: Any, name: str, zips: list[str], fidelity: str | None = None) -> None:
+    """The study form with its name, its days and the short MPC of the tests (Np 10, Nc 5), at ``fidelity``
+    (None: the form's default); the caller starts it."""
     page.goto("/#/studies")
     page.wait_for_selector(f"{PANEL} h2:has-text('New study')")
-    page.fill(f"{PANEL} input[name=name]", "I-24 westbound, three days")
+    page.fill(f"{PANEL} input[name=name]", name)
     page.set_input_files(f"{PANEL} input[name=days]", zips)
     page.click(f"{PANEL} summary")
+    if fidelity is not None:
+        page.select_option(f'{PANEL} select[name="options.fidelity"]', fidelity)
     page.fill(f'{PANEL} [name="options.np"]', "10")
     page.fill(f'{PANEL} [name="options.nc"]', "5")
+
+
+def test_a_study_page_shows_the_table_the_chart_and_the_pair(page: Any, server: Server, tmp_path: Path) -> None:
+    fill_study_form(page, "I-24 westbound, three days", day_zips(tmp_path))
     page.click(f"{PANEL} button:has-text('Start study')")
     page.wait_for_url(re.compile(r"#/studies/[0-9a-f]+$"))
     page.wait_for_selector("[data-testid=study-summary]", timeout=RUN_TIMEOUT_MS)

@@ -42,16 +42,18 @@ from ccong.scenario import Scenario
 
 #: the screen's stated error of controllable congestion against the full MPC, percentage points: the largest
 #: |screen - full| measured, over the 35 rows of docs/results/screen.md, table 1 (the largest there 0.92, peak
-#: 6200) and the 100 corridor-days of docs/results/portfolio.md (1.89, a generated I-24-like day), leaving out the
-#: one day whose full MPC lost to no control and fell back to its rollout (the screen 3.26 above it there)
-SCREEN_ERROR_POINTS = 1.89
+#: 6200) and the two runs of the 100 corridor-days of docs/results/portfolio.md (1.92 and 1.89, the same generated
+#: I-24-like day), leaving out the one day whose full MPC lost to no control in the first run and fell back to its
+#: rollout (the screen 3.26 above it there)
+SCREEN_ERROR_POINTS = 1.92
 #: where that figure comes from (the summary carries it beside the number)
 SCREEN_ERROR_BASIS = ("largest |screen - full| CC measured (bench/bench_screen.py, bench/bench_portfolio.py): the 35 rows "
                       "of docs/results/screen.md, table 1 (29 synthetic-bottleneck peaks -0.92..+0.21 points, I-24 11/30 "
                       "-0.78, synthetic-merge VSL + RM -0.91, U_min 60 km/h +0.06, S_spat 5 km/h -0.81, S_temp 2 km/h per "
-                      "step -0.17, a hold of 10 steps +0.78) and 71 generated I-24-like days of docs/results/portfolio.md "
-                      "(-1.89..+0.03), leaving out one day whose full MPC lost to no control (the screen 3.26 above its "
-                      "rollout); every plan re-simulated on the exact model")
+                      "step -0.17, a hold of 10 steps +0.78) and 71 generated I-24-like days in two runs of "
+                      "docs/results/portfolio.md (-1.92..+0.10 and -1.89..+0.03), leaving out one day of the first "
+                      "whose full MPC lost to no control (the screen 3.26 above its rollout); every plan re-simulated "
+                      "on the exact model")
 
 
 #: the screen's prediction horizon over the analysis's (Np 40 -> 60), and its control horizon over its own

@@ -33,7 +33,7 @@ STABILITY_PERTURBATION = 0.02
 #: the numeric model's field of each fitted parameter (tau and nu are stored per hour there)
 _FIELDS = {"tau_s": "tau_h", "nu_km2_h": "nu_km2_h", "kappa_veh_km_lane": "kappa",
            "rho_cr_veh_km_lane": "rho_cr", "v_free_kmh": "v_free_kmh", "alpha": "alpha"}
-#: the changed runs simulated together (``ccong.model.batch``: 23x less CPU on I-24, the same report); False is
+#: the changed runs simulated together (``ccong.model.batch``: 25-28x less CPU on I-24, the same report); False is
 #: the baseline of one simulation per run, which ``bench/bench_batch.py`` measures against
 RUNS_AT_ONCE = True
 #: the names the report gives the ramp series' perturbations

@@ -3,7 +3,7 @@
 The MPC judges a window's start plans this way (``ccong.optimize.mpc``), each on the exact model.
 
 The calibration's stability check (``ccong.calibration.stability``) re-simulates the observed day under 178
-single-parameter changes of a fit; one at a time that was 2.7 of a screened study day's 3.7 CPU seconds (an
+single-parameter changes of a fit; one at a time that was 2.5 of a screened study day's 2.9 CPU seconds (an
 I-24-like day of 352 steps), at once 0.09 s (``bench/bench_batch.py``, docs/engine.md). Each run's trajectory is the one :func:`ccong.model.simulate.simulate` gives it alone:
 every operation of the step is elementwise, so a column meets the same IEEE operations as the lone run
 (tests/unit/test_batch_simulation.py compares them to the last bit).
