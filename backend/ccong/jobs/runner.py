@@ -193,7 +193,7 @@ class _Attempt:
 
         try:
             from ccong.analysis.result import arrays_npz
-            from ccong.study.fits import REUSED, DayFit
+            from ccong.study.fits import DayFit
             from ccong.study.run import (
                 StudyOptions,
                 calibration_key_of,
@@ -210,13 +210,13 @@ class _Attempt:
             return self.end(AnalysisStatus.FAILED, f"the stored study day cannot be read ({type(e).__name__}: {e})")
         progress = ProgressReporter(self.url, self.claim, self.started, options.analysis.max_total_s)
         # the day's fit, if a run of the same day (its screen, a study under other analysis options) kept one
-        key = calibration_key_of(obs, options) if job.params is None and reuses_fits(None, options) else None
+        key = calibration_key_of(obs, options) if reuses_fits(job.params is not None, options) else None
         try:
             stored = store.stored_fit(self.url, self.claim.agency_id, key) if key else None
         except SQLAlchemyError:  # the database is away for a moment: calibrate (the result's write retries)
             log.warning("analysis %s: could not read a kept fit; the day is calibrated", self.claim.analysis_id)
             stored = None
-        fit = DayFit(stored[0], {k: v for k, v in stored[1].items() if k != REUSED}) if stored else None
+        fit = DayFit.stored(*stored) if stored else None
 
         def work() -> Any:
             with tempfile.TemporaryDirectory(prefix="ccong-study-day-") as tmp:

@@ -349,29 +349,28 @@ class _ExactValues:
         key = self._key(plan)
         if key not in self._seen:
             p = self.problem
-            traj = simulate(p.params, p.start, plan, p.exo)
-            self._seen[key] = (float(objective_of(p).value(EXACT, p.params, traj)), traj)
+            self._keep(key, simulate(p.params, p.start, plan, p.exo))
         return self._seen[key][0]
+
+    def _keep(self, key: tuple[Any, ...], traj: Trajectory) -> None:
+        p = self.problem
+        self._seen[key] = (float(objective_of(p).value(EXACT, p.params, traj)), traj)
 
     def judge_all(self, plans: list[Plan]) -> list[float]:
         """:meth:`__call__` of each plan, the ones not judged yet simulated at once (``ccong.model.batch``, each
         trajectory the lone run's to the last bit): a window's starts cost one simulation's Python work."""
         if RUNS_AT_ONCE:
-            p = self.problem
-            fresh: dict[tuple[Any, ...], Plan] = {}
-            for plan in plans:
+            groups: dict[tuple[str, ...], dict[tuple[Any, ...], Plan]] = {}
+            for plan in plans:  # runs at once control the same inputs
                 key = self._key(plan)
                 if key not in self._seen:
-                    fresh.setdefault(key, plan)
-            groups: dict[tuple[str, ...], list[tuple[tuple[Any, ...], Plan]]] = {}
-            for key, plan in fresh.items():  # runs at once control the same inputs
-                groups.setdefault(tuple(sorted(plan)), []).append((key, plan))
+                    groups.setdefault(tuple(sorted(plan)), {}).setdefault(key, plan)
+            p = self.problem
             for group in groups.values():
-                if len(group) < 2:
-                    continue
-                trajs = simulate_runs([p.params] * len(group), p.start, [p.exo] * len(group), [g[1] for g in group])
-                for (key, _), traj in zip(group, trajs, strict=True):
-                    self._seen[key] = (float(objective_of(p).value(EXACT, p.params, traj)), traj)
+                if len(group) > 1:
+                    trajs = simulate_runs([p.params] * len(group), p.start, [p.exo] * len(group), list(group.values()))
+                    for key, traj in zip(group, trajs, strict=True):
+                        self._keep(key, traj)
         return [self(plan) for plan in plans]
 
     def remember(self, plan: Plan, value: float) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,12 @@ class DayFit:
 
     params: bytes
     calibration: dict[str, Any]
+
+    @classmethod
+    def stored(cls, params: bytes, calibration: dict[str, Any]) -> DayFit:
+        """A fit read back from a day's record: its calibration's own record, without the reused mark (a day
+        that took it is marked when it takes it)."""
+        return cls(params, {k: v for k, v in calibration.items() if k != REUSED})
 
     def reused_record(self) -> dict[str, Any]:
         """The record of a day that took this fit: the calibration's own, marked reused (its ``wall_s`` is the
@@ -62,6 +69,4 @@ class FitFolder:
         try:
             tmp.rename(final)
         except OSError:  # another process put the same fit meanwhile
-            for p in tmp.iterdir():
-                p.unlink()
-            tmp.rmdir()
+            shutil.rmtree(tmp, ignore_errors=True)

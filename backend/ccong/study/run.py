@@ -179,10 +179,10 @@ def _day_job(day: StudyDay, options: StudyOptions, key: str, cache: Path) -> dic
             "params_path": day.params_path, "options": options}
 
 
-def reuses_fits(params_path: str | None, options: StudyOptions) -> bool:
+def reuses_fits(given_params: bool, options: StudyOptions) -> bool:
     """Whether a day's calibration is one fit that can be kept and taken again: not given parameters (no
     calibration) and not an ensemble (its K fits are the members')."""
-    return params_path is None and options.ensemble <= 1
+    return not given_params and options.ensemble <= 1
 
 
 def run_day(job: dict[str, Any]) -> dict[str, Any]:
@@ -246,7 +246,9 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
         fitted = calibrate(obs, options.calibration)
         save_params(fitted.params, work / "params.json")
         calibration.update(wall_s=fitted.wall_s, solver_status=fitted.solver_status, iterations=fitted.iterations)
-        fit = DayFit((work / "params.json").read_bytes(), dict(calibration))
+    day_fit = None  # the one fit a later run of the day may take (none for given parameters or an ensemble)
+    if reuses_fits(params_path is not None, options):
+        day_fit = fit or DayFit((work / "params.json").read_bytes(), dict(calibration))
     # the analysis reads the parameters back from the file, as `ccong run --observed DIR --params P.json` does
     cp = load_params(work / "params.json")
     report, _ = fit_report(obs, cp, params_source="params.json")
@@ -277,7 +279,7 @@ def compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpti
     fit_row["poor"] = bool(report["tts_error"] > options.fit_tts_error_bar)
     fit_row["bar"] = options.fit_tts_error_bar
     return ComputedDay(calibration, fit_row, result, scenario, time.perf_counter() - started,
-                       fit if reuses_fits(params_path, options) else None)
+                       day_fit)
 
 
 def _calibrate_members(obs: ObservedFields, options: StudyOptions,
@@ -395,7 +397,7 @@ def _compute_day(obs: ObservedFields, params_path: str | None, options: StudyOpt
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     save_observed(obs, tmp / "observed")
-    key = calibration_key_of(obs, options) if reuses_fits(params_path, options) else None
+    key = calibration_key_of(obs, options) if reuses_fits(params_path is not None, options) else None
     day = compute_day(obs, params_path, options, tmp, fit=fits.get(key) if key else None)
     if key and day.day_fit is not None:
         fits.put(key, day.day_fit)
